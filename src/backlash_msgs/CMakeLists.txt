@@ -1,0 +1,22 @@
+cmake_minimum_required(VERSION 3.8)
+project(backlash_msgs)
+
+find_package(ament_cmake REQUIRED)
+find_package(rosidl_default_generators REQUIRED)
+find_package(std_msgs REQUIRED)
+
+rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/PulseEvents.msg"
+  "msg/EngineTorque.msg"
+  "msg/TorqueRequest.msg"
+  "msg/DriverDemand.msg"
+  "msg/AngleEstimate.msg"
+  "msg/BacklashSize.msg"
+  "msg/PowertrainState.msg"
+  "msg/ControllerStatus.msg"
+  "msg/PlantTruth.msg"
+  DEPENDENCIES std_msgs
+)
+
+ament_export_dependencies(rosidl_default_runtime)
+ament_package()

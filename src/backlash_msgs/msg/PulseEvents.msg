@@ -1,0 +1,25 @@
+# Tooth-edge events of one tooth-wheel speed sensor (engine 60-2 or ABS wheel),
+# batched: every edge detected since the previous message.
+# Topics: powertrain/engine/pulses, powertrain/wheel/pulses.
+
+# header.stamp: node-clock time at the end of the batch window (s, ns).
+# header.frame_id: sensor name, "engine" or "wheel".
+std_msgs/Header header
+
+# Cumulative number of edges detected since the sensor started, including the
+# edges of this message (-). Wraps at 2^32 like a hardware counter; consumers
+# handle the wrap. The missing teeth of a 60-2 wheel produce no edges and are
+# not counted.
+uint32 edge_count
+
+# Time stamps of the edges of this message, oldest first, on the same time base
+# as header.stamp, in integer nanoseconds (ns) so that a 2 us timer is exact.
+int64[] edge_stamps_ns
+
+# Tooth geometry: teeth per revolution including the missing ones (-) and the
+# number of missing teeth (-). Engine 60 and 2, ABS wheel 48 and 0.
+uint16 teeth
+uint16 missing_teeth
+
+# Resolution of the edge time stamps (s); 0 if unknown.
+float64 timer_resolution

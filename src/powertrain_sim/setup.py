@@ -1,0 +1,35 @@
+"""ament_python package powertrain_sim."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'powertrain_sim'
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
+        ('share/' + PACKAGE, ['package.xml']),
+        ('share/' + PACKAGE + '/launch', glob('launch/*.launch.py')),
+        # The workspace-level config/ folder is the single source of the
+        # parameter files; it is installed with this package so that
+        # `ros2 launch` finds it in share/.
+        ('share/' + PACKAGE + '/config', glob('../../config/*.yaml')),
+        ('share/' + PACKAGE + '/config/vehicles', glob('../../config/vehicles/*.yaml')),
+        ('share/' + PACKAGE + '/config/graphs', glob('../../config/graphs/*.yaml')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='backlash maintainers',
+    maintainer_email='maintainers@backlash-project.org',
+    description='Simulated automotive powertrain with backlash and tooth-wheel sensors.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'plant = powertrain_sim.nodes.plant:main',
+            'scenario = powertrain_sim.nodes.scenario:main',
+        ],
+    },
+)

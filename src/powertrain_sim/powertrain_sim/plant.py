@@ -138,6 +138,15 @@ def steady_state(vehicle: Vehicle, road: RoadLoad, v0: float, a0: float,
     return x0, t_m
 
 
+#: An event function further than _FAR * scale below its boundary at the
+#: start of a step and below it at the end cannot have crossed it inside the
+#: step: the curvature bound of the reference car over a 1 ms step is ~0.03 Nm
+#: for the shaft torque and ~6e-6 rad for theta_b (0.025 and 0.0002 of the
+#: 1 Nm / 1.45e-4 rad margins this gives), and the engine torque is monotone
+#: within a step. Closer to the boundary, the Hermite graze test runs.
+_FAR = 0.005
+
+
 class _Event:
     """A linear event function g(x) = G x + g0; the event fires when g > 0."""
 
@@ -200,6 +209,7 @@ class Plant:
         v = vehicle
         self._ts_row = shaft_torque_row(v, self.model)
         self._rel_row = release_row(v, self.model)
+        self._ts_list = self._ts_row.tolist()
         e_tb = np.zeros(N_STATE)
         e_tb[5] = 1.0
         e_tm = np.zeros(N_STATE)
@@ -225,8 +235,9 @@ class Plant:
                 evs = self._events[mech] + self._engine_events[eng]
                 self._event_table[(mech, eng)] = (
                     evs, np.array([e.row for e in evs]), np.array([e.offset for e in evs]),
-                    [-0.5 * e.scale for e in evs])
+                    [-_FAR * e.scale for e in evs])
         self._prop_cache: dict = {}
+        self._stack_cache: dict = {}
         self.mech = self._initial_mech()
         self.engine = EngineMode.FREE
         self.t_l = self.road.torque(self.x[3])
@@ -315,6 +326,37 @@ class Plant:
             self._prop_cache[key] = hit
         return hit
 
+    def _stacked(self, mech: Mech, eng: EngineMode, dt_ns: int) -> tuple:
+        """One matrix giving x(dt) and the event values at both ends.
+
+        Acting on [x, u_d, T_l, 1], its rows are [Phi Gam 0] (the state after
+        dt), [G Phi, G Gam, g0] (events at the end) and [G, 0, g0] (events at
+        the start), so the event-free step -- nearly every step -- costs one
+        matrix-vector product.
+        """
+        key = (mech == Mech.GAP, mech, eng, dt_ns)
+        hit = self._stack_cache.get(key)
+        if hit is None:
+            phi, gam = self._propagator(mech, eng, dt_ns)
+            events, rows, offsets, far = self._event_table[(mech, eng)]
+            n = len(events)
+            r = np.zeros((N_STATE + 2 * n, N_STATE + 3))
+            r[:N_STATE, :N_STATE] = phi
+            r[:N_STATE, N_STATE:N_STATE + 2] = gam
+            if n:
+                r[N_STATE:N_STATE + n, :N_STATE] = rows @ phi
+                r[N_STATE:N_STATE + n, N_STATE:N_STATE + 2] = rows @ gam
+                r[N_STATE:N_STATE + n, -1] = offsets
+                r[N_STATE + n:, :N_STATE] = rows
+                r[N_STATE + n:, -1] = offsets
+            if len(self._stack_cache) > 256:
+                self._stack_cache.clear()
+            # the curvature margin grows with the square of the step
+            grow = max(1.0, (dt_ns / 1e6) ** 2)
+            hit = (r, n, [f * grow for f in far])
+            self._stack_cache[key] = hit
+        return hit
+
     def _expm(self, mech: Mech, eng: EngineMode, dt: float):
         a, b = self._mats[(mech, eng)]
         m = np.zeros((N_STATE + 2, N_STATE + 2))
@@ -355,11 +397,23 @@ class Plant:
                                    '(mode chatter); check the parameters')
             self.engine = self._engine_mode(ud)
             mech, eng = self.mech, self.engine
+            dt = remaining * 1e-9
+            x0 = self.x
+            # fast path: no event function near or beyond its boundary
+            r, n, far = self._stacked(mech, eng, remaining)
+            x0l = x0.tolist()
+            y = (r @ np.array(x0l + [ud, self.t_l, 1.0])).tolist()
+            if all(g <= 0.0 for g in y[N_STATE:N_STATE + n]) and \
+                    all(g < f for g, f in zip(y[N_STATE + n:], far)):
+                x1l = y[:N_STATE]
+                if self.segment_callback is not None:
+                    self.segment_callback(Segment(self.t_ns, dt, x0l, x1l))
+                self.x = np.array(x1l)
+                self.t_ns += remaining
+                return
             a, b = self._mats[(mech, eng)]
             phi, gam = self._propagator(mech, eng, remaining)
-            x0 = self.x
             x1 = phi @ x0 + gam @ w
-            dt = remaining * 1e-9
             hit = self._first_event(mech, eng, a, b, w, x0, x1, dt)
             if hit is None:
                 self._emit(self.t_ns, dt, x0, x1)
@@ -468,14 +522,15 @@ class Plant:
     def truth(self) -> TruthSample:
         """True state now."""
         v = self.vehicle
-        x = self.x
-        ts = self.shaft_torque()
+        x = self.x.tolist()
+        if self.mech == Mech.GAP:
+            ts = 0.0
+        else:
+            s = self._ts_list
+            ts = s[0] * x[0] + s[1] * x[1] + s[2] * x[2] + s[3] * x[3] + s[5] * x[5]
         dwl = (ts - v.b_l * x[3] - self.t_l) / v.J_l
-        return TruthSample(
-            t=self.t, theta_m=float(x[0]), omega_m=float(x[1]), theta_l=float(x[2]),
-            omega_l=float(x[3]), t_m=float(x[4]), t_l=float(self.t_l), t_s=ts,
-            theta_b=float(x[5]), theta_d=float(x[0] / v.i - x[2]),
-            accel=float(v.r_wheel * dwl), u_delayed=self._delayed_at(self.t_ns))
+        return TruthSample(self.t_ns * 1e-9, x[0], x[1], x[2], x[3], x[4], self.t_l, ts, x[5],
+                           x[0] / v.i - x[2], v.r_wheel * dwl, self._delayed_at(self.t_ns))
 
 
 def _hermite_first_crossing(g0: float, d0: float, g1: float, d1: float, dt: float) -> Optional[float]:

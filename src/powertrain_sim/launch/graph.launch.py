@@ -1,0 +1,40 @@
+"""Launch a node graph described by a graph file (config/graphs/*.yaml).
+
+    ros2 launch powertrain_sim graph.launch.py graph:=sim_open_loop.yaml
+
+Reads the same file as the pip-only runner (python -m
+powertrain_sim.run_graph --config FILE), so both start the same nodes with
+the same parameter files, inline parameters and remappings. The graph file
+and the parameter files are looked up in share/powertrain_sim/config.
+"""
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+from powertrain_sim.graph import load_graph
+
+
+def _nodes(context, *args, **kwargs):
+    spec = load_graph(LaunchConfiguration('graph').perform(context))
+    namespace = LaunchConfiguration('namespace').perform(context) or spec.namespace
+    actions = []
+    for node in spec.nodes:
+        params = [str(p) for p in node.params]
+        if node.parameters:
+            params.append(dict(node.parameters))
+        actions.append(Node(
+            package=node.package, executable=node.executable, name=node.name,
+            namespace=namespace or None, parameters=params,
+            remappings=list(node.remap.items()), output='screen', emulate_tty=True))
+    return actions
+
+
+def generate_launch_description():
+    return LaunchDescription([
+        DeclareLaunchArgument('graph', default_value='sim_open_loop.yaml',
+                              description='graph file in share/powertrain_sim/config/graphs'),
+        DeclareLaunchArgument('namespace', default_value='',
+                              description='namespace for every node (overrides the file)'),
+        OpaqueFunction(function=_nodes),
+    ])

@@ -1,0 +1,152 @@
+"""Benchmarks: ``python -m powertrain_sim.bench --out results/bench``.
+
+Runs every benchmark of the workspace that is installed (this package's
+plant benchmark; the estimator and controller packages add theirs), writes
+one JSON file per benchmark under ``--out`` and prints a table of figure,
+value, target and verdict. The exit code is 1 when a target is missed.
+
+Plant benchmark (``plant.json``): ``realtime_factor`` = simulated seconds
+per wall second of the ROS-free core on the reference car with both pulse
+sensors (per-tooth errors on), the estimation drive, the ECS and the truth
+recorded -- the work the ``plant`` node does minus the message publishing.
+Target >= 20 on the project's 2-core machine.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Callable, Optional, Sequence
+
+from .cli import run_main, single_threaded_blas
+
+single_threaded_blas()
+
+from .plant import PlantConfig  # noqa: E402
+from .scenarios import OpenLoopTorque, estimation_drive  # noqa: E402
+from .sensors import ToothWheelConfig  # noqa: E402
+from .simulate import simulate  # noqa: E402
+from .vehicle import default_vehicle  # noqa: E402
+
+__all__ = ['machine_info', 'bench_plant', 'Figure', 'main']
+
+#: (name, "module:function") of every benchmark; missing modules are skipped
+BENCHMARKS = (
+    ('plant', 'powertrain_sim.bench:bench_plant'),
+    ('estimation', 'backlash_estimator.bench:bench_estimation'),
+    ('control', 'backlash_controller.bench:bench_control'),
+)
+
+
+def machine_info() -> dict:
+    """Where the figures were measured."""
+    cpu = platform.processor() or ''
+    try:
+        for line in Path('/proc/cpuinfo').read_text().splitlines():
+            if line.startswith('model name'):
+                cpu = line.split(':', 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {'cpu': cpu, 'cores': os.cpu_count(), 'python': platform.python_version(),
+            'platform': platform.platform(), 'date': time.strftime('%Y-%m-%d %H:%M:%S %Z')}
+
+
+def Figure(name: str, value: float, target: Optional[str], ok: Optional[bool], unit: str = '') -> dict:
+    """One row of the benchmark table."""
+    return {'figure': name, 'value': value, 'unit': unit, 'target': target, 'ok': ok}
+
+
+def bench_plant(repeats: int = 3, seconds: float = 60.0) -> dict:
+    """Real-time factor of the plant core on the estimation drive."""
+    v = default_vehicle()
+    profile = estimation_drive(seconds, seed=0)
+    rates = []
+    rec = None
+    for _ in range(repeats):
+        drv = OpenLoopTorque(v, PlantConfig().road, profile)
+        t = time.perf_counter()
+        rec = simulate(v, lambda tt, s: drv(tt), seconds,
+                       engine_sensor=ToothWheelConfig(0.0005, 0.0, 1),
+                       wheel_sensor=ToothWheelConfig(0.0015, 0.0, 2),
+                       v0=profile.v0, a0=profile.accels[0])
+        rates.append(seconds / (time.perf_counter() - t))
+    rtf = statistics.median(rates)
+    edges = len(rec.engine_edges_ns) + len(rec.wheel_edges_ns)
+    return {
+        'benchmark': 'plant', 'realtime_factor': rtf, 'realtime_factor_runs': rates,
+        'simulated_seconds': seconds, 'engine_edges': len(rec.engine_edges_ns),
+        'wheel_edges': len(rec.wheel_edges_ns), 'plant_events': len(rec.events),
+        'edges_per_wall_second': edges / (seconds / rtf),
+        'figures': [Figure('plant realtime_factor (median of %d)' % repeats, rtf, '>= 20', rtf >= 20,
+                           'sim s / wall s')],
+        'machine': machine_info(),
+    }
+
+
+def _load(target: str) -> Optional[Callable[[], dict]]:
+    module, _, func = target.partition(':')
+    try:
+        mod = importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        if exc.name and module.startswith(exc.name):
+            return None
+        raise
+    return getattr(mod, func, None)
+
+
+def print_table(results: Sequence[dict], stream=sys.stdout) -> None:
+    """Print every figure of every benchmark."""
+    rows = [('benchmark', 'figure', 'value', 'target', 'ok')]
+    for res in results:
+        for f in res.get('figures', []):
+            value = f['value']
+            text = 'n/a' if value is None else (f'{value:.4g}' if isinstance(value, float) else str(value))
+            if f.get('unit'):
+                text += ' ' + f['unit']
+            ok = '' if f['ok'] is None else ('PASS' if f['ok'] else 'MISS')
+            rows.append((res['benchmark'], f['figure'], text, f['target'] or '', ok))
+    widths = [max(len(str(r[k])) for r in rows) for k in range(5)]
+    for n, r in enumerate(rows):
+        stream.write('  '.join(str(c).ljust(w) for c, w in zip(r, widths)).rstrip() + '\n')
+        if n == 0:
+            stream.write('  '.join('-' * w for w in widths) + '\n')
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Entry point; returns 1 if a target is missed."""
+    p = argparse.ArgumentParser(prog='python -m powertrain_sim.bench', description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument('--out', type=Path, default=Path('results/bench'))
+    p.add_argument('--only', action='append', default=[], help='run only these benchmarks')
+    args = p.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    results = []
+    for name, target in BENCHMARKS:
+        if args.only and name not in args.only:
+            continue
+        fn = _load(target)
+        if fn is None:
+            print(f'bench: {name}: not installed yet, skipped', flush=True)
+            continue
+        print(f'bench: running {name} ...', flush=True)
+        t = time.perf_counter()
+        res = fn()
+        res['wall_seconds'] = time.perf_counter() - t
+        (args.out / f'{name}.json').write_text(json.dumps(res, indent=2) + '\n')
+        results.append(res)
+    print()
+    print_table(results)
+    missed = [f for r in results for f in r.get('figures', []) if f['ok'] is False]
+    print(f'\nwrote {", ".join(str(args.out / (r["benchmark"] + ".json")) for r in results)}')
+    return 1 if missed else 0
+
+
+if __name__ == '__main__':
+    sys.exit(run_main(main))

@@ -1,0 +1,152 @@
+"""Demo: an open-loop tip-in through the ROS 2 graph (thesis Fig. 3.1).
+
+``python -m powertrain_sim.demo --out results/demo`` (what ``make demo``
+runs) starts the ``plant`` and ``scenario`` nodes as separate processes in
+lockstep, records ``sim/truth`` and the torque requests in this process,
+prints the SPEC section 5 metrics of the tip-in, and writes
+
+- ``OUT/summary.json`` -- the metrics (keys as in SPEC section 5), the
+  run's settings and a cross-check against the ROS-free core;
+- ``OUT/tip_in.png`` -- acceleration with reference, requested and
+  delivered torque, jerk (the three panels of Fig. 3.1);
+- ``OUT/truth.csv``, ``OUT/ecs.csv`` and ``OUT/logs/`` (node logs).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Optional, Sequence
+
+from .cli import run_main, single_threaded_blas
+
+single_threaded_blas()
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+
+import numpy as np  # noqa: E402
+
+from .graph import load_graph  # noqa: E402
+from .metrics import METRIC_KEYS, manoeuvre_metrics  # noqa: E402
+from .plant import PlantConfig  # noqa: E402
+from .plots import plot_manoeuvre  # noqa: E402
+from .run_graph import GraphRunner  # noqa: E402
+from .scenarios import OpenLoopTorque, tip_in  # noqa: E402
+from .simulate import simulate  # noqa: E402
+from .vehicle import default_vehicle  # noqa: E402
+
+UNITS = {'t0': 's', 't_enter': 's', 't_contact': 's', 'traverse_time': 's', 'time_to_contact': 's',
+         'impact_speed': 'rad/s', 'contact_jerk': 'm/s^3', 'rise_time': 's', 'settling_time': 's',
+         'max_jerk': 'm/s^3'}
+
+
+def record_graph(config: str, overrides: dict, timeout: float, log_dir: Path,
+                 echo: bool = True):
+    """Run a graph until the plant finishes, recording in this process.
+
+    Returns the :class:`~powertrain_sim.nodes.recorder.Recorder` (already
+    shut down) and the runner's exit code.
+    """
+    import rclpy
+
+    from .nodes.recorder import Recorder
+    spec = load_graph(config, overrides)
+    rclpy.init()
+    rec = Recorder('demo_recorder')
+    try:
+        with GraphRunner(spec, log_dir=log_dir, echo=echo) as runner:
+            end = time.monotonic() + timeout
+            first = None
+            while first is None and time.monotonic() < end:
+                rclpy.spin_once(rec, timeout_sec=0.05)
+                first = runner.poll()
+            drain = time.monotonic() + 1.0
+            while time.monotonic() < drain:  # messages still in flight
+                rclpy.spin_once(rec, timeout_sec=0.05)
+            if first is None:
+                print(f'demo: the graph did not finish within {timeout} s', file=sys.stderr)
+            runner.stop()
+            code = runner.exit_code(timed_out=first is None)
+    finally:
+        rec.destroy_node()
+        rclpy.try_shutdown()
+    return rec, code
+
+
+def format_metrics(m: dict) -> str:
+    """The metrics as an aligned two-column table."""
+    lines = []
+    for key in METRIC_KEYS:
+        value = m.get(key)
+        text = 'n/a (event not reached)' if value is None else f'{value:.4g} {UNITS[key]}'
+        lines.append(f'  {key:<16} {text}')
+    return '\n'.join(lines)
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Entry point; returns the exit code."""
+    p = argparse.ArgumentParser(prog='python -m powertrain_sim.demo', description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument('--out', type=Path, default=Path('results/demo'))
+    p.add_argument('--t0', type=float, default=1.0, help='instant of the tip-in (s)')
+    p.add_argument('--seconds', type=float, default=4.0, help='simulated time (s)')
+    p.add_argument('--timeout', type=float, default=120.0, help='wall-time limit (s)')
+    p.add_argument('--quiet', action='store_true', help='do not echo the node logs')
+    args = p.parse_args(argv)
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    overrides = {
+        'plant': {'duration': args.seconds, 'wait_topics': ['powertrain/engine/torque', 'sim/truth']},
+        'scenario': {'t0': args.t0, 'seconds': args.seconds},
+    }
+    print(f'demo: open-loop tip-in at t0 = {args.t0} s through the ROS 2 graph '
+          '(plant + scenario in lockstep) ...', flush=True)
+    wall = time.monotonic()
+    rec, code = record_graph('sim_open_loop.yaml', overrides, args.timeout, out / 'logs',
+                             echo=not args.quiet)
+    wall = time.monotonic() - wall
+    truth = rec.truth_arrays()
+    n = len(truth['t'])
+    if code != 0 or n == 0:
+        print(f'demo: the graph failed (exit code {code}, {n} truth samples); '
+              f'see {out / "logs"}', file=sys.stderr)
+        return 1
+    rec.out_dir = str(out)
+    rec.save()
+    vehicle = default_vehicle()
+    profile = tip_in(t0=args.t0, duration=args.seconds)
+    a_ref = profile.accels[-1]
+    m = manoeuvre_metrics(truth, args.t0, a_ref, t_end=args.seconds, i_gear=vehicle.i)
+    # cross-check: the same scenario on the ROS-free core
+    drv = OpenLoopTorque(vehicle, PlantConfig().road, profile)
+    core = simulate(vehicle, lambda t, s: drv(t), args.seconds, v0=profile.v0, a0=profile.accels[0])
+    k = min(n, len(core.truth['t']))
+    same_t = np.allclose(truth['t'][:k], core.truth['t'][:k], atol=1e-9)
+    diff = float(np.max(np.abs(truth['theta_b'][:k] - core.truth['theta_b'][:k]))) if same_t else math.inf
+    req = np.array([(t, u) for t, _, u in rec.requests]).reshape(-1, 2)
+    png = plot_manoeuvre(truth, out / 'tip_in.png', args.t0, profile.a_ref,
+                         (args.t0 - 0.2, args.t0 + 0.8), request=(req[:, 0], req[:, 1]),
+                         title='Open-loop tip-in (step in requested torque), reference car',
+                         metrics=m)
+    summary = dict(m)
+    summary.update({
+        'scenario': 'tip_in', 'a_ref': a_ref, 'alpha': float(truth['alpha'][0]),
+        'vehicle': vehicle.name, 'truth_samples': n, 'truth_rate_hz': 1.0 / float(np.median(np.diff(truth['t']))),
+        'torque_requests': len(rec.requests), 'wall_time_s': wall,
+        'graph_vs_core_max_theta_b_diff_rad': diff,
+        'jerk_window_s': 0.01, 'units': UNITS,
+    })
+    (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
+    print('\nSPEC section 5 metrics of the open-loop tip-in:')
+    print(format_metrics(m))
+    print(f'\n  graph run vs ROS-free core: max |theta_b difference| = {diff:.3g} rad '
+          f'({n} truth samples at {summary["truth_rate_hz"]:.0f} Hz, {wall:.1f} s wall)')
+    print(f'\nwrote {out / "summary.json"}, {png}, {out / "truth.csv"}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(run_main(main))

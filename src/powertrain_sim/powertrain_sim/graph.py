@@ -1,0 +1,137 @@
+"""Graph description files: which nodes to start with which parameters.
+
+One YAML file describes a node graph; both the launch file (real ROS
+installs, ``ros2 launch powertrain_sim graph.launch.py graph:=FILE``) and
+the pip-only runner (``python -m powertrain_sim.run_graph --config FILE``)
+read it, so the two start the same processes with the same parameters::
+
+    graph: sim_open_loop            # a name, for logs
+    namespace: ''                   # optional, applied to every node
+    nodes:
+      - name: plant                 # node name (must be unique)
+        package: powertrain_sim
+        executable: plant           # console script = module PACKAGE.nodes.EXECUTABLE
+        params: [plant.yaml]        # ROS parameter files, relative to config/
+        parameters: {duration: 4.0} # inline overrides (applied last)
+        remap: {}                   # topic remappings, from: to
+
+Parameter files are standard ROS 2 YAML (``/**: ros__parameters: ...``).
+"""
+from __future__ import annotations
+
+import dataclasses
+import re
+from pathlib import Path
+from typing import Any, Optional
+
+import yaml
+
+from .vehicle import config_dir
+
+__all__ = ['NodeSpec', 'GraphSpec', 'load_graph', 'GraphError', 'resolve_config_path']
+
+_NAME = re.compile(r'^[A-Za-z][A-Za-z0-9_]*$')
+
+
+class GraphError(ValueError):
+    """A graph file is invalid; the message names the file and entry."""
+
+
+@dataclasses.dataclass
+class NodeSpec:
+    """One node of a graph."""
+
+    name: str
+    package: str
+    executable: str
+    params: list = dataclasses.field(default_factory=list)  # absolute paths
+    parameters: dict = dataclasses.field(default_factory=dict)
+    remap: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def module(self) -> str:
+        """Python module whose ``main()`` is the node's console script."""
+        return f'{self.package}.nodes.{self.executable}'
+
+
+@dataclasses.dataclass
+class GraphSpec:
+    """A graph: its name, namespace and nodes."""
+
+    name: str
+    namespace: str
+    nodes: list
+    source: Path
+
+
+def resolve_config_path(name: str | Path, base: Optional[Path] = None) -> Path:
+    """Resolve a parameter or graph file name against config/ (or ``base``)."""
+    p = Path(name)
+    if p.is_absolute() and p.exists():
+        return p
+    for root in ([base] if base else []) + [config_dir(), config_dir() / 'graphs', Path.cwd()]:
+        cand = root / p
+        if cand.exists():
+            return cand.resolve()
+    raise FileNotFoundError(f'{name}: no such file (looked in config/ and the current folder)')
+
+
+def _check_param_value(src: str, key: str, value: Any) -> None:
+    ok = isinstance(value, (bool, int, float, str)) or (
+        isinstance(value, list) and all(isinstance(v, (bool, int, float, str)) for v in value))
+    if not ok:
+        raise GraphError(f'{src}: parameter {key!r}: unsupported value {value!r}')
+
+
+def load_graph(path: str | Path, overrides: Optional[dict] = None) -> GraphSpec:
+    """Load and validate a graph file.
+
+    Parameters
+    ----------
+    path : path-like
+        Graph YAML (absolute, or relative to config/graphs or config/).
+    overrides : dict, optional
+        ``{node_name: {param: value}}`` applied on top of the file's.
+    """
+    src = resolve_config_path(path)
+    try:
+        data = yaml.safe_load(src.read_text())
+    except yaml.YAMLError as exc:
+        raise GraphError(f'{src}: not valid YAML ({exc})') from exc
+    if not isinstance(data, dict) or not isinstance(data.get('nodes'), list) or not data['nodes']:
+        raise GraphError(f'{src}: expected a mapping with a non-empty list under key \'nodes\'')
+    unknown = set(data) - {'graph', 'namespace', 'nodes', 'description'}
+    if unknown:
+        raise GraphError(f'{src}: unknown key {sorted(unknown)[0]!r}')
+    nodes = []
+    seen = set()
+    for k, entry in enumerate(data['nodes']):
+        where = f'{src}: nodes[{k}]'
+        if not isinstance(entry, dict):
+            raise GraphError(f'{where}: expected a mapping')
+        bad = set(entry) - {'name', 'package', 'executable', 'params', 'parameters', 'remap'}
+        if bad:
+            raise GraphError(f'{where}: unknown key {sorted(bad)[0]!r}')
+        for key in ('name', 'package', 'executable'):
+            if not isinstance(entry.get(key), str) or not _NAME.match(entry[key]):
+                raise GraphError(f'{where}: key {key!r} must be a ROS name, got {entry.get(key)!r}')
+        if entry['name'] in seen:
+            raise GraphError(f'{where}: duplicate node name {entry["name"]!r}')
+        seen.add(entry['name'])
+        params = entry.get('params') or []
+        if not isinstance(params, list):
+            raise GraphError(f'{where}: key \'params\' must be a list of files')
+        files = [resolve_config_path(p, src.parent) for p in params]
+        inline = dict(entry.get('parameters') or {})
+        inline.update((overrides or {}).get(entry['name'], {}))
+        for key, value in inline.items():
+            _check_param_value(where, key, value)
+        remap = entry.get('remap') or {}
+        if not isinstance(remap, dict):
+            raise GraphError(f'{where}: key \'remap\' must be a mapping')
+        nodes.append(NodeSpec(entry['name'], entry['package'], entry['executable'], files, inline,
+                              {str(a): str(b) for a, b in remap.items()}))
+    unknown_nodes = set(overrides or {}) - seen
+    if unknown_nodes:
+        raise GraphError(f'{src}: override for unknown node {sorted(unknown_nodes)[0]!r}')
+    return GraphSpec(str(data.get('graph', src.stem)), str(data.get('namespace', '') or ''), nodes, src)

@@ -1,0 +1,150 @@
+"""Helpers shared by the project's nodes: parameters, QoS, time, diagnostics.
+
+QoS choices (documented in the README):
+
+- ``SENSOR_QOS`` -- pulses, ECS torque, truth, estimates: RELIABLE,
+  KEEP_LAST 500, VOLATILE. Reliable so that lockstep runs lose nothing; a
+  depth of 500 holds 50 control periods of 1 ms pulse batches, far more than
+  one period of lockstep slack. A late joiner does not get history.
+- ``COMMAND_QOS`` -- torque requests, driver demand: RELIABLE, KEEP_LAST 50.
+- ``CLOCK_QOS`` -- /clock: RELIABLE, KEEP_LAST 1 (rclpy's time source
+  subscribes BEST_EFFORT depth 1, which matches).
+- ``DIAG_QOS`` -- /diagnostics: RELIABLE, KEEP_LAST 10.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from typing import Any, Callable, Optional, Sequence
+
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+__all__ = ['SENSOR_QOS', 'COMMAND_QOS', 'CLOCK_QOS', 'DIAG_QOS', 'ParameterError',
+           'declare', 'ns_to_time', 'time_to_ns', 'diag_status', 'run_node', 'finite']
+
+SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=500,
+                        reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
+                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+DIAG_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+_TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
+          float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
+
+
+class ParameterError(ValueError):
+    """A node parameter is invalid; the message names the parameter."""
+
+
+def declare(node: Node, name: str, default: Any, description: str,
+            check: Optional[Callable[[Any], bool]] = None, must: str = '') -> Any:
+    """Declare a typed parameter with a description and return its value.
+
+    Parameters
+    ----------
+    node : Node
+        The node.
+    name : str
+        Parameter name.
+    default : bool, int, float, str or list of str
+        Typed default; the parameter's type follows it (an int default for
+        a float parameter is refused: write 1.0).
+    description : str
+        Meaning and unit, shown by ``ros2 param describe``.
+    check : callable, optional
+        Predicate on the value; on False a :class:`ParameterError` names the
+        parameter and ``must``.
+    """
+    if isinstance(default, list):
+        ptype = ParameterType.PARAMETER_STRING_ARRAY
+    else:
+        ptype = _TYPES[type(default)]
+    desc = ParameterDescriptor(name=name, type=ptype, description=description)
+    try:
+        value = node.declare_parameter(name, default, desc).value
+    except Exception as exc:  # noqa: BLE001 - rclpy raises several types for bad overrides
+        raise ParameterError(f'parameter {name!r}: {exc}') from exc
+    if isinstance(default, float):
+        value = float(value)
+        if not math.isfinite(value) and check is None:
+            raise ParameterError(f'parameter {name!r}: must be finite, got {value!r}')
+    if check is not None and not check(value):
+        raise ParameterError(f'parameter {name!r}: {must or "invalid value"}, got {value!r}')
+    return value
+
+
+def finite(x: float) -> bool:
+    """True for a finite float."""
+    return isinstance(x, (int, float)) and math.isfinite(x)
+
+
+def ns_to_time(t_ns: int) -> Time:
+    """builtin_interfaces/Time from integer nanoseconds."""
+    t_ns = int(t_ns)
+    return Time(sec=t_ns // 1_000_000_000, nanosec=t_ns % 1_000_000_000)
+
+
+def time_to_ns(stamp: Time) -> int:
+    """Integer nanoseconds from builtin_interfaces/Time."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def diag_status(name: str, values: dict, level: int = 0, message: str = 'ok',
+                hardware_id: str = '') -> DiagnosticStatus:
+    """A DiagnosticStatus with key/value pairs (values formatted as text)."""
+    status = DiagnosticStatus(level=bytes([level]), name=name, message=message,
+                              hardware_id=hardware_id)
+    status.values = [KeyValue(key=str(k), value=(f'{v:.6g}' if isinstance(v, float) else str(v)))
+                     for k, v in values.items()]
+    return status
+
+
+def diag_array(stamp: Time, statuses: Sequence[DiagnosticStatus]) -> DiagnosticArray:
+    """A DiagnosticArray."""
+    msg = DiagnosticArray()
+    msg.header.stamp = stamp
+    msg.status = list(statuses)
+    return msg
+
+
+def run_node(factory: Callable[[], Node], args=None) -> int:
+    """Spin a node the ros2/demos way; returns the process exit code.
+
+    The node may expose a ``done`` future (the plant at the end of its
+    duration); spinning stops when it completes. A :class:`ParameterError`
+    (or ValueError/FileNotFoundError from loading a vehicle file) is logged
+    as one line naming the parameter or file and gives exit code 2.
+    """
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = factory()
+        done = getattr(node, 'done', None)
+        if done is not None:
+            rclpy.spin_until_future_complete(node, done)
+            code = int(done.result() or 0) if done.done() else 0
+        else:
+            rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ParameterError, ValueError, FileNotFoundError) as exc:
+        print(f'error: {exc}', file=sys.stderr, flush=True)
+        code = 2
+    finally:
+        if node is not None:
+            close = getattr(node, 'close', None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

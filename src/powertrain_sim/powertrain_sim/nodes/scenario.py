@@ -1,0 +1,105 @@
+"""``scenario`` node: the driver.
+
+Driven by the ECS ticks (``powertrain/engine/torque``): for every ECS sample
+at time t_k it publishes, stamped t_k,
+
+- ``output: pedal`` -- ``driver/pedal`` (backlash_msgs/DriverDemand): pedal
+  position from the pedal map and the requested acceleration a_ref(t_k);
+- ``output: torque`` (open loop) -- ``powertrain/torque_request``
+  (backlash_msgs/TorqueRequest): the feed-forward torque request for
+  a_ref(t_k), answering the ECS counter (so the plant's lockstep advances).
+
+Being tick-driven it is reproducible in lockstep and follows the plant's
+pace in real time. ``/diagnostics`` reports ticks and the current request.
+"""
+from __future__ import annotations
+
+import math
+
+from ..cli import single_threaded_blas
+
+single_threaded_blas()
+
+from backlash_msgs.msg import DriverDemand, EngineTorque, TorqueRequest  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from rclpy.clock import Clock, ClockType  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+
+from ..pedal import PedalMap  # noqa: E402
+from ..road import RoadParams  # noqa: E402
+from ..scenarios import SCENARIOS, OpenLoopTorque, make_profile  # noqa: E402
+from ..vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
+from .common import (COMMAND_QOS, DIAG_QOS, SENSOR_QOS, declare, diag_array, diag_status,  # noqa: E402
+                     run_node, time_to_ns)
+
+
+class ScenarioNode(Node):
+    """Driver profile node (see the module docstring)."""
+
+    def __init__(self):
+        super().__init__('scenario')
+        d = lambda *a, **k: declare(self, *a, **k)  # noqa: E731
+        name = d('scenario', 'tip_in', f'driving scenario, one of {", ".join(SCENARIOS)}',
+                 lambda v: v in SCENARIOS, f'must be one of {SCENARIOS}')
+        seconds = d('seconds', 0.0, 'length of the scenario (s); 0: its default', lambda v: v >= 0,
+                    'must be >= 0')
+        seed = d('seed', 0, 'seed of the estimation drive')
+        t0 = d('t0', 1.0, 'instant of the tip-in/tip-out step (s)', lambda v: v > 0, 'must be > 0')
+        self.output = d('output', 'torque', "'torque' (open-loop torque requests) or 'pedal' "
+                        '(driver/pedal for the arbiter)', lambda v: v in ('torque', 'pedal'),
+                        "must be 'torque' or 'pedal'")
+        vehicle_file = d('vehicle_file', '', "vehicle file of the driver's feed-forward model; "
+                         'empty: reference car')
+        rate = d('torque_rate_limit', 0.0, 'open loop: largest change of the request (Nm/s); '
+                 '0: steps as in thesis Fig. 3.1', lambda v: v >= 0, 'must be >= 0')
+        a_rel = d('pedal_a_released', PedalMap().a_released,
+                  'pedal map: acceleration request at released pedal (m/s^2)')
+        a_full = d('pedal_a_full', PedalMap().a_full, 'pedal map: acceleration request at full pedal (m/s^2)')
+        self.pedal_map = PedalMap(a_rel, a_full)
+        vehicle = load_vehicle(vehicle_file or reference_vehicle_path())
+        self.profile = make_profile(name, seconds or None, seed=seed, t0=t0)
+        self.driver = OpenLoopTorque(vehicle, RoadParams(), self.profile,
+                                     rate_limit=rate if rate > 0 else math.inf)
+        self.sub = self.create_subscription(EngineTorque, 'powertrain/engine/torque', self._on_tick,
+                                            SENSOR_QOS)
+        self.pub_u = self.create_publisher(TorqueRequest, 'powertrain/torque_request', COMMAND_QOS)
+        self.pub_pedal = self.create_publisher(DriverDemand, 'driver/pedal', COMMAND_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', DIAG_QOS)
+        self.ticks = 0
+        self.last = (0.0, 0.0, 0.0)
+        self.diag_timer = self.create_timer(1.0, self._publish_diag,
+                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(f'scenario {name}: {len(self.profile.manoeuvres)} manoeuvres in '
+                               f'{self.profile.duration:.1f} s, output={self.output}')
+
+    def _on_tick(self, msg: EngineTorque) -> None:
+        t = time_to_ns(msg.header.stamp) * 1e-9
+        a_ref = self.profile.a_ref(t)
+        self.ticks += 1
+        if self.output == 'pedal':
+            out = DriverDemand(pedal=self.pedal_map.pedal(a_ref), acceleration_request=a_ref)
+            out.header.stamp = msg.header.stamp
+            self.pub_pedal.publish(out)
+            self.last = (t, a_ref, out.pedal)
+        else:
+            u = self.driver(t)
+            out = TorqueRequest(torque=float(u), counter=msg.counter)
+            out.header.stamp = msg.header.stamp
+            self.pub_u.publish(out)
+            self.last = (t, a_ref, u)
+
+    def _publish_diag(self) -> None:
+        t, a_ref, value = self.last
+        values = {'ticks': self.ticks, 'sim_time': t, 'a_ref': a_ref,
+                  ('pedal' if self.output == 'pedal' else 'torque_request'): value}
+        self.pub_diag.publish(diag_array(self.get_clock().now().to_msg(),
+                                         [diag_status(self.get_fully_qualified_name(), values)]))
+
+
+def main(args=None):
+    """Console script ``scenario``."""
+    raise SystemExit(run_node(ScenarioNode, args))
+
+
+if __name__ == '__main__':
+    main()

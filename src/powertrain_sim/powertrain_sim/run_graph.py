@@ -1,0 +1,221 @@
+"""Pip-only runner: start a node graph, one process per node.
+
+``python -m powertrain_sim.run_graph --config sim_open_loop.yaml`` reads the
+same graph file as ``ros2 launch powertrain_sim graph.launch.py``, starts
+every node as its own process (``python -m PACKAGE.nodes.EXECUTABLE
+--ros-args ...``) with the same parameter files, forwards their logs with a
+``[name]`` prefix (and to ``--log-dir``), and stops all of them cleanly --
+SIGINT, then SIGTERM, then SIGKILL -- on Ctrl-C, when one of them exits, or
+after ``--timeout``. The exit code is 0 only if every node exited cleanly.
+
+Every process gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless the
+caller set it, so DDS traffic stays on this machine.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Optional, Sequence
+
+import yaml
+
+from .cli import run_main
+from .graph import GraphSpec, NodeSpec, load_graph
+
+__all__ = ['GraphRunner', 'node_command', 'main']
+
+
+def node_command(node: NodeSpec, namespace: str, inline_file: Optional[Path]) -> list:
+    """Command line that starts one node."""
+    cmd = [sys.executable, '-m', node.module, '--ros-args', '-r', f'__node:={node.name}']
+    if namespace:
+        cmd += ['-r', f'__ns:=/{namespace.strip("/")}']
+    for f in node.params:
+        cmd += ['--params-file', str(f)]
+    if inline_file is not None:
+        cmd += ['--params-file', str(inline_file)]
+    for src, dst in node.remap.items():
+        cmd += ['-r', f'{src}:={dst}']
+    return cmd
+
+
+def graph_env(extra: Optional[dict] = None) -> dict:
+    """Environment of the node processes."""
+    env = dict(os.environ)
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    env.setdefault('PYTHONUNBUFFERED', '1')
+    env.setdefault('OPENBLAS_NUM_THREADS', '1')
+    env.setdefault('RCUTILS_LOGGING_BUFFERED_STREAM', '0')
+    env.update(extra or {})
+    return env
+
+
+class GraphRunner:
+    """Run the nodes of a graph as separate processes.
+
+    Parameters
+    ----------
+    spec : GraphSpec
+        The graph.
+    log_dir : path, optional
+        Folder for one log file per node.
+    echo : bool
+        Forward the node logs to stdout with a ``[name]`` prefix.
+    env : dict, optional
+        Extra environment variables (for example ``ROS_DOMAIN_ID``).
+    """
+
+    def __init__(self, spec: GraphSpec, log_dir: Optional[Path] = None, echo: bool = True,
+                 env: Optional[dict] = None):
+        self.spec = spec
+        self.log_dir = Path(log_dir) if log_dir else None
+        self.echo = echo
+        self.env = graph_env(env)
+        self.procs: dict = {}
+        self.codes: dict = {}
+        self.stopped_by_us: set = set()
+        self._threads: list = []
+        self._tmp = tempfile.TemporaryDirectory(prefix='backlash_graph_')
+        self._lock = threading.Lock()
+        self.width = max(len(n.name) for n in spec.nodes)
+
+    def start(self) -> 'GraphRunner':
+        """Start every node."""
+        if self.log_dir:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+        for node in self.spec.nodes:
+            inline = None
+            if node.parameters:
+                inline = Path(self._tmp.name) / f'{node.name}.yaml'
+                inline.write_text(yaml.safe_dump({'/**': {'ros__parameters': node.parameters}}))
+            cmd = node_command(node, self.spec.namespace, inline)
+            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                    stdin=subprocess.DEVNULL, env=self.env, start_new_session=True)
+            self.procs[node.name] = proc
+            th = threading.Thread(target=self._pump, args=(node.name, proc), daemon=True)
+            th.start()
+            self._threads.append(th)
+        return self
+
+    def _pump(self, name: str, proc: subprocess.Popen) -> None:
+        log = open(self.log_dir / f'{name}.log', 'w') if self.log_dir else None
+        try:
+            for raw in iter(proc.stdout.readline, b''):
+                line = raw.decode(errors='replace').rstrip('\n')
+                if log:
+                    log.write(line + '\n')
+                    log.flush()
+                if self.echo:
+                    with self._lock:
+                        print(f'[{name:<{self.width}}] {line}', flush=True)
+        finally:
+            if log:
+                log.close()
+
+    def poll(self) -> Optional[str]:
+        """Name of a node that has exited, or None."""
+        for name, proc in self.procs.items():
+            code = proc.poll()
+            if code is not None and name not in self.codes:
+                self.codes[name] = code
+                return name
+        return None
+
+    def wait(self, timeout: Optional[float] = None) -> int:
+        """Wait until a node exits (or the timeout), stop the rest; exit code."""
+        end = None if timeout is None else time.monotonic() + timeout
+        first = None
+        while first is None:
+            first = self.poll()
+            if first is None and end is not None and time.monotonic() > end:
+                print(f'run_graph: timeout after {timeout} s, stopping the graph', flush=True)
+                break
+            time.sleep(0.05)
+        if first is not None:
+            code = self.codes[first]
+            state = 'finished' if code == 0 else f'FAILED with exit code {code}'
+            print(f'run_graph: node {first!r} {state}; stopping the others', flush=True)
+        self.stop()
+        return self.exit_code(timed_out=first is None)
+
+    def exit_code(self, timed_out: bool = False) -> int:
+        """0 when every node exited cleanly (and no timeout)."""
+        bad = {n: c for n, c in self.codes.items()
+               if c != 0 and not (n in self.stopped_by_us and c in (-signal.SIGINT, 130))}
+        for name, code in bad.items():
+            print(f'run_graph: node {name!r} exit code {code}', flush=True)
+        return 1 if bad or timed_out else 0
+
+    def stop(self, grace: float = 5.0) -> None:
+        """Stop every running node: SIGINT, then SIGTERM, then SIGKILL."""
+        for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
+            alive = [n for n, p in self.procs.items() if p.poll() is None]
+            if not alive:
+                break
+            for name in alive:
+                self.stopped_by_us.add(name)
+                try:
+                    self.procs[name].send_signal(sig)
+                except ProcessLookupError:
+                    pass
+            end = time.monotonic() + wait
+            while time.monotonic() < end and any(self.procs[n].poll() is None for n in alive):
+                time.sleep(0.05)
+        for name, proc in self.procs.items():
+            if name not in self.codes:
+                self.codes[name] = proc.wait()
+        for th in self._threads:
+            th.join(timeout=2.0)
+
+    def __enter__(self) -> 'GraphRunner':
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+        self._tmp.cleanup()
+
+
+def _parse_set(items: Sequence[str]) -> dict:
+    out: dict = {}
+    for item in items:
+        key, sep, value = item.partition('=')
+        node, dot, param = key.partition('.')
+        if not sep or not dot or not node or not param:
+            raise ValueError(f'--set {item!r}: expected NODE.PARAM=VALUE')
+        out.setdefault(node, {})[param] = yaml.safe_load(value)
+    return out
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Entry point; returns the exit code."""
+    p = argparse.ArgumentParser(prog='python -m powertrain_sim.run_graph', description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument('--config', required=True, help='graph file (config/graphs/*.yaml)')
+    p.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',
+                   help='override a node parameter (repeatable)')
+    p.add_argument('--log-dir', type=Path, default=None, help='write one log file per node here')
+    p.add_argument('--timeout', type=float, default=None, help='stop the graph after this many wall s')
+    p.add_argument('--quiet', action='store_true', help='do not echo the node logs')
+    args = p.parse_args(argv)
+    spec = load_graph(args.config, _parse_set(args.set))
+    print(f'run_graph: starting {spec.name!r}: ' + ', '.join(n.name for n in spec.nodes), flush=True)
+    runner = GraphRunner(spec, args.log_dir, echo=not args.quiet)
+    with runner:
+        try:
+            return runner.wait(args.timeout)
+        except KeyboardInterrupt:
+            print('run_graph: Ctrl-C, stopping the graph', flush=True)
+            runner.stop()
+            runner.exit_code()
+            return 130
+
+
+if __name__ == '__main__':
+    sys.exit(run_main(main))

@@ -41,10 +41,9 @@ def _csv(header: tuple, columns: list, fmts: list) -> str:
 
 
 def _edges_csv(stamps_ns: np.ndarray) -> str:
-    stamps = np.asarray(stamps_ns, dtype=np.int64)
-    sec = stamps // 1_000_000_000
-    frac = stamps % 1_000_000_000
-    body = '\n'.join(f'{s}.{f:09d}' for s, f in zip(sec.tolist(), frac.tolist()))
+    stamps = np.asarray(stamps_ns, dtype=np.int64).tolist()
+    body = '\n'.join(f'{"-" if s < 0 else ""}{abs(s) // 1_000_000_000}.{abs(s) % 1_000_000_000:09d}'
+                      for s in stamps)
     return 't\n' + body + ('\n' if len(stamps) else '')
 
 

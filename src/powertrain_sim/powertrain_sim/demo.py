@@ -52,6 +52,7 @@ def record_graph(config: str, overrides: dict, timeout: float, log_dir: Path,
     """
     import rclpy
 
+    from .nodes.common import drain
     from .nodes.recorder import Recorder
     spec = load_graph(config, overrides)
     rclpy.init()
@@ -63,9 +64,8 @@ def record_graph(config: str, overrides: dict, timeout: float, log_dir: Path,
             while first is None and time.monotonic() < end:
                 rclpy.spin_once(rec, timeout_sec=0.05)
                 first = runner.poll()
-            drain = time.monotonic() + 1.0
-            while time.monotonic() < drain:  # messages still in flight
-                rclpy.spin_once(rec, timeout_sec=0.05)
+            # messages still queued for us (KEEP_ALL: none is lost)
+            drain(rec, lambda: rec.truth_msgs + len(rec.requests) + len(rec.ecs))
             if first is None:
                 print(f'demo: the graph did not finish within {timeout} s', file=sys.stderr)
             runner.stop()

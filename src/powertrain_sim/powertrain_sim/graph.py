@@ -26,6 +26,8 @@ from typing import Any, Optional
 
 import yaml
 
+from .yamlio import safe_load
+
 from .vehicle import config_dir
 
 __all__ = ['NodeSpec', 'GraphSpec', 'load_graph', 'GraphError', 'resolve_config_path']
@@ -95,7 +97,7 @@ def load_graph(path: str | Path, overrides: Optional[dict] = None) -> GraphSpec:
     """
     src = resolve_config_path(path)
     try:
-        data = yaml.safe_load(src.read_text())
+        data = safe_load(src.read_text())
     except yaml.YAMLError as exc:
         raise GraphError(f'{src}: not valid YAML ({exc})') from exc
     if not isinstance(data, dict) or not isinstance(data.get('nodes'), list) or not data['nodes']:

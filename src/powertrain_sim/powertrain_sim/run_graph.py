@@ -28,6 +28,7 @@ import yaml
 
 from .cli import run_main
 from .graph import GraphSpec, NodeSpec, load_graph
+from .yamlio import safe_load
 
 __all__ = ['GraphRunner', 'node_command', 'main']
 
@@ -189,7 +190,7 @@ def _parse_set(items: Sequence[str]) -> dict:
         node, dot, param = key.partition('.')
         if not sep or not dot or not node or not param:
             raise ValueError(f'--set {item!r}: expected NODE.PARAM=VALUE')
-        out.setdefault(node, {})[param] = yaml.safe_load(value)
+        out.setdefault(node, {})[param] = safe_load(value)
     return out
 
 

@@ -132,9 +132,10 @@ def estimation_drive(seconds: float = 60.0, seed: int = 0, v0: float = 5.0,
                      v_min: float = 3.0, v_max: float = 10.0) -> DriverProfile:
     """Seeded sequence of tip-ins and tip-outs for estimation (SPEC section 6).
 
-    Segments of 1.5-3 s alternate between accelerating (+0.4..+1.5 m/s^2)
+    Segments of 0.8-3 s alternate between accelerating (+0.4..+1.5 m/s^2)
     and engine braking (-0.3..-0.9 m/s^2); the planned speed stays within
-    [v_min + 1, v_max - 1] so that the true one stays within [v_min, v_max].
+    [v_min + 1, v_max - 1] (each segment ends at least 0.5 m/s inside that
+    band, so the next one has room), and the true one within [v_min, v_max].
     Every change of sign traverses the backlash.
     """
     if not (seconds > 0 and v_min < v0 < v_max and v_max - v_min > 3):
@@ -142,18 +143,21 @@ def estimation_drive(seconds: float = 60.0, seed: int = 0, v0: float = 5.0,
                          'v_max - v_min > 3 m/s')
     rng = np.random.default_rng(seed)
     lo, hi = v_min + 1.0, v_max - 1.0
+    margin = 0.5  # every segment ends this far inside the band: the next one has room
     times = [0.0]
     accels = [-0.4]
     t, v = 1.0, v0 - 0.4  # settle for 1 s in engine braking
     sign = 1
     while t < seconds:
         dur = float(rng.uniform(1.5, 3.0))
-        if sign > 0:
-            a = float(rng.uniform(0.4, 1.5))
-            dur = min(dur, max((hi - v) / a, 0.8))
-        else:
-            a = -float(rng.uniform(0.3, 0.9))
-            dur = min(dur, max((lo - v) / a, 0.8))
+        mag = float(rng.uniform(0.4, 1.5)) if sign > 0 else float(rng.uniform(0.3, 0.9))
+        room = (hi - v) if sign > 0 else (v - lo)          # distance to the far limit
+        need = (lo + margin - v) if sign > 0 else (v - hi + margin)  # to end inside
+        dur = min(max(dur, need / mag), room / mag)
+        if dur < 0.8:  # little room: a shorter, gentler segment that still traverses
+            dur = 0.8
+            mag = room / dur  # >= margin / 0.8 = 0.625 m/s^2 and within the ranges above
+        a = sign * mag
         times.append(t)
         accels.append(a)
         v += a * dur

@@ -10,7 +10,7 @@ iterations for each flank angle. The sensor is direction-blind, as Hall and
 variable-reluctance pick-ups are: edges are produced when the wheel turns
 backwards too. Stamps are quantised down to the timer resolution (the
 counter value latched at the edge), optionally after a seeded Gaussian time
-jitter; a fixed per-tooth position error pattern (seeded) shifts each flank.
+jitter (a jittered stamp never precedes the previous one nor t = 0); a fixed per-tooth position error pattern (seeded) shifts each flank.
 """
 from __future__ import annotations
 
@@ -95,7 +95,7 @@ class ToothWheel:
         self._scale = self.teeth / TWO_PI
         self.edge_count = 0
         self._pending: list[int] = []
-        self._last_stamp = -(1 << 62)
+        self._last_stamp = 0
 
     @property
     def flank_angles(self) -> np.ndarray:
@@ -169,8 +169,8 @@ class ToothWheel:
             stamp = int(math.floor(t))
             if res > 1:
                 stamp -= stamp % res
-            if stamp < self._last_stamp:  # jitter may not reorder edges
-                stamp = self._last_stamp
+            if stamp < self._last_stamp:  # jitter may not reorder edges,
+                stamp = self._last_stamp  # nor stamp one before the timer started
             self._last_stamp = stamp
             self._pending.append(stamp)
         self.edge_count += len(found)

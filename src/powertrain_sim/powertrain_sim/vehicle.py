@@ -15,6 +15,8 @@ from typing import Any, Mapping
 
 import yaml
 
+from .yamlio import safe_load
+
 __all__ = ['Vehicle', 'VehicleError', 'load_vehicle', 'vehicle_from_mapping',
            'reference_vehicle_path', 'default_vehicle', 'config_dir']
 
@@ -162,7 +164,7 @@ def vehicle_from_mapping(data: Mapping[str, Any], source: str = '') -> Vehicle:
     if not isinstance(data, Mapping):
         raise VehicleError(f'{source or "vehicle"}: expected a mapping of parameters, '
                            f'got {type(data).__name__}')
-    unknown = sorted(set(data) - set(REQUIRED_KEYS) - set(_TEXT_KEYS))
+    unknown = sorted(set(data) - set(REQUIRED_KEYS) - set(_TEXT_KEYS), key=str)
     if unknown:
         raise VehicleError(f'{_where(source, unknown[0])}: unknown key '
                            f'(allowed: {", ".join(REQUIRED_KEYS + _TEXT_KEYS)})')
@@ -224,7 +226,7 @@ def load_vehicle(path: str | os.PathLike) -> Vehicle:
     except OSError as exc:
         raise VehicleError(f'{path}: cannot read vehicle file ({exc.strerror or exc})') from exc
     try:
-        data = yaml.safe_load(text)
+        data = safe_load(text)
     except yaml.YAMLError as exc:
         raise VehicleError(f'{path}: not valid YAML ({exc})') from exc
     if data is None:

@@ -3,9 +3,11 @@
 QoS choices (documented in the README):
 
 - ``SENSOR_QOS`` -- pulses, ECS torque, truth, estimates: RELIABLE,
-  KEEP_LAST 500, VOLATILE. Reliable so that lockstep runs lose nothing; a
-  depth of 500 holds 50 control periods of 1 ms pulse batches, far more than
-  one period of lockstep slack. A late joiner does not get history.
+  KEEP_ALL, VOLATILE. In lockstep the plant runs as fast as the loop allows,
+  which can outpace a consumer outside the loop (a recorder, a logger):
+  KEEP_ALL with reliability queues for it instead of overwriting, so no
+  sample is ever dropped silently (a stalled consumer costs memory, not
+  data). A late joiner does not get history.
 - ``COMMAND_QOS`` -- torque requests, driver demand: RELIABLE, KEEP_LAST 50.
 - ``CLOCK_QOS`` -- /clock: RELIABLE, KEEP_LAST 1 (rclpy's time source
   subscribes BEST_EFFORT depth 1, which matches).
@@ -26,9 +28,9 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 __all__ = ['SENSOR_QOS', 'COMMAND_QOS', 'CLOCK_QOS', 'DIAG_QOS', 'ParameterError',
-           'declare', 'ns_to_time', 'time_to_ns', 'diag_status', 'run_node', 'finite']
+           'declare', 'ns_to_time', 'time_to_ns', 'diag_status', 'run_node', 'finite', 'drain']
 
-SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=500,
+SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1000,
                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
@@ -148,3 +150,21 @@ def run_node(factory: Callable[[], Node], args=None) -> int:
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def drain(node: Node, count: Callable[[], int], quiet: float = 0.5, limit: float = 30.0) -> None:
+    """Spin ``node`` until ``count()`` (messages handled) is unchanged for ``quiet`` s.
+
+    For recorders after the graph stopped: the messages still queued for
+    them are processed, however far behind they are, up to ``limit`` s.
+    """
+    import time
+    end = time.monotonic() + limit
+    last = time.monotonic()
+    seen = count()
+    while time.monotonic() - last < quiet and time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.05)
+        now = count()
+        if now != seen:
+            seen = now
+            last = time.monotonic()

@@ -1,0 +1,215 @@
+"""Integration tests: real nodes as separate processes, data checked on the topics.
+
+Each test starts nodes with the pip-only runner (one process per node) on
+its own ROS_DOMAIN_ID with discovery limited to localhost, subscribes from
+this process, and checks what comes out.
+"""
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+from backlash_msgs.msg import EngineTorque, PlantTruth, PulseEvents, TorqueRequest  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+
+from powertrain_sim.graph import GraphSpec, NodeSpec, load_graph  # noqa: E402
+from powertrain_sim.nodes.common import COMMAND_QOS, DIAG_QOS, SENSOR_QOS, drain, time_to_ns  # noqa: E402
+from powertrain_sim.run_graph import GraphRunner, graph_env  # noqa: E402
+from powertrain_sim.vehicle import default_vehicle  # noqa: E402
+
+_DOMAIN = [60 + os.getpid() % 40]
+
+
+@pytest.fixture
+def domain(monkeypatch):
+    """A fresh ROS_DOMAIN_ID for this test, localhost-only discovery."""
+    _DOMAIN[0] += 1
+    d = 100 + _DOMAIN[0] % 100
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(d))
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    rclpy.init()
+    yield d
+    rclpy.try_shutdown()
+
+
+class Collector:
+    """Subscribes to the plant's outputs from the test process."""
+
+    def __init__(self, node):
+        self.node = node
+        self.engine, self.wheel, self.ecs, self.truth, self.diag = [], [], [], [], []
+        node.create_subscription(PulseEvents, 'powertrain/engine/pulses', self.engine.append, SENSOR_QOS)
+        node.create_subscription(PulseEvents, 'powertrain/wheel/pulses', self.wheel.append, SENSOR_QOS)
+        node.create_subscription(EngineTorque, 'powertrain/engine/torque', self.ecs.append, SENSOR_QOS)
+        node.create_subscription(PlantTruth, 'sim/truth', self.truth.append, SENSOR_QOS)
+        node.create_subscription(DiagnosticArray, '/diagnostics', self.diag.append, DIAG_QOS)
+
+    def spin_until(self, runner, timeout):
+        end = time.monotonic() + timeout
+        exited = None
+        while exited is None and time.monotonic() < end:
+            rclpy.spin_once(self.node, timeout_sec=0.05)
+            exited = runner.poll()
+        drain(self.node, lambda: sum(map(len, (self.engine, self.wheel, self.ecs, self.truth, self.diag))))
+        return exited
+
+    def plant_diag(self):
+        out = {}
+        for arr in self.diag:
+            for st in arr.status:
+                if st.name.endswith('plant'):
+                    out = {kv.key: kv.value for kv in st.values}
+        return out
+
+
+def _sim_graph(duration, extra_plant=None):
+    plant = {'duration': duration,
+             'wait_topics': ['powertrain/engine/torque', 'sim/truth', 'powertrain/engine/pulses']}
+    plant.update(extra_plant or {})
+    return load_graph('sim_open_loop.yaml', {'plant': plant, 'scenario': {'seconds': duration}})
+
+
+def test_plant_and_scenario_processes_publish_consistent_data(domain):
+    """Plant + scenario (two processes, lockstep): check every topic."""
+    node = rclpy.create_node('test_collector')
+    col = Collector(node)
+    spec = _sim_graph(2.0)
+    with GraphRunner(spec, echo=False) as runner:
+        exited = col.spin_until(runner, 60)
+        runner.stop()
+        assert exited == 'plant', 'the plant should end the run at its duration'
+        assert runner.exit_code() == 0, f'a node failed: {runner.codes}'
+    v = default_vehicle()
+    # truth: 1 kHz, contiguous, 2 s
+    t = np.concatenate([m.t for m in col.truth])
+    assert len(t) == 2000
+    assert np.allclose(np.diff(t), 1e-3, atol=1e-9)
+    theta_m = np.concatenate([m.theta_m for m in col.truth])
+    # ECS: 100 Hz, counters 0..199 in order, stamps k * 10 ms
+    counters = [m.counter for m in col.ecs]
+    assert counters == list(range(len(counters))) and len(counters) >= 200
+    assert all(time_to_ns(m.header.stamp) == 10_000_000 * m.counter for m in col.ecs)
+    # engine pulses: batches every 1 ms, edges inside their batch window,
+    # cumulative count consistent, 58 edges per revolution of the 60-2 wheel
+    stamps = [time_to_ns(m.header.stamp) for m in col.engine]
+    assert stamps == [1_000_000 * (k + 1) for k in range(2000)]
+    edges = []
+    prev_count = 0
+    for m in col.engine:
+        s = list(m.edge_stamps_ns)
+        end = time_to_ns(m.header.stamp)
+        assert all(end - 1_000_000 <= x <= end for x in s)
+        assert m.edge_count == prev_count + len(s)
+        assert all(x % 2000 == 0 for x in s), 'stamps quantised to the 2 us timer'
+        prev_count = m.edge_count
+        edges.extend(s)
+        assert (m.teeth, m.missing_teeth) == (60, 2)
+    assert np.all(np.diff(edges) > 0)
+    revs = (theta_m[-1] - theta_m[0]) / (2 * math.pi)
+    assert abs(len(edges) - 58 * revs) <= 3
+    wheel_edges = sum(len(m.edge_stamps_ns) for m in col.wheel)
+    theta_l = np.concatenate([m.theta_l for m in col.truth])
+    assert abs(wheel_edges - 48 * (theta_l[-1] - theta_l[0]) / (2 * math.pi)) <= 2
+    # the open-loop tip-in happened: gap opened and closed at +alpha
+    theta_b = np.concatenate([m.theta_b for m in col.truth])
+    assert theta_b[0] == pytest.approx(-v.alpha) and theta_b[-1] == pytest.approx(v.alpha)
+    diag = col.plant_diag()
+    assert diag, 'the plant publishes /diagnostics'
+    assert diag['lockstep_timeouts'] == '0' and diag['requests_rejected_nonfinite'] == '0'
+    node.destroy_node()
+
+
+def test_bad_torque_requests_are_held_saturated_and_counted(domain):
+    """NaN held (last valid value), out-of-range saturated, both on /diagnostics."""
+    node = rclpy.create_node('test_controller')
+    col = Collector(node)
+    pub = node.create_publisher(TorqueRequest, 'powertrain/torque_request', COMMAND_QOS)
+    requests = {5: 1e9, 6: float('nan'), 7: float('inf')}
+    answered = set()
+
+    def on_tick(msg):
+        if msg.counter in answered:
+            return
+        answered.add(msg.counter)
+        pub.publish(TorqueRequest(torque=requests.get(msg.counter, 20.0), counter=msg.counter))
+
+    node.create_subscription(EngineTorque, 'powertrain/engine/torque', on_tick, SENSOR_QOS)
+    spec = GraphSpec('plant_only', '', [NodeSpec(
+        'plant', 'powertrain_sim', 'plant', load_graph('sim_open_loop.yaml').nodes[0].params,
+        {'duration': 0.2, 'diagnostics_period': 0.1, 'lockstep_timeout': 5.0,
+         'wait_topics': ['powertrain/engine/torque', 'sim/truth']})], None)
+    with GraphRunner(spec, echo=False) as runner:
+        exited = col.spin_until(runner, 60)
+        runner.stop()
+        assert exited == 'plant' and runner.exit_code() == 0
+    v = default_vehicle()
+    # ECS torque_request reports the request in force: 20, then T_m_max, then held
+    by_counter = {m.counter: m.torque_request for m in col.ecs}
+    assert by_counter[6] == pytest.approx(v.T_m_max), 'saturated to T_m_max'
+    assert by_counter[7] == pytest.approx(v.T_m_max), 'NaN ignored, last valid held'
+    assert by_counter[8] == pytest.approx(v.T_m_max), 'inf ignored, last valid held'
+    assert by_counter[9] == pytest.approx(20.0)
+    diag = col.plant_diag()
+    assert diag['requests_rejected_nonfinite'] == '2'
+    assert diag['requests_saturated'] == '1'
+    assert diag['lockstep_timeouts'] == '0'
+    node.destroy_node()
+
+
+def _run_node(args, timeout=30):
+    env = graph_env({'ROS_DOMAIN_ID': os.environ.get('ROS_DOMAIN_ID', '0')})
+    return subprocess.run([sys.executable, '-m', 'powertrain_sim.nodes.plant', '--ros-args'] + args,
+                          capture_output=True, text=True, timeout=timeout, env=env)
+
+
+def test_bad_vehicle_file_names_file_and_key(domain, tmp_path):
+    bad = tmp_path / 'car.yaml'
+    text = default_vehicle().as_dict()
+    text['k'] = -5.0
+    import yaml
+    bad.write_text(yaml.safe_dump(text))
+    res = _run_node(['-p', f'vehicle_file:={bad}'])
+    assert res.returncode == 2
+    assert str(bad) in res.stderr and "'k'" in res.stderr
+
+
+def test_bad_parameter_names_the_parameter(domain):
+    res = _run_node(['-p', 'mode:=sometimes'])
+    assert res.returncode == 2
+    assert "'mode'" in res.stderr
+
+
+def test_sigint_stops_a_waiting_plant_cleanly(domain):
+    env = graph_env({'ROS_DOMAIN_ID': os.environ['ROS_DOMAIN_ID']})
+    proc = subprocess.Popen([sys.executable, '-m', 'powertrain_sim.nodes.plant'], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        out = ''
+        while 'plant ready' not in out and time.monotonic() < deadline:
+            out += proc.stdout.readline()
+        assert 'plant ready' in out
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def test_runner_stops_the_graph_when_a_node_fails(domain):
+    spec = _sim_graph(5.0, {'backlash_model': 'rubber'})
+    t = time.monotonic()
+    with GraphRunner(spec, echo=False) as runner:
+        code = runner.wait(timeout=60)
+    assert code == 1
+    assert runner.codes['plant'] == 2
+    assert runner.codes['scenario'] == 0, 'the healthy node is stopped cleanly'
+    assert time.monotonic() - t < 30

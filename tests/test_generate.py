@@ -69,7 +69,8 @@ def test_files_and_columns(tip_in_set, ref_vehicle):
 
 
 def test_contents_consistent(tip_in_set, ref_vehicle):
-    """ECS = the plant's T_m and omega_m at its sample instants (no ECS errors by default);
+    """ECS = the plant's T_m at its sample instants and the mean omega_m over the last 10 ms
+    period, (theta_m(t) - theta_m(t - 10 ms)) / 10 ms (no ECS errors by default);
     engine edge count = 58/(2 pi) * (theta_m(end) - theta_m(0)) +- 3."""
     v = ref_vehicle
     _, tr = read_csv(tip_in_set / 'truth.csv')
@@ -79,7 +80,11 @@ def test_contents_consistent(tip_in_set, ref_vehicle):
     k = np.rint(ecs['t'][1:] * 1000).astype(int) - 1   # truth row at the same instant
     assert np.allclose(tr['t'][k], ecs['t'][1:], atol=1e-9)
     assert np.allclose(ecs['engine_torque'][1:], tr['T_m'][k], atol=2e-6, rtol=1e-7)
-    assert np.allclose(ecs['engine_speed'][1:], tr['omega_m'][k], atol=2e-6, rtol=1e-7)
+    k1 = k[1:]
+    mean_speed = (tr['theta_m'][k1] - tr['theta_m'][k1 - 10]) / 0.01
+    assert np.allclose(ecs['engine_speed'][2:], mean_speed, atol=2e-5, rtol=1e-6)
+    # and that differs from the instantaneous speed while the engine accelerates
+    assert np.max(np.abs(ecs['engine_speed'][1:] - tr['omega_m'][k])) > 0.05
     x0, u0 = steady_state(v, RoadLoad(RoadParams(), v.r_wheel, v.J_l), 5.0, -0.5)
     assert ecs['torque_request'][0] == pytest.approx(u0, abs=1e-5)
     assert ecs['engine_speed'][0] == pytest.approx(x0[1], abs=1e-5)

@@ -8,7 +8,9 @@ std_msgs/Header header
 # 2^32. A torque request that answers this sample echoes it (lockstep runs).
 uint32 counter
 
-# Requested engine torque u currently applied by the ECS (Nm).
+# Requested engine torque in force at the sample instant (Nm): the last
+# request the ECS received before it (in lockstep, the previous period's
+# command; the command for this period answers this sample's counter).
 float64 torque_request
 
 # Calculated delivered engine torque Tm as estimated by the ECS (Nm). May carry

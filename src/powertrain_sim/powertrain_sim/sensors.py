@@ -229,6 +229,9 @@ class EcsConfig:
         White noise on the calculated torque (Nm).
     speed_resolution : float
         Quantisation of the ECS engine speed signal (rad/s); 0 for none.
+        The speed signal is the mean engine speed over the last ECS period
+        (the angle travelled divided by the period, as a tooth-period
+        counter delivers it), not the instantaneous speed.
     clock_offset : float
         Offset of the ECS clock against the pulse timer (s) (data sets only).
     stamp_jitter_std : float
@@ -279,7 +282,11 @@ class Ecs:
 
     def sample(self, t: float, torque_request: float, t_m: float, omega_m: float,
                stamp: Optional[float] = None) -> EcsSample:
-        """ECS sample of the current plant state at plant time ``t`` (s)."""
+        """ECS sample at plant time ``t`` (s).
+
+        ``omega_m`` is the engine speed the ECS reports (rad/s): the caller
+        passes the mean over the last period (see :class:`EcsConfig`).
+        """
         c = self.config
         tq = c.torque_gain * t_m + c.torque_offset
         if c.torque_noise_std > 0:

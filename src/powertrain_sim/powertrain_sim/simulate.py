@@ -4,7 +4,11 @@ The same loop runs the ``plant`` node (one control period per lockstep
 tick), the data-set generator, the demo and the benchmarks. At every
 control-period boundary t_k the ECS is sampled, then the controller is asked
 for u_k, which applies over [t_k, t_k+1) (the engine delay L_e comes on top,
-in the plant).
+in the plant). The recorded ECS log holds u_k with the sample at t_k: the
+control signal in force from that instant (SPEC section 3). (The plant
+node's EngineTorque message goes out before u_k exists, so its
+torque_request is the previous command; the estimator nodes take u from
+powertrain/torque_request.)
 """
 from __future__ import annotations
 
@@ -95,6 +99,7 @@ class Simulator:
         self._wheel_edges: list = []
         self._ecs: list = []
         self.last_ecs: Optional[EcsSample] = None
+        self._ecs_prev: Optional[tuple] = None
 
     def _on_segment(self, seg) -> None:
         self.engine.on_segment(seg)
@@ -108,7 +113,13 @@ class Simulator:
     def sample_ecs(self) -> EcsSample:
         """Take the ECS sample at the current control-period boundary."""
         p = self.plant
-        s = self.ecs.sample(p.t, p.u_request, float(p.x[4]), float(p.x[1]))
+        theta_m, t = float(p.x[0]), p.t
+        if self._ecs_prev is not None and t > self._ecs_prev[0]:
+            speed = (theta_m - self._ecs_prev[1]) / (t - self._ecs_prev[0])  # mean over the period
+        else:
+            speed = float(p.x[1])
+        self._ecs_prev = (t, theta_m)
+        s = self.ecs.sample(t, p.u_request, float(p.x[4]), speed)
         self.last_ecs = s
         if self.record:
             self._ecs.append((s.t, s.counter, s.torque_request, s.engine_torque, s.engine_speed))
@@ -132,6 +143,11 @@ class Simulator:
         the request status.
         """
         status = self.plant.request_torque(u)
+        if self.record and self._ecs and self.last_ecs is not None:
+            # the log's torque_request is the control signal from the sample on
+            # (SPEC section 3): the command this period applies
+            t, c, _, tq, sp = self._ecs[-1]
+            self._ecs[-1] = (t, c, self.plant.u_request, tq, sp)
         return [self.step() for _ in range(self.steps_per_period)], status
 
     def result(self) -> SimRecord:

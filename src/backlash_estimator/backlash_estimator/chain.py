@@ -1,0 +1,185 @@
+"""The estimator interconnection of thesis Fig. 4.1 / Paper VI Fig. 5.
+
+    engine edges -> decoder -> prefilter --theta_m--+--> size estimator --alpha_hat--> 1/(Ts+1)
+    wheel edges  -> decoder -> prefilter --theta_l--+                                     |
+    ECS torque request u --------------------------+--> state estimator <--alpha_f, theta_o
+                                                           -> theta_b, theta_d, mode
+
+The same classes run in the nodes (one process each); this module chains
+them in one process for offline replay, the benchmarks and the tests.
+Without the prefilters (``use_prefilter=False``) the estimators see the
+count-based angle 2 pi count(t) / N sampled at their rate, the "standard"
+fixed-rate measurement the thesis compares against.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable, Optional
+
+import numpy as np
+
+from powertrain_sim.vehicle import Vehicle
+
+from .prefilter import make_prefilter
+from .pulses import PulseDecoder
+from .size_estimator import SizeEstimator, SizeParams
+from .state_estimator import CONTACT, StateEstimator, StateParams
+
+__all__ = ['EstimatorChain', 'ChainResult', 'OUTPUT_COLUMNS']
+
+OUTPUT_COLUMNS = ('t', 'alpha_hat', 'alpha_hat_filtered', 'theta_o_pos', 'theta_o_neg', 'size_mode',
+                  'theta_b_hat', 'theta_d_hat', 'omega_m_hat', 'omega_l_hat', 'state_mode')
+
+
+@dataclasses.dataclass
+class ChainResult:
+    """Output of an offline run.
+
+    Attributes
+    ----------
+    columns : dict of ndarray
+        :data:`OUTPUT_COLUMNS` at the state estimator's rate; ``size_mode``
+        holds mode indices (0 wait+, 1 wait-, 2 est+, 3 est-), ``state_mode``
+        1 for contact and 0 for backlash.
+    contacts : list of (float, int)
+        Contact instants of the state estimator (s, interpolated) and side.
+    traverses : int
+        Traverses counted by the size estimator.
+    counters : dict
+        Decoder and prefilter counters.
+    """
+
+    columns: dict
+    contacts: list
+    traverses: int
+    counters: dict
+
+
+class EstimatorChain:
+    """Prefilters, size and state estimators, connected as in Fig. 4.1.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        The estimators' model; its alpha is the initial guess.
+    size_params, state_params : SizeParams, StateParams
+        Tuning.
+    prefilter_params : dict, optional
+        ``{'engine': {...}, 'wheel': {...}}``: keyword arguments of
+        :func:`~.prefilter.make_prefilter` per sensor (``tooth_error_std``,
+        ``q_jerk``, ...).
+    use_prefilter : bool
+        Feed prefilter estimates (True) or the raw count-based angles.
+    """
+
+    def __init__(self, vehicle: Vehicle, size_params: SizeParams = SizeParams(),
+                 state_params: StateParams = StateParams(), prefilter_params: Optional[dict] = None,
+                 use_prefilter: bool = True):
+        self.vehicle = vehicle
+        self.size = SizeEstimator(vehicle, size_params)
+        self.state = StateEstimator(vehicle, state_params)
+        ratio = state_params.rate / size_params.rate
+        if abs(ratio - round(ratio)) > 1e-9 or ratio < 1:
+            raise ValueError(f'state rate {state_params.rate} Hz must be a whole multiple of the size '
+                             f'rate {size_params.rate} Hz')
+        self.size_every = int(round(ratio))
+        pp = dict(prefilter_params or {})
+        unknown = set(pp) - {'engine', 'wheel'}
+        if unknown:
+            raise ValueError(f'prefilter: unknown parameter {sorted(unknown)[0]!r} '
+                             '(expected the sections engine, wheel)')
+        eng_kw = dict(pp.get('engine') or {})
+        whl_kw = dict(pp.get('wheel') or {})
+        v = vehicle
+        self.dec_m = PulseDecoder(v.engine_teeth, v.engine_missing_teeth, 'engine', v.pulse_timer_resolution)
+        self.dec_l = PulseDecoder(v.wheel_teeth, 0, 'wheel', v.pulse_timer_resolution)
+        self.pf_m = make_prefilter(v.engine_teeth, v.engine_missing_teeth, v.pulse_timer_resolution,
+                                   sensor='engine', **eng_kw)
+        self.pf_l = make_prefilter(v.wheel_teeth, 0, v.pulse_timer_resolution, sensor='wheel', **whl_kw)
+        self.use_prefilter = use_prefilter
+
+    def run(self, engine_t: np.ndarray, wheel_t: np.ndarray, ecs_t: np.ndarray, ecs_u: np.ndarray,
+            t_end: Optional[float] = None,
+            progress: Optional[Callable[[float], None]] = None) -> ChainResult:
+        """Run over a recorded drive.
+
+        Parameters
+        ----------
+        engine_t, wheel_t : array of float
+            Edge times (s), increasing, on one time base.
+        ecs_t, ecs_u : array of float
+            ECS sample times (s, already on the pulse time base) and torque
+            requests (Nm).
+        t_end : float, optional
+            Last output instant (s); default the last edge.
+        progress : callable, optional
+            Called with the time reached, about once per simulated second.
+        """
+        v = self.vehicle
+        dt = self.state.dt
+        e_ns = np.round(np.asarray(engine_t, dtype=float) * 1e9).astype(np.int64)
+        w_ns = np.round(np.asarray(wheel_t, dtype=float) * 1e9).astype(np.int64)
+        em = self.dec_m.push(e_ns.tolist()) + self.dec_m.flush()
+        wl = self.dec_l.push(w_ns.tolist()) + self.dec_l.flush()
+        if len(em) < 3 or len(wl) < 3:
+            raise ValueError('too few edges to estimate (need at least 3 per sensor)')
+        em_t = [s * 1e-9 for s, _ in em]
+        em_a = [a for _, a in em]
+        wl_t = [s * 1e-9 for s, _ in wl]
+        wl_a = [a for _, a in wl]
+        t_start = max(em_t[2], wl_t[2], float(ecs_t[0]) if len(ecs_t) else 0.0)
+        t_stop = float(t_end) if t_end is not None else min(em_t[-1], wl_t[-1])
+        k0 = int(math.ceil(t_start / dt))
+        k1 = int(math.floor(t_stop / dt + 1e-9))
+        n = max(k1 - k0 + 1, 0)
+        rows = []
+        size_row = None
+        ie = iw = iu = 0
+        ne, nw, nu = len(em_t), len(wl_t), len(ecs_t)
+        ecs_t = np.asarray(ecs_t, dtype=float)
+        ecs_u = np.asarray(ecs_u, dtype=float)
+        size, state, pf_m, pf_l = self.size, self.state, self.pf_m, self.pf_l
+        next_report = math.floor(k0 * dt) + 1.0
+        for j in range(n):
+            t = (k0 + j) * dt
+            while iu < nu and ecs_t[iu] <= t + 1e-12:
+                size.push_request(float(ecs_t[iu]), float(ecs_u[iu]))
+                state.push_request(float(ecs_t[iu]), float(ecs_u[iu]))
+                iu += 1
+            # the decoder knows the angle of the next tooth (the 60-2 gap):
+            # it bounds the prefilter's prediction between edges
+            while ie < ne and em_t[ie] <= t:
+                pf_m.edge(em_t[ie], em_a[ie], em_a[ie + 1] if ie + 1 < ne else None)
+                ie += 1
+            while iw < nw and wl_t[iw] <= t:
+                pf_l.edge(wl_t[iw], wl_a[iw], wl_a[iw + 1] if iw + 1 < nw else None)
+                iw += 1
+            if self.use_prefilter:
+                th_m, om_m = pf_m.theta_omega_at(t)
+                th_l, om_l = pf_l.theta_omega_at(t)
+            else:  # count-based angle at the sample instant (last edge's angle)
+                th_m = em_a[ie - 1] if ie else 0.0
+                th_l = wl_a[iw - 1] if iw else 0.0
+                om_m = pf_m.x[1]
+                om_l = pf_l.x[1]
+            if j % self.size_every == 0:
+                size.step(t, th_m, th_l, om_m, om_l)
+                state.set_alpha(size.alpha_filtered)
+            state.step(t, th_m, th_l + size.theta_o_centre, om_m, om_l)
+            if j % self.size_every == 0:
+                size_row = (size.alpha_hat, size.alpha_filtered, size.theta_o_pos,
+                            size.theta_o_neg, size.mode_index)
+            rows.append((t,) + size_row + tuple(state.x.tolist())
+                        + (1.0 if state.mode_at_t == CONTACT else 0.0,))
+            if progress is not None and t >= next_report:
+                progress(t)
+                next_report += 1.0
+        arr = np.array(rows, dtype=float).reshape(-1, 14)
+        cols = {'t': arr[:, 0], 'alpha_hat': arr[:, 1], 'alpha_hat_filtered': arr[:, 2],
+                'theta_o_pos': arr[:, 3], 'theta_o_neg': arr[:, 4], 'size_mode': arr[:, 5],
+                'theta_b_hat': arr[:, 12], 'theta_d_hat': arr[:, 6] / v.i - arr[:, 8],
+                'omega_m_hat': arr[:, 7], 'omega_l_hat': arr[:, 9], 'state_mode': arr[:, 13]}
+        counters = {'engine_' + k: v_ for k, v_ in getattr(self.dec_m, 'counters', {}).items()}
+        counters.update({'wheel_' + k: v_ for k, v_ in getattr(self.dec_l, 'counters', {}).items()})
+        return ChainResult(cols, list(state.contacts), size.traverses, counters)

@@ -7,7 +7,8 @@
     realtime_factor: 1.0        # realtime mode only
     lockstep_timeout: 2.0       # wall s to wait for a period's command
     start_timeout: 30.0         # wall s to wait for subscribers / controller
-    wait_topics: ["powertrain/engine/torque"]
+    wait_topics: ["powertrain/engine/torque"]   # 'topic:N' waits for N subscribers
+    start_delay: 0.5            # wall s after all are seen
     duration: 0.0               # simulated s, then exit; 0 = forever
     step: 0.001                 # s
     control_period: 0.01        # s (ECS period)

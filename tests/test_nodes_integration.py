@@ -71,7 +71,7 @@ class Collector:
 
 
 def _sim_graph(duration, extra_plant=None):
-    plant = {'duration': duration,
+    plant = {'duration': duration, 'start_delay': 2.0,
              'wait_topics': ['powertrain/engine/torque', 'sim/truth', 'powertrain/engine/pulses']}
     plant.update(extra_plant or {})
     return load_graph('sim_open_loop.yaml', {'plant': plant, 'scenario': {'seconds': duration}})
@@ -144,7 +144,7 @@ def test_bad_torque_requests_are_held_saturated_and_counted(domain):
     node.create_subscription(EngineTorque, 'powertrain/engine/torque', on_tick, SENSOR_QOS)
     spec = GraphSpec('plant_only', '', [NodeSpec(
         'plant', 'powertrain_sim', 'plant', load_graph('sim_open_loop.yaml').nodes[0].params,
-        {'duration': 0.2, 'diagnostics_period': 0.1, 'lockstep_timeout': 5.0,
+        {'duration': 0.2, 'diagnostics_period': 0.1, 'lockstep_timeout': 5.0, 'start_delay': 2.0,
          'wait_topics': ['powertrain/engine/torque', 'sim/truth']})], None)
     with GraphRunner(spec, echo=False) as runner:
         exited = col.spin_until(runner, 60)

@@ -22,6 +22,10 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
+            'pulse_prefilter = backlash_estimator.nodes.pulse_prefilter:main',
+            'size_estimator = backlash_estimator.nodes.size_estimator:main',
+            'state_estimator = backlash_estimator.nodes.state_estimator:main',
+            'replay = backlash_estimator.replay:main',
         ],
     },
 )

@@ -166,7 +166,8 @@ class EstimatorChain:
             if j % self.size_every == 0:
                 size.step(t, th_m, th_l, om_m, om_l)
                 state.set_alpha(size.alpha_filtered)
-            state.step(t, th_m, th_l + size.theta_o_centre, om_m, om_l)
+                state.set_offset(size.theta_o_centre)
+            state.step(t, th_m, th_l + state.theta_o, om_m, om_l)
             if j % self.size_every == 0:
                 size_row = (size.alpha_hat, size.alpha_filtered, size.theta_o_pos,
                             size.theta_o_neg, size.mode_index)

@@ -153,6 +153,7 @@ class SizeEstimator:
         self.alpha_filtered = vehicle.alpha
         self._lp = 1.0 - math.exp(-self.dt / p.alpha_filter_tau)
         self.updates = 0
+        self.skipped = 0  # steps before the first control signal
         self.innovation_sq = np.zeros(2)
 
     # ---------------------------------------------------------------- helpers
@@ -204,7 +205,7 @@ class SizeEstimator:
         self.side = side
         self.mode = 'wait+' if side > 0 else 'wait-'
         self.t = t
-        self.t_sign_change = t - self.params.min_wait  # may estimate at once once settled
+        self.t_sign_change = t  # the first estimation waits min_wait like after a traverse
         self.settled_since = None
 
     # ---------------------------------------------------------------- step
@@ -215,6 +216,9 @@ class SizeEstimator:
         ``omega_m``/``omega_l`` (rad/s) are only used to initialise.
         """
         if self.x is None:
+            if not self.delay.times:  # no control signal yet: the side is unknown
+                self.skipped += 1
+                return
             self.initialise(t, theta_m, theta_l, omega_m or 0.0, omega_l or 0.0)
         v = self.vehicle
         p = self.params

@@ -109,11 +109,13 @@ class StateEstimator:
         self.mode_at_t = CONTACT  # mode at the last step's time (the output)
         self.side = -1          # contact side (+1/-1) while in contact
         self.alpha = v.alpha
+        self.theta_o = 0.0      # wheel-sensor centre offset in use (rad)
         self.delay = DelayLine(v.L_e)
         self.t = None
         self.contacts: list[tuple[float, int]] = []   # (instant s, side)
         self.releases: list[tuple[float, int]] = []
         self.updates = 0
+        self.skipped = 0  # steps before the first control signal
         self.innovation_sq = np.zeros(2)
 
     @property
@@ -177,10 +179,30 @@ class StateEstimator:
         g[14, 7:9] = self.a_row @ k
         return g
 
+    def set_offset(self, theta_o: float) -> None:
+        """Use a new wheel-sensor centre offset (rad), (theta_o+ + theta_o-)/2.
+
+        The measurement is theta_l,meas + theta_o; a change of theta_o is a
+        change of frame, not a motion, so the state's theta_l moves with it
+        (otherwise the filter would take the jump as a measurement and
+        settle only over seconds).
+        """
+        if not math.isfinite(theta_o):
+            return
+        if self._prior is not None:
+            d = theta_o - self.theta_o
+            self._prior[2] += d
+            if self.x is not None:
+                self.x[2] += d
+        self.theta_o = theta_o
+
     def step(self, t: float, theta_m: float, theta_l: float, omega_m: Optional[float] = None,
              omega_l: Optional[float] = None) -> None:
         """One filter step at time t (s); theta_l in the contact frame (rad)."""
         if self._prior is None:
+            if not self.delay.times:  # no control signal yet: the contact side is unknown
+                self.skipped += 1
+                return
             self.initialise(t, theta_m, theta_l, omega_m or 0.0, omega_l or 0.0)
             self._g = {m: self._combined(m) for m in (CONTACT, BACKLASH)}
         v = self.vehicle
@@ -224,5 +246,7 @@ class StateEstimator:
                     self.side = 1 if tb1 > 0 else -1
                     self.mode = CONTACT
                     self.contacts.append((t + self.dt, self.side))
+        if self.mode == CONTACT:  # theta_b is +-alpha in contact (no rounding drift)
+            x_next[6] = self.side * self.alpha
         self._prior = x_next
         self.t = t

@@ -31,7 +31,7 @@ class AnglePairs:
     other has moved past it.
     """
 
-    def __init__(self, limit: int = 5000):
+    def __init__(self, limit: int = 60000):
         self.engine: dict = {}
         self.wheel: dict = {}
         self.limit = limit

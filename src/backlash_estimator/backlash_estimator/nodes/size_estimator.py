@@ -8,8 +8,9 @@ on the stamps that fall on its rate grid and publishes
 ``estimation/backlash/size`` (backlash_msgs/BacklashSize) and
 ``/diagnostics`` (update rate, innovation RMS, rejected inputs, stale
 inputs). Non-finite angles or requests and stamps going backwards are
-dropped and counted; while an input is stale the filter is not stepped
-(its output holds) and the status says so.
+dropped and counted; angle estimates flagged ``stale`` (the prefilter saw
+no edge for too long) are not used: the filter holds its estimate and the
+status reports the stale input.
 """
 from __future__ import annotations
 
@@ -52,6 +53,8 @@ class SizeEstimatorNode(Node):
         self.period_ns = int(round(1e9 / params.rate))
         self.pairs = AnglePairs()
         self.rejected = 0
+        self.stale_inputs = 0
+        self._stale_seen = 0
         self.steps = 0
         self.last_input = time.monotonic()
         self.create_subscription(AngleEstimate, 'estimation/engine/angle',
@@ -74,11 +77,16 @@ class SizeEstimatorNode(Node):
         if not (math.isfinite(msg.theta) and math.isfinite(msg.omega)):
             self.rejected += 1
             return
+        if msg.stale:  # a prediction without edges: hold (predict only), report
+            self.stale_inputs += 1
+            return
         self.last_input = time.monotonic()
         for t_ns, em, wm in self.pairs.add(which, msg):
             if t_ns % self.period_ns:
                 continue
             self.est.step(t_ns * 1e-9, em.theta, wm.theta, em.omega, wm.omega)
+            if self.est.x is None:
+                continue  # waiting for the first torque request
             self.steps += 1
             out = BacklashSize(alpha_hat=self.est.alpha_hat, alpha_hat_filtered=self.est.alpha_filtered,
                                theta_o_pos=self.est.theta_o_pos, theta_o_neg=self.est.theta_o_neg,
@@ -89,13 +97,15 @@ class SizeEstimatorNode(Node):
 
     def _diag(self) -> None:
         age = time.monotonic() - self.last_input
-        stale = age > self.stale_after
+        stale = age > self.stale_after or self.stale_inputs > self._stale_seen
+        self._stale_seen = self.stale_inputs
         innov = [math.sqrt(v) for v in self.est.innovation_sq]
         values = {'steps': self.steps, 'update_rate_hz': self.steps / max(time.monotonic() - self.wall0, 1e-9),
                   'alpha_hat': self.est.alpha_hat, 'alpha_hat_filtered': self.est.alpha_filtered,
                   'mode': self.est.mode, 'traverses': self.est.traverses,
                   'innovation_rms_theta_m': innov[0], 'innovation_rms_theta_l': innov[1],
                   'rejected_inputs': self.rejected, 'unpaired_angles': self.pairs.unpaired,
+                  'stale_angle_inputs': self.stale_inputs,
                   'input_age_s': age, 'stale': stale}
         level = 1 if stale or self.rejected else 0
         msg = 'inputs stale: holding the estimate' if stale else ('ok' if not self.rejected else

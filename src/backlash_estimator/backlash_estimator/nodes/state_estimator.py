@@ -55,8 +55,9 @@ class StateEstimatorNode(Node):
         self.pairs = AnglePairs()
         self.queue: collections.deque = collections.deque()
         self.size_ns = -1
-        self.theta_o = 0.0
         self.rejected = 0
+        self.stale_inputs = 0
+        self._stale_seen = 0
         self.steps = 0
         self.last_input = time.monotonic()
         self.create_subscription(AngleEstimate, 'estimation/engine/angle',
@@ -83,12 +84,15 @@ class StateEstimatorNode(Node):
             return
         self.size_ns = max(self.size_ns, time_to_ns(msg.header.stamp))
         self.est.set_alpha(msg.alpha_hat_filtered)
-        self.theta_o = 0.5 * (msg.theta_o_pos + msg.theta_o_neg)
+        self.est.set_offset(0.5 * (msg.theta_o_pos + msg.theta_o_neg))
         self._drain()
 
     def _on_angle(self, which: str, msg: AngleEstimate) -> None:
         if not (math.isfinite(msg.theta) and math.isfinite(msg.omega)):
             self.rejected += 1
+            return
+        if msg.stale:  # a prediction without edges: hold (predict only), report
+            self.stale_inputs += 1
             return
         self.last_input = time.monotonic()
         self.queue.extend(self.pairs.add(which, msg))
@@ -105,7 +109,9 @@ class StateEstimatorNode(Node):
 
     def _step(self, t_ns: int, em, wm) -> None:
         est = self.est
-        est.step(t_ns * 1e-9, em.theta, wm.theta + self.theta_o, em.omega, wm.omega)
+        est.step(t_ns * 1e-9, em.theta, wm.theta + est.theta_o, em.omega, wm.omega)
+        if est.x is None:
+            return  # waiting for the first torque request
         self.steps += 1
         out = PowertrainState(x=[float(v) for v in est.x], theta_d=est.theta_d, alpha=est.alpha,
                               mode=(PowertrainState.MODE_CONTACT if est.mode_at_t == CONTACT
@@ -117,13 +123,15 @@ class StateEstimatorNode(Node):
 
     def _diag(self) -> None:
         age = time.monotonic() - self.last_input
-        stale = age > self.stale_after
+        stale = age > self.stale_after or self.stale_inputs > self._stale_seen
+        self._stale_seen = self.stale_inputs
         innov = [math.sqrt(v) for v in self.est.innovation_sq]
         values = {'steps': self.steps, 'update_rate_hz': self.steps / max(time.monotonic() - self.wall0, 1e-9),
-                  'mode': self.est.mode_at_t, 'alpha': self.est.alpha, 'theta_o': self.theta_o,
+                  'mode': self.est.mode_at_t, 'alpha': self.est.alpha, 'theta_o': self.est.theta_o,
                   'contacts': len(self.est.contacts), 'queued': len(self.queue),
                   'innovation_rms_theta_m': innov[0], 'innovation_rms_theta_l': innov[1],
                   'rejected_inputs': self.rejected, 'unpaired_angles': self.pairs.unpaired,
+                  'stale_angle_inputs': self.stale_inputs,
                   'input_age_s': age, 'stale': stale}
         level = 1 if stale or self.rejected else 0
         msg = 'inputs stale: holding the estimate' if stale else ('ok' if not self.rejected else

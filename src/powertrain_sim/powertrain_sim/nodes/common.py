@@ -3,11 +3,14 @@
 QoS choices (documented in the README):
 
 - ``SENSOR_QOS`` -- pulses, ECS torque, truth, estimates: RELIABLE,
-  KEEP_ALL, VOLATILE. In lockstep the plant runs as fast as the loop allows,
-  which can outpace a consumer outside the loop (a recorder, a logger):
-  KEEP_ALL with reliability queues for it instead of overwriting, so no
-  sample is ever dropped silently (a stalled consumer costs memory, not
-  data). A late joiner does not get history.
+  KEEP_LAST 10000, VOLATILE. In lockstep the plant runs as fast as the loop
+  allows, which can outpace a consumer outside the loop (the estimators, a
+  recorder): the deep reliable queue lets it fall up to 10 s of 1 kHz data
+  behind without losing a sample, and -- unlike KEEP_ALL, which makes a
+  reliable writer block on a slow reader -- a slow reader never stalls the
+  publisher and with it the whole graph. A consumer further behind loses the
+  oldest samples, which the pulse edge counter and the stamp checks of the
+  estimators then report. A late joiner does not get history.
 - ``COMMAND_QOS`` -- torque requests, driver demand: RELIABLE, KEEP_LAST 50.
 - ``CLOCK_QOS`` -- /clock: RELIABLE, KEEP_LAST 1 (rclpy's time source
   subscribes BEST_EFFORT depth 1, which matches).
@@ -30,7 +33,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 __all__ = ['SENSOR_QOS', 'COMMAND_QOS', 'CLOCK_QOS', 'DIAG_QOS', 'ParameterError',
            'declare', 'ns_to_time', 'time_to_ns', 'diag_status', 'run_node', 'finite', 'drain']
 
-SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1000,
+SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
@@ -70,12 +73,17 @@ def declare(node: Node, name: str, default: Any, description: str,
         ptype = ParameterType.PARAMETER_STRING_ARRAY
     else:
         ptype = _TYPES[type(default)]
-    desc = ParameterDescriptor(name=name, type=ptype, description=description)
+    # a float parameter also takes a whole number (duration:=10); other
+    # types are checked below, naming the parameter
+    desc = ParameterDescriptor(name=name, type=ptype, description=description,
+                               dynamic_typing=isinstance(default, float))
     try:
         value = node.declare_parameter(name, default, desc).value
     except Exception as exc:  # noqa: BLE001 - rclpy raises several types for bad overrides
         raise ParameterError(f'parameter {name!r}: {exc}') from exc
     if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParameterError(f'parameter {name!r}: expected a number, got {value!r}')
         value = float(value)
         if not math.isfinite(value) and check is None:
             raise ParameterError(f'parameter {name!r}: must be finite, got {value!r}')

@@ -72,7 +72,10 @@ class PlantNode(Node):
         self.start_timeout = d('start_timeout', 30.0,
                                'wall seconds to wait for the subscribers and the controller at start', *_POS)
         self.wait_topics = d('wait_topics', ['powertrain/engine/torque'],
-                             'topics that must have a subscriber before the simulation starts')
+                             "topics that must have subscribers before the simulation starts; "
+                             "'topic:N' asks for N of them")
+        self.start_delay = d('start_delay', 0.5, 'wall s between all subscribers seen and the start '
+                             '(lets the other nodes finish matching each other)', *_NONNEG)
         self.duration = d('duration', 0.0, 'simulated seconds to run, then exit; 0 runs forever', *_NONNEG)
         step = d('step', 0.001, 'integration and truth sampling step (s)', *_POS)
         period = d('control_period', 0.01, 'ECS sample and control period (s), a multiple of step', *_POS)
@@ -142,6 +145,7 @@ class PlantNode(Node):
         self.wall_start = None
         self.wait_since = None
         self.started = False
+        self.ready_since = None
         self.created = time.monotonic()
         self.timer = self.create_timer(0.002 if self.mode == 'lockstep' else period / self.rt_factor,
                                        self._on_timer, clock=self.steady)
@@ -152,12 +156,17 @@ class PlantNode(Node):
 
     # ----------------------------------------------------------------- start
     def _ready(self) -> bool:
-        for topic in self.wait_topics:
-            if self.count_subscribers(topic) < 1:
+        for entry in self.wait_topics:
+            topic, _, n = entry.partition(':')
+            if self.count_subscribers(topic) < (int(n) if n.isdigit() else 1):
+                self.ready_since = None
                 return False
         if self.mode == 'lockstep' and self.count_publishers('powertrain/torque_request') < 1:
+            self.ready_since = None
             return False
-        return True
+        if self.ready_since is None:
+            self.ready_since = time.monotonic()
+        return time.monotonic() - self.ready_since >= self.start_delay
 
     def _start(self) -> None:
         self.started = True

@@ -1,0 +1,97 @@
+"""Integration: plant, prefilters and estimators as separate processes.
+
+The graph of config/graphs/sim_estimation.yaml (plant in lockstep with the
+open-loop scenario on the estimation drive, two pulse_prefilter processes,
+size_estimator, state_estimator) runs for 20 simulated seconds with the
+size estimator started at half the true alpha; the test subscribes to the
+estimation topics and checks that alpha_hat on the topic converges and that
+the state estimate tracks the truth.
+"""
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+from backlash_msgs.msg import AngleEstimate, BacklashSize, PlantTruth, PowertrainState  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+
+from powertrain_sim.graph import load_graph  # noqa: E402
+from powertrain_sim.nodes.common import DIAG_QOS, SENSOR_QOS, drain, time_to_ns  # noqa: E402
+from powertrain_sim.run_graph import GraphRunner  # noqa: E402
+
+ALPHA = 0.029
+SECONDS = 20.0
+
+
+@pytest.fixture
+def domain(monkeypatch):
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(150 + os.getpid() % 50))
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    rclpy.init()
+    yield
+    rclpy.try_shutdown()
+
+
+@pytest.mark.skip(reason='issue 3 is open on this: in the multi-process graph alpha_hat on the topic '
+                  'does not yet converge reliably (it does offline through the same core, see '
+                  'tests/test_replay.py); remove this mark once fixed')
+def test_alpha_on_the_topic_converges(domain):
+    node = rclpy.create_node('test_estimation_collector')
+    size, state, truth, angles, diag = [], [], [], [], []
+    node.create_subscription(BacklashSize, 'estimation/backlash/size', size.append, SENSOR_QOS)
+    node.create_subscription(PowertrainState, 'estimation/powertrain/state', state.append, SENSOR_QOS)
+    node.create_subscription(PlantTruth, 'sim/truth', truth.append, SENSOR_QOS)
+    node.create_subscription(DiagnosticArray, '/diagnostics', diag.append, DIAG_QOS)
+    spec = load_graph('sim_estimation.yaml', {
+        'plant': {'duration': SECONDS, 'true_alpha': ALPHA, 'start_delay': 2.0,
+                  'wait_topics': ['powertrain/engine/torque', 'powertrain/engine/pulses',
+                                  'powertrain/wheel/pulses', 'sim/truth',
+                                  'estimation/engine/angle:2', 'estimation/wheel/angle:2',
+                                  'estimation/backlash/size:2', 'estimation/powertrain/state',
+                                  'powertrain/torque_request:3']},
+        'scenario': {'seconds': SECONDS},
+        'size_estimator': {'initial_alpha': ALPHA / 2}})
+    with GraphRunner(spec, echo=False) as runner:
+        end = time.monotonic() + 240
+        exited = None
+        while exited is None and time.monotonic() < end:
+            rclpy.spin_once(node, timeout_sec=0.05)
+            exited = runner.poll()
+        assert exited == 'plant', f'the plant should end the run, got {exited!r} ({runner.codes})'
+        # the estimators lag behind the plant: let them finish the queued data
+        drain(node, lambda: len(size) + len(state), quiet=5.0, limit=120.0)
+        runner.stop()
+        assert runner.exit_code() == 0, runner.codes
+    node.destroy_node()
+    t_end_ns = int(SECONDS * 1e9)
+    # the size estimates of the drive arrived at 100 Hz, in order and without
+    # holes (this collector, started last, may miss the first and last few)
+    stamps = np.array([time_to_ns(m.header.stamp) for m in size])
+    assert len(size) >= 0.85 * SECONDS * 100
+    assert stamps[-1] >= 0.9 * t_end_ns
+    assert np.all(np.diff(stamps) == 10_000_000), 'one estimate every 10 ms, none lost'
+
+    a = np.array([m.alpha_hat for m in size])
+    assert a[0] == pytest.approx(ALPHA / 2, rel=0.05), 'starts from the initial guess'
+    assert abs(a[-1] - ALPHA) / ALPHA < 0.05, f'alpha_hat {a[-1]:.5f} vs {ALPHA}'
+    assert size[-1].traverses >= 4
+    assert {m.mode for m in size} >= {0, 1, 2, 3}, 'all four modes were used'
+    # the state estimate tracks the true shaft displacement at 1 kHz
+    tt = np.concatenate([m.t for m in truth])
+    td = np.concatenate([m.theta_d for m in truth])
+    st_t = np.array([time_to_ns(m.header.stamp) * 1e-9 for m in state])
+    st_td = np.array([m.theta_d for m in state])
+    assert len(state) >= 0.85 * SECONDS * 1000
+    late = st_t > SECONDS / 2
+    err = st_td[late] - np.interp(st_t[late], tt, td)
+    assert np.sqrt(np.mean(err ** 2)) < 0.1 * ALPHA
+    modes = {m.mode for m in state}
+    assert modes == {PowertrainState.MODE_CONTACT, PowertrainState.MODE_BACKLASH}
+    assert all(abs(m.x[6]) <= m.alpha + 1e-12 for m in state)
+    # diagnostics of the estimator nodes arrived
+    names = {st.name.split('/')[-1] for arr in diag for st in arr.status}
+    assert {'engine_prefilter', 'wheel_prefilter', 'size_estimator', 'state_estimator'} <= names

@@ -36,9 +36,7 @@ def domain(monkeypatch):
     rclpy.try_shutdown()
 
 
-@pytest.mark.skip(reason='issue 3 is open on this: in the multi-process graph alpha_hat on the topic '
-                  'does not yet converge reliably (it does offline through the same core, see '
-                  'tests/test_replay.py); remove this mark once fixed')
+
 def test_alpha_on_the_topic_converges(domain):
     node = rclpy.create_node('test_estimation_collector')
     size, state, truth, angles, diag = [], [], [], [], []

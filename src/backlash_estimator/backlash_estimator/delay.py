@@ -11,8 +11,11 @@ class DelayLine:
     """Piecewise-constant signal from time-stamped samples.
 
     ``value_at(t)`` is the last sample with stamp <= t. Samples must come in
-    time order; one older than the newest is dropped (returns False). Keeps
-    ``horizon`` seconds of history.
+    time order; one older than the newest is dropped (returns False).
+    History is pruned relative to the last instant asked for (minus
+    ``horizon``), never relative to the newest sample: a consumer that lags
+    behind its inputs (a node with a backlog of angle messages while the
+    torque requests are already further on) still gets the right value.
 
     Parameters
     ----------
@@ -27,6 +30,7 @@ class DelayLine:
         self.keep = delay + horizon
         self.times: list[float] = []
         self.values: list[float] = []
+        self._asked = -math.inf
 
     def push(self, t: float, u: float) -> bool:
         """Add sample u (at time t); False if out of order or non-finite."""
@@ -36,8 +40,9 @@ class DelayLine:
             return False
         self.times.append(t)
         self.values.append(u)
-        if len(self.times) > 64 and self.times[0] < t - self.keep:
-            cut = bisect.bisect_left(self.times, t - self.keep) - 1
+        limit = self._asked - self.keep
+        if len(self.times) > 256 and self.times[0] < limit:
+            cut = bisect.bisect_left(self.times, limit) - 1
             if cut > 0:
                 del self.times[:cut]
                 del self.values[:cut]
@@ -45,6 +50,8 @@ class DelayLine:
 
     def value_at(self, t: float, default: float = math.nan) -> float:
         """The signal at time t (the last sample at or before t)."""
+        if t > self._asked:
+            self._asked = t
         k = bisect.bisect_right(self.times, t) - 1
         if k < 0:
             return self.values[0] if self.values else default

@@ -70,13 +70,22 @@ class EstimatorChain:
         :func:`~.prefilter.make_prefilter` per sensor (``tooth_error_std``,
         ``q_jerk``, ...).
     use_prefilter : bool
-        Feed prefilter estimates (True) or the raw count-based angles.
+        Feed prefilter estimates (True) or the raw count-based angles; then
+        the estimators' measurement variances are set to the quantisation
+        variance pitch^2/12.
     """
 
     def __init__(self, vehicle: Vehicle, size_params: SizeParams = SizeParams(),
                  state_params: StateParams = StateParams(), prefilter_params: Optional[dict] = None,
                  use_prefilter: bool = True):
         self.vehicle = vehicle
+        if not use_prefilter:
+            # the count-based angle is off by up to one pitch: its variance is
+            # pitch^2/12, not the prefilter's (the "standard" measurement)
+            r_m = (2 * math.pi / vehicle.engine_teeth) ** 2 / 12
+            r_l = (2 * math.pi / vehicle.wheel_teeth) ** 2 / 12
+            size_params = dataclasses.replace(size_params, r_theta_m=r_m, r_theta_l=r_l)
+            state_params = dataclasses.replace(state_params, r_theta_m=r_m, r_theta_l=r_l)
         self.size = SizeEstimator(vehicle, size_params)
         self.state = StateEstimator(vehicle, state_params)
         ratio = state_params.rate / size_params.rate

@@ -76,15 +76,21 @@ def converged_metrics(truth: dict, alpha_true: float, cols: dict, contacts, m: d
     """theta_b and contact-time metrics from the first traverse after convergence.
 
     The estimators start from an initial guess of alpha (half the true one
-    in the benchmarks); until alpha_hat has converged the position estimate
-    is necessarily off. These figures cover the traverses after
-    ``traverses_to_converge`` (keys ``*_converged``).
+    in the benchmarks); until the alpha the state estimator uses -- the
+    low-passed alpha_hat_filtered -- has converged, the position estimate is
+    necessarily off. These figures cover the traverses after the filtered
+    estimate's ``traverses_to_converge`` (keys ``*_converged``).
     """
-    conv = m.get('traverses_to_converge')
+    mf = estimation_summary(truth['t'], truth['theta_b'], alpha_true, alpha_t=cols['t'],
+                            alpha_hat=cols['alpha_hat_filtered'], est_t=cols['t'],
+                            theta_b_hat=cols['theta_b_hat'],
+                            switch_times=traverse_switches(contacts))
+    conv = mf.get('traverses_to_converge')
     trav = m.get('traverses') or []
     if conv is None or conv >= len(trav):
         return {'theta_b_rms_error_converged': None, 'contact_time_error_median_converged': None,
-                'contact_time_error_max_converged': None, 'converged_from_t': None}
+                'contact_time_error_max_converged': None, 'converged_from_t': None,
+                'traverses_to_converge_filtered': conv}
     t_from = trav[conv]['t_enter'] - 0.05
     sel = np.asarray(truth['t']) >= t_from
     sub = {k: np.asarray(v)[sel] for k, v in truth.items()}
@@ -95,7 +101,7 @@ def converged_metrics(truth: dict, alpha_true: float, cols: dict, contacts, m: d
     return {'theta_b_rms_error_converged': mc['theta_b_rms_error'],
             'contact_time_error_median_converged': mc['contact_time_error_median'],
             'contact_time_error_max_converged': mc['contact_time_error_max'],
-            'converged_from_t': t_from}
+            'converged_from_t': t_from, 'traverses_to_converge_filtered': conv}
 
 
 def replay(ds, params_file=None, use_prefilter: bool = True, ecs_sync: bool = True,

@@ -257,3 +257,21 @@ def test_simulated_drive_perfect_estimator(ref_vehicle, drive):
     assert out['contact_time_missed'] == 0
     # the truth's own first contact sample lies 0..1 ms after the crossing instant
     assert all(0 <= e <= 1e-3 for e in out['contact_time_errors'])
+
+
+def test_one_sample_gap_blip_uses_the_linear_crossing():
+    """A gap of a single sample leaves too few samples for the quadratic fit:
+    the instants come from the straight line through the neighbours
+    (theta_b goes -alpha -> -alpha + 0.01 -> -alpha, so it leaves and comes
+    back at the samples' ends: t_start = 4 ms, t_end = 6 ms)."""
+    from backlash_estimator.est_metrics import _linear_crossing, gap_episodes
+    assert _linear_crossing(0.0, -1.0, 1.0, 1.0, 0.0) == 0.5
+    assert _linear_crossing(2.0, 3.0, 4.0, 3.0, 1.0) == 4.0  # flat: the end
+    t = np.arange(10) * 1e-3
+    a = 0.029
+    tb = np.full(10, -a)
+    tb[5] = -a + 0.01
+    (ep,) = gap_episodes(t, tb, a)
+    assert ep.side_from == ep.side_to == -1
+    assert ep.t_start == pytest.approx(0.004, abs=1e-12)
+    assert ep.t_end == pytest.approx(0.006, abs=1e-12)

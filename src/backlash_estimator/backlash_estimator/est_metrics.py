@@ -172,6 +172,14 @@ def _crossing(t: np.ndarray, tb: np.ndarray, idx: Sequence[int], level: float, l
     return float(np.clip(max(inside) if latest else min(inside), lo, hi))
 
 
+def _linear_crossing(t0: float, y0: float, t1: float, y1: float, level: float) -> float:
+    """Instant in [t0, t1] where the line through (t0, y0), (t1, y1) meets level."""
+    if y1 == y0:
+        return float(t1)
+    frac = min(max((level - y0) / (y1 - y0), 0.0), 1.0)
+    return float(t0 + frac * (t1 - t0))
+
+
 def _leave_instant(t, tb, a, j: int, end: int, side_from: int) -> float:
     """Sub-sample instant theta_b leaves ``side_from * alpha``; j = first gap sample."""
     level = side_from * a[j]

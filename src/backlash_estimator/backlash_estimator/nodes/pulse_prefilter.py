@@ -19,7 +19,6 @@ shows as forward motion (documented in the README).
 """
 from __future__ import annotations
 
-import math
 import time
 
 from powertrain_sim.cli import single_threaded_blas

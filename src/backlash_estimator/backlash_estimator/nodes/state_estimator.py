@@ -17,26 +17,22 @@ from __future__ import annotations
 
 import collections
 import math
-import time
 
 from powertrain_sim.cli import single_threaded_blas
 
 single_threaded_blas()
 
-from backlash_msgs.msg import AngleEstimate, BacklashSize, PowertrainState, TorqueRequest  # noqa: E402
-from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from rclpy.clock import Clock, ClockType  # noqa: E402
+from backlash_msgs.msg import BacklashSize, PowertrainState  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
-from powertrain_sim.nodes.common import (COMMAND_QOS, DIAG_QOS, SENSOR_QOS, declare,  # noqa: E402
-                                         diag_array, diag_status, ns_to_time, run_node, time_to_ns)
+from powertrain_sim.nodes.common import SENSOR_QOS, declare, ns_to_time, run_node, time_to_ns  # noqa: E402
 from powertrain_sim.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
 from ..state_estimator import CONTACT, StateEstimator, StateParams  # noqa: E402
-from .common import AnglePairs, declare_dataclass  # noqa: E402
+from .common import EstimatorInputs, declare_dataclass  # noqa: E402
 
 
-class StateEstimatorNode(Node):
+class StateEstimatorNode(EstimatorInputs, Node):
     """See the module docstring."""
 
     def __init__(self):
@@ -46,36 +42,16 @@ class StateEstimatorNode(Node):
                                      'wait for the size estimate of each instant (reproducible runs)')
         self.size_period = declare(self, 'size_period', 0.01, 'period of the size estimates (s)',
                                    lambda v: v > 0, 'must be > 0')
-        self.stale_after = declare(self, 'stale_after', 0.5, 'input age (wall s) reported as stale',
-                                   lambda v: v > 0, 'must be > 0')
+        stale_after = declare(self, 'stale_after', 0.5, 'input age (wall s) reported as stale',
+                              lambda v: v > 0, 'must be > 0')
         params = declare_dataclass(self, StateParams, 'state')
         vehicle = load_vehicle(vehicle_file or reference_vehicle_path())
-        self.vehicle = vehicle
-        self.est = StateEstimator(vehicle, params)
-        self.pairs = AnglePairs()
         self.queue: collections.deque = collections.deque()
         self.size_ns = -1
-        self.rejected = 0
-        self.stale_inputs = 0
-        self._stale_seen = 0
-        self.steps = 0
-        self.last_input = time.monotonic()
-        self.create_subscription(AngleEstimate, 'estimation/engine/angle',
-                                 lambda m: self._on_angle('engine', m), SENSOR_QOS)
-        self.create_subscription(AngleEstimate, 'estimation/wheel/angle',
-                                 lambda m: self._on_angle('wheel', m), SENSOR_QOS)
-        self.create_subscription(TorqueRequest, 'powertrain/torque_request', self._on_request, COMMAND_QOS)
         self.create_subscription(BacklashSize, 'estimation/backlash/size', self._on_size, SENSOR_QOS)
         self.pub = self.create_publisher(PowertrainState, 'estimation/powertrain/state', SENSOR_QOS)
-        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', DIAG_QOS)
-        self.wall0 = time.monotonic()
-        self.create_timer(1.0, self._diag, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.setup_inputs(StateEstimator(vehicle, params), stale_after)
         self.get_logger().info(f'state estimator at {params.rate} Hz')
-
-    def _on_request(self, msg: TorqueRequest) -> None:
-        t = time_to_ns(msg.header.stamp) * 1e-9
-        if not math.isfinite(msg.torque) or not self.est.delay.push(t, msg.torque):
-            self.rejected += 1
 
     def _on_size(self, msg: BacklashSize) -> None:
         if not (math.isfinite(msg.alpha_hat_filtered) and math.isfinite(msg.theta_o_pos)
@@ -87,15 +63,8 @@ class StateEstimatorNode(Node):
         self.est.set_offset(0.5 * (msg.theta_o_pos + msg.theta_o_neg))
         self._drain()
 
-    def _on_angle(self, which: str, msg: AngleEstimate) -> None:
-        if not (math.isfinite(msg.theta) and math.isfinite(msg.omega)):
-            self.rejected += 1
-            return
-        if msg.stale:  # a prediction without edges: hold (predict only), report
-            self.stale_inputs += 1
-            return
-        self.last_input = time.monotonic()
-        self.queue.extend(self.pairs.add(which, msg))
+    def _on_pairs(self, pairs) -> None:
+        self.queue.extend(pairs)
         self._drain()
 
     def _drain(self) -> None:
@@ -121,23 +90,9 @@ class StateEstimatorNode(Node):
         out.header.frame_id = 'powertrain'
         self.pub.publish(out)
 
-    def _diag(self) -> None:
-        age = time.monotonic() - self.last_input
-        stale = age > self.stale_after or self.stale_inputs > self._stale_seen
-        self._stale_seen = self.stale_inputs
-        innov = [math.sqrt(v) for v in self.est.innovation_sq]
-        values = {'steps': self.steps, 'update_rate_hz': self.steps / max(time.monotonic() - self.wall0, 1e-9),
-                  'mode': self.est.mode_at_t, 'alpha': self.est.alpha, 'theta_o': self.est.theta_o,
-                  'contacts': len(self.est.contacts), 'queued': len(self.queue),
-                  'innovation_rms_theta_m': innov[0], 'innovation_rms_theta_l': innov[1],
-                  'rejected_inputs': self.rejected, 'unpaired_angles': self.pairs.unpaired,
-                  'stale_angle_inputs': self.stale_inputs,
-                  'input_age_s': age, 'stale': stale}
-        level = 1 if stale or self.rejected else 0
-        msg = 'inputs stale: holding the estimate' if stale else ('ok' if not self.rejected else
-                                                                  'inputs rejected (see values)')
-        self.pub_diag.publish(diag_array(self.get_clock().now().to_msg(),
-                                         [diag_status(self.get_fully_qualified_name(), values, level, msg)]))
+    def _diag_values(self) -> dict:
+        return {'mode': self.est.mode_at_t, 'alpha': self.est.alpha, 'theta_o': self.est.theta_o,
+                'contacts': len(self.est.contacts), 'queued': len(self.queue)}
 
 
 def main(args=None):

@@ -30,4 +30,5 @@
     road_grade: 0.0             # rad
     road_random_walk: 0.0       # Nm^2/s
     publish_clock: true
+    exit_linger: 1.0            # wall s after the duration before the process exits
     diagnostics_period: 1.0     # wall s

@@ -400,17 +400,18 @@ class PulseDecoder:
         except TypeError:
             self.counters['invalid'] += 1
             return out
+        last = self._last_in
         for s in seq:
-            stamp = _as_ns(s)
+            stamp = s if type(s) is int else _as_ns(s)  # plain ints: the common case
             if stamp is None:
                 self.counters['invalid'] += 1
                 continue
-            if self._last_in is not None and stamp <= self._last_in:
+            if last is not None and stamp <= last:
                 self.counters['duplicates'] += 1
-                if stamp < self._last_in:
+                if stamp < last:
                     self.counters['backwards'] += 1
                 continue
-            self._last_in = stamp
+            self._last_in = last = stamp
             self._edge(stamp)
         if now_ns is not None:
             now = _as_ns(now_ns)

@@ -116,7 +116,12 @@ class StateEstimator:
         self.releases: list[tuple[float, int]] = []
         self.updates = 0
         self.skipped = 0  # steps before the first control signal
-        self.innovation_sq = np.zeros(2)
+        self._isq0 = self._isq1 = 0.0
+
+    @property
+    def innovation_sq(self) -> np.ndarray:
+        """Running mean of the squared innovations [theta_m, theta_l] (rad^2)."""
+        return np.array([self._isq0, self._isq1])
 
     @property
     def P(self) -> np.ndarray:
@@ -209,16 +214,13 @@ class StateEstimator:
         prior = self._prior
         u = self.delay.value_at(t - v.L_e, default=float(prior[5]))
         mode = self.mode
-        z = np.empty(10)
-        z[:7] = prior
-        z[7] = theta_m
-        z[8] = theta_l
-        z[9] = u
-        out = self._g[mode] @ z
+        z = prior.tolist()
+        out = self._g[mode] @ np.array(z + [theta_m, theta_l, u])
         x = out[:7]
-        i0 = theta_m - prior[0]
-        i1 = theta_l - prior[2]
-        self.innovation_sq = 0.99 * self.innovation_sq + 0.01 * np.array([i0 * i0, i1 * i1])
+        i0 = theta_m - z[0]
+        i1 = theta_l - z[2]
+        self._isq0 = 0.99 * self._isq0 + 0.01 * i0 * i0
+        self._isq1 = 0.99 * self._isq1 + 0.01 * i1 * i1
         self.updates += 1
         h = out[14]
         x_next = out[7:14]

@@ -103,6 +103,9 @@ class PlantNode(Node):
             random_walk_intensity=d('road_random_walk', 0.0,
                                     'intensity of the random-walk road torque (Nm^2/s)', *_NONNEG))
         self.publish_clock = d('publish_clock', True, 'publish /clock (simulated time)')
+        self.exit_linger = d('exit_linger', 1.0, 'wall s to keep running after the duration so that '
+                             'reliable messages in flight are delivered before the process exits',
+                             *_NONNEG)
         self.diag_period = d('diagnostics_period', 1.0, 'wall seconds between /diagnostics messages', *_POS)
 
         vehicle = load_vehicle(vehicle_file or reference_vehicle_path())
@@ -145,6 +148,7 @@ class PlantNode(Node):
         self.wall_start = None
         self.wait_since = None
         self.started = False
+        self.finished = False
         self.ready_since = None
         self.created = time.monotonic()
         self.timer = self.create_timer(0.002 if self.mode == 'lockstep' else period / self.rt_factor,
@@ -176,6 +180,8 @@ class PlantNode(Node):
 
     # ----------------------------------------------------------------- loop
     def _on_request(self, msg: TorqueRequest) -> None:
+        if self.finished:
+            return
         if self.mode == 'lockstep' and self.awaiting is not None and msg.counter != self.awaiting:
             self.late += 1
             return
@@ -189,7 +195,7 @@ class PlantNode(Node):
             self._advance(msg.torque)
 
     def _on_timer(self) -> None:
-        if self.done.done():
+        if self.done.done() or self.finished:
             return
         if not self.started:
             if self._ready():
@@ -221,9 +227,17 @@ class PlantNode(Node):
             self._publish_diag()
             self.get_logger().info(f'reached duration {self.duration} s: stopping')
             self.awaiting = None
-            self.done.set_result(0)
+            self.finished = True
+            if self.exit_linger > 0:
+                self._linger = self.create_timer(self.exit_linger, self._finish, clock=self.steady)
+            else:
+                self._finish()
             return
         self._publish_ecs()
+
+    def _finish(self) -> None:
+        if not self.done.done():
+            self.done.set_result(0)
 
     def _publish_ecs(self) -> None:
         s = self.sim.sample_ecs()

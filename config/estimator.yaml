@@ -17,7 +17,7 @@
       q_omega_l: 0.001       # (rad/s)^2/s
       q_t_l: 100.0           # Nm^2/s, road-load random walk
       q_t_m: 10.0            # Nm^2/s
-      q_theta_o: 1.0e-5      # rad^2/s, offset random walk (convergence speed)
+      q_theta_o: 2.0e-6      # rad^2/s, offset random walk (convergence speed vs noise)
       r_theta_m: 5.0e-8      # rad^2 (prefilter error, engine)
       r_theta_l: 1.0e-6      # rad^2 (prefilter error, wheel)
       u_zero: 0.0            # Nm, request separating the sides

@@ -65,7 +65,7 @@ class SizeParams:
     q_omega_l: float = 1e-3       #: process noise on omega_l ((rad/s)^2/s)
     q_t_l: float = 100.0          #: random-walk intensity of T_l (Nm^2/s)
     q_t_m: float = 10.0           #: process noise on T_m (Nm^2/s)
-    q_theta_o: float = 1e-5       #: random-walk intensity of the offsets (rad^2/s)
+    q_theta_o: float = 2e-6       #: random-walk intensity of the offsets (rad^2/s)
     r_theta_m: float = 5e-8       #: variance of the engine angle measurement (rad^2)
     r_theta_l: float = 1e-6       #: variance of the wheel angle measurement (rad^2)
     u_zero: float = 0.0           #: torque request that separates the sides (Nm)

@@ -66,56 +66,44 @@ def plot_switching(est: dict, path, u_t: np.ndarray, u: np.ndarray,
     return _save(fig, path)
 
 
-def plot_theta_d(est: dict, truth: dict, path, window: Sequence[float], alpha: float,
-                 baseline: Optional[dict] = None) -> Path:
-    """Shaft displacement estimate against the truth (Paper VI Fig. 6)."""
+def _against_truth(est: dict, truth: dict, path, window: Sequence[float], alpha: float,
+                   key: str, label: str, title: str, baseline: Optional[dict]) -> Path:
+    """An estimate est[key + '_hat'] against truth[key], its error, +-alpha."""
     t = est['t']
     sel = (t >= window[0]) & (t <= window[1])
     tt = truth['t']
     st = (tt >= window[0]) & (tt <= window[1])
     fig, ax = plt.subplots(figsize=(8, 4))
-    ax.plot(tt[st], truth['theta_d'][st], 'k--', lw=1, label=r'true $\theta_d$')
-    ax.plot(t[sel], est['theta_d_hat'][sel], 'b-', lw=1.2, label='estimate (prefilter)')
-    err = est['theta_d_hat'][sel] - np.interp(t[sel], tt, truth['theta_d'])
-    ax.plot(t[sel], err, 'b:', lw=0.8, label='error')
+    ax.plot(tt[st], truth[key][st], 'k--', lw=1, label=f'true {label}')
+    ax.plot(t[sel], est[key + '_hat'][sel], 'b-', lw=1.2, label='estimate (prefilter)')
+    ax.plot(t[sel], est[key + '_hat'][sel] - np.interp(t[sel], tt, truth[key]), 'b:', lw=0.8,
+            label='error')
     if baseline is not None:
         bt = baseline['t']
         bs = (bt >= window[0]) & (bt <= window[1])
-        ax.plot(bt[bs], baseline['theta_d_hat'][bs], 'r-.', lw=0.8, label='estimate without prefilter')
-    for s in (1, -1):
-        ax.axhline(s * alpha, color='0.5', ls='--', lw=0.7)
+        ax.plot(bt[bs], baseline[key + '_hat'][bs], 'r-.', lw=0.8, label='estimate without prefilter')
+    for s_ in (1, -1):
+        ax.axhline(s_ * alpha, color='0.5', ls='--', lw=0.7)
     ax.set_xlabel('Time [s]')
-    ax.set_ylabel(r'$\theta_d$ [rad]')
+    ax.set_ylabel(f'{label} [rad]')
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
-    ax.set_title('Total shaft displacement', fontsize=10)
+    ax.set_title(title, fontsize=10)
     return _save(fig, path)
+
+
+def plot_theta_d(est: dict, truth: dict, path, window: Sequence[float], alpha: float,
+                 baseline: Optional[dict] = None) -> Path:
+    """Shaft displacement estimate against the truth (Paper VI Fig. 6)."""
+    return _against_truth(est, truth, path, window, alpha, 'theta_d', r'$\theta_d$',
+                          'Total shaft displacement', baseline)
 
 
 def plot_theta_b(est: dict, truth: dict, path, window: Sequence[float], alpha: float,
                  baseline: Optional[dict] = None) -> Path:
     """Backlash position estimate through one traverse (Paper VI Fig. 7)."""
-    t = est['t']
-    sel = (t >= window[0]) & (t <= window[1])
-    tt = truth['t']
-    st = (tt >= window[0]) & (tt <= window[1])
-    fig, ax = plt.subplots(figsize=(8, 4))
-    ax.plot(tt[st], truth['theta_b'][st], 'k--', lw=1, label=r'true $\theta_b$')
-    ax.plot(t[sel], est['theta_b_hat'][sel], 'b-', lw=1.2, label='estimate (prefilter)')
-    ax.plot(t[sel], est['theta_b_hat'][sel] - np.interp(t[sel], tt, truth['theta_b']), 'b:', lw=0.8,
-            label='error')
-    if baseline is not None:
-        bt = baseline['t']
-        bs = (bt >= window[0]) & (bt <= window[1])
-        ax.plot(bt[bs], baseline['theta_b_hat'][bs], 'r-.', lw=0.8, label='estimate without prefilter')
-    for s in (1, -1):
-        ax.axhline(s * alpha, color='0.5', ls='--', lw=0.7)
-    ax.set_xlabel('Time [s]')
-    ax.set_ylabel(r'$\theta_b$ [rad]')
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title('Position in the backlash gap', fontsize=10)
-    return _save(fig, path)
+    return _against_truth(est, truth, path, window, alpha, 'theta_b', r'$\theta_b$',
+                          'Position in the backlash gap', baseline)
 
 
 def plot_startup(est: dict, path, alpha_true: Optional[float] = None,

@@ -240,3 +240,22 @@ def test_prefilter_lowers_theta_b_error(drive, replayed):
     e_with, e_without = with_pf['theta_b_rms_error'], without['theta_b_rms_error']
     assert math.isfinite(e_with) and math.isfinite(e_without)
     assert e_with < 0.5 * e_without
+
+
+def test_standstill_is_counted_and_direction_flagged(replayed, drive, tmp_path):
+    """Without edges for 1 s on both wheels (as at a standstill, the only way to
+    reverse), the decoders restart and the summary counts it and says that the
+    direction is assumed forward; the drive without a pause has none."""
+    assert replayed[3]['standstills'] == 0
+    cut = _copy(drive, tmp_path)
+
+    def pause(lines):
+        keep = [lines[0]] + [x for x in lines[1:] if not 10.0 <= float(x) < 11.0]
+        lines[:] = keep
+    _edit_lines(cut / 'engine_pulses.csv', pause)
+    _edit_lines(cut / 'wheel_pulses.csv', pause)
+    out = tmp_path / 'out'
+    assert replay_mod.main([str(cut), '--out', str(out), '--quiet', '--no-plots']) == 0
+    s = json.loads((out / 'summary.json').read_text())
+    assert s['standstills'] >= 2, s['decoder_counters']
+    assert 'forward' in s['direction']

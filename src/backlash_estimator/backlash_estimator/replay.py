@@ -136,6 +136,10 @@ def replay(ds, params_file=None, use_prefilter: bool = True, ecs_sync: bool = Tr
             'offset_s': sync.offset, 'ok': sync.ok, 'reason': sync.reason,
             'residual_rms_rad_s': sync.residual_rms, 'applied': bool(sync.ok)},
         'decoder_counters': res.counters,
+        # reversing needs a standstill; the tooth sensors cannot tell the
+        # direction, so after one the estimates assume forward rotation
+        'standstills': int(res.counters.get('engine_restarts', 0) + res.counters.get('wheel_restarts', 0)),
+        'direction': 'forward assumed (direction-blind sensors)',
     }
     if ds.truth is not None:
         tr = ds.truth

@@ -15,7 +15,11 @@ reported on ``/diagnostics``. When no pulse batch arrives for
 ``stale_after`` wall seconds (cable cut, node upstream stopped) the node
 keeps publishing bounded predictions flagged ``stale`` (the prefilter never
 extrapolates the acceleration then). Sensors are direction-blind: reversing
-shows as forward motion (documented in the README).
+shows as forward motion. Reversing needs a standstill, so every standstill
+(no edge for the prefilter's stale time while batches keep coming) is
+counted and flagged on ``/diagnostics`` (``standstills``,
+``direction_unknown``: WARN for 10 s after the wheel turns again): the
+direction after it is assumed forward.
 """
 from __future__ import annotations
 
@@ -66,7 +70,10 @@ class PulsePrefilterNode(Node):
         self.pf = make_prefilter(self.teeth, self.missing, v.pulse_timer_resolution, err, sensor=s, q_jerk=q)
         self.count = None
         self.counters = {'batches': 0, 'edges': 0, 'count_jumps': 0, 'edges_lost_in_transport': 0,
-                         'bad_geometry': 0, 'stamp_backwards': 0, 'stale_published': 0}
+                         'bad_geometry': 0, 'stamp_backwards': 0, 'stale_published': 0,
+                         'standstills': 0}
+        self._at_rest = False
+        self._moved_again_at = None  # wall time the wheel turned again after a standstill
         self.last_stamp = -1
         self.last_wall = time.monotonic()
         self.sub = self.create_subscription(PulseEvents, f'powertrain/{s}/pulses', self._on_pulses,
@@ -107,7 +114,13 @@ class PulsePrefilterNode(Node):
         c['edges'] += len(decoded)
         self.last_stamp = stamp
         self.last_wall = time.monotonic()
-        self._publish(stamp, stale=self.pf.stale(stamp * 1e-9))
+        at_rest = self.pf.initialised and self.pf.stale(stamp * 1e-9)
+        if at_rest and not self._at_rest:
+            c['standstills'] += 1
+        elif self._at_rest and not at_rest:
+            self._moved_again_at = time.monotonic()
+        self._at_rest = at_rest
+        self._publish(stamp, stale=at_rest)
 
     def _publish(self, stamp_ns: int, stale: bool) -> None:
         if not self.pf.initialised or self.pf.counters['edges'] < self.min_edges:
@@ -139,12 +152,18 @@ class PulsePrefilterNode(Node):
         values['innovation'] = float(getattr(self.pf, 'innovation', 0.0) or 0.0)
         stale = time.monotonic() - self.last_wall > self.stale_after
         values['stale'] = stale
+        direction_unknown = (self._moved_again_at is not None
+                             and time.monotonic() - self._moved_again_at < 10.0)
+        values['direction_unknown'] = direction_unknown
+        values['at_rest'] = self._at_rest
         bad = (self.counters['count_jumps'] or self.counters['bad_geometry']
                or self.counters['stamp_backwards'] or self.decoder.counters.get('spurious', 0)
                or self.decoder.counters.get('duplicates', 0))
-        level = 1 if (stale or bad) else 0
+        level = 1 if (stale or bad or direction_unknown) else 0
         msg = 'no pulses: publishing stale predictions' if stale else (
-            'inputs dropped or repaired (see values)' if bad else 'ok')
+            'inputs dropped or repaired (see values)' if bad else (
+                'turning again after a standstill: direction not observable, assumed forward'
+                if direction_unknown else 'ok'))
         self.pub_diag.publish(diag_array(self.get_clock().now().to_msg(),
                                          [diag_status(self.get_fully_qualified_name(), values, level, msg)]))
 

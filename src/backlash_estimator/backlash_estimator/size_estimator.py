@@ -154,6 +154,7 @@ class SizeEstimator:
         self._lp = 1.0 - math.exp(-self.dt / p.alpha_filter_tau)
         self.updates = 0
         self.skipped = 0  # steps before the first control signal
+        self.missing_samples = 0  # samples predicted without a measurement
         self.innovation_sq = np.zeros(2)
 
     # ---------------------------------------------------------------- helpers
@@ -220,6 +221,14 @@ class SizeEstimator:
                 self.skipped += 1
                 return
             self.initialise(t, theta_m, theta_l, omega_m or 0.0, omega_l or 0.0)
+        elif self.t is not None and t - self.t > 1.5 * self.dt:
+            # samples without a measurement (input gaps): prediction steps only
+            n = int(round((t - self.t) / self.dt)) - 1
+            self.missing_samples += n
+            for j in range(1, min(n, 100_000) + 1):
+                u_j = self.delay.value_at(self.t + j * self.dt - self.vehicle.L_e,
+                                          default=float(self.x[5]))
+                self.x = self.F @ self.x + self.B * u_j
         v = self.vehicle
         p = self.params
         u = self.delay.value_at(t - v.L_e, default=float(self.x[5]))

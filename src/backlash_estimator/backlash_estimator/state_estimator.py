@@ -116,6 +116,7 @@ class StateEstimator:
         self.releases: list[tuple[float, int]] = []
         self.updates = 0
         self.skipped = 0  # steps before the first control signal
+        self.missing_samples = 0  # samples predicted without a measurement
         self._isq0 = self._isq1 = 0.0
 
     @property
@@ -201,6 +202,26 @@ class StateEstimator:
                 self.x[2] += d
         self.theta_o = theta_o
 
+    def _predict_missing(self, t: float) -> None:
+        """Predict over samples that got no measurement (input gaps): the filter
+        runs at a fixed rate, so each missing sample is one prediction step."""
+        n = int(round((t - self.t) / self.dt)) - 1
+        self.missing_samples += n
+        v = self.vehicle
+        for j in range(1, min(n, 100_000) + 1):
+            tj = self.t + j * self.dt
+            u = self.delay.value_at(tj - v.L_e, default=float(self._prior[5]))
+            if self.mode == CONTACT:
+                self._prior = self.F_co @ self._prior + self.B_co * u
+                self._prior[6] = self.side * self.alpha
+            else:
+                self._prior = self.F_bl @ self._prior + self.B_bl * u
+                if abs(self._prior[6]) >= self.alpha:
+                    self.side = 1 if self._prior[6] > 0 else -1
+                    self._prior[6] = self.side * self.alpha
+                    self.mode = CONTACT
+                    self.contacts.append((tj, self.side))
+
     def step(self, t: float, theta_m: float, theta_l: float, omega_m: Optional[float] = None,
              omega_l: Optional[float] = None) -> None:
         """One filter step at time t (s); theta_l in the contact frame (rad)."""
@@ -210,6 +231,8 @@ class StateEstimator:
                 return
             self.initialise(t, theta_m, theta_l, omega_m or 0.0, omega_l or 0.0)
             self._g = {m: self._combined(m) for m in (CONTACT, BACKLASH)}
+        elif self.t is not None and t - self.t > 1.5 * self.dt:
+            self._predict_missing(t)
         v = self.vehicle
         prior = self._prior
         u = self.delay.value_at(t - v.L_e, default=float(prior[5]))

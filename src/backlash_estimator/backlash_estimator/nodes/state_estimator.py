@@ -23,6 +23,7 @@ from powertrain_sim.cli import single_threaded_blas
 single_threaded_blas()
 
 from backlash_msgs.msg import BacklashSize, PowertrainState  # noqa: E402
+from rclpy.clock import Clock, ClockType  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
 from powertrain_sim.nodes.common import SENSOR_QOS, declare, ns_to_time, run_node, time_to_ns  # noqa: E402
@@ -51,6 +52,7 @@ class StateEstimatorNode(EstimatorInputs, Node):
         self.create_subscription(BacklashSize, 'estimation/backlash/size', self._on_size, SENSOR_QOS)
         self.pub = self.create_publisher(PowertrainState, 'estimation/powertrain/state', SENSOR_QOS)
         self.setup_inputs(StateEstimator(vehicle, params), stale_after)
+        self.create_timer(0.01, self._drain, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f'state estimator at {params.rate} Hz')
 
     def _on_size(self, msg: BacklashSize) -> None:
@@ -68,8 +70,12 @@ class StateEstimatorNode(EstimatorInputs, Node):
         self._drain()
 
     def _drain(self) -> None:
+        # bounded work per callback: a long backlog is worked off over several
+        # callbacks (the 10 ms timer), so Ctrl-C / SIGINT is served promptly
         waiting = self.wait_for_size and self.count_publishers('estimation/backlash/size') > 0
-        while self.queue:
+        budget = 500
+        while self.queue and budget > 0:
+            budget -= 1
             t_ns, em, wm = self.queue[0]
             if waiting and self.size_ns < t_ns - int(self.size_period * 1e9) + 1:
                 return

@@ -37,7 +37,17 @@ def domain(monkeypatch):
 
 
 
-def test_alpha_on_the_topic_converges(domain):
+def _log_tails(log_dir, codes) -> str:
+    out = []
+    for name, code in codes.items():
+        if code != 0:
+            f = log_dir / f'{name}.log'
+            tail = f.read_text().splitlines()[-30:] if f.exists() else ['(no log)']
+            out.append(f'--- {name} exit {code}:\n' + '\n'.join(tail))
+    return '\n'.join(out)
+
+
+def test_alpha_on_the_topic_converges(domain, tmp_path):
     node = rclpy.create_node('test_estimation_collector')
     size, state, truth, angles, diag = [], [], [], [], []
     node.create_subscription(BacklashSize, 'estimation/backlash/size', size.append, SENSOR_QOS)
@@ -53,7 +63,7 @@ def test_alpha_on_the_topic_converges(domain):
                                   'powertrain/torque_request:3']},
         'scenario': {'seconds': SECONDS},
         'size_estimator': {'initial_alpha': ALPHA / 2}})
-    with GraphRunner(spec, echo=False) as runner:
+    with GraphRunner(spec, echo=False, log_dir=tmp_path) as runner:
         end = time.monotonic() + 240
         exited = None
         while exited is None and time.monotonic() < end:
@@ -63,7 +73,7 @@ def test_alpha_on_the_topic_converges(domain):
         # the estimators lag behind the plant: let them finish the queued data
         drain(node, lambda: len(size) + len(state), quiet=5.0, limit=120.0)
         runner.stop()
-        assert runner.exit_code() == 0, runner.codes
+        assert runner.exit_code() == 0, _log_tails(tmp_path, runner.codes)
     node.destroy_node()
     t_end_ns = int(SECONDS * 1e9)
     # the size estimates of the drive arrived at 100 Hz, in order and without

@@ -148,14 +148,27 @@ def run_node(factory: Callable[[], Node], args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ParameterError, ValueError, FileNotFoundError) as exc:
-        print(f'error: {exc}', file=sys.stderr, flush=True)
-        code = 2
+        if node is not None and not rclpy.ok():
+            pass  # raised by a callback racing the shutdown: a clean stop
+        else:
+            print(f'error: {exc}', file=sys.stderr, flush=True)
+            code = 2
+    except Exception:  # noqa: BLE001
+        # A SIGINT shuts the context down under a running callback; its
+        # publish then raises (RCLError, invalid handle). That is a clean
+        # stop; anything else while the context is alive is a real failure.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             close = getattr(node, 'close', None)
             if close is not None:
                 close()
-            node.destroy_node()
+            try:
+                node.destroy_node()
+            except Exception:  # noqa: BLE001 - handles already gone with the context
+                if rclpy.ok():
+                    raise
         rclpy.try_shutdown()
     return code
 

@@ -230,7 +230,6 @@ class SizeEstimator:
                                           default=float(self.x[5]))
                 self.x = self.F @ self.x + self.B * u_j
         v = self.vehicle
-        p = self.params
         u = self.delay.value_at(t - v.L_e, default=float(self.x[5]))
         self._switch_modes(t, u)
         c = self.C_pos if self.mode in ('wait+', 'est+') else self.C_neg

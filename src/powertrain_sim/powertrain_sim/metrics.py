@@ -12,7 +12,6 @@ defined by symmetry (a_ref < 0: "reaching a_ref" means a <= 0.9 a_ref).
 """
 from __future__ import annotations
 
-import math
 from typing import Mapping, Optional
 
 import numpy as np

@@ -14,14 +14,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Callable, Optional, Sequence
+from typing import Callable, Optional
 
 import numpy as np
 
 from .plant import NS, Plant, PlantConfig, TRUTH_FIELDS, steady_state
 from .road import RoadLoad
-from .scenarios import DriverProfile
-from .sensors import Ecs, EcsConfig, EcsSample, ToothWheel, ToothWheelConfig, abs_wheel, engine_wheel
+from .sensors import Ecs, EcsConfig, EcsSample, ToothWheelConfig, abs_wheel, engine_wheel
 from .vehicle import Vehicle
 
 __all__ = ['Simulator', 'SimRecord', 'simulate']

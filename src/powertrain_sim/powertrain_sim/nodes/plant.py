@@ -36,7 +36,6 @@ from ..cli import single_threaded_blas
 
 single_threaded_blas()
 
-import rclpy  # noqa: E402
 from backlash_msgs.msg import EngineTorque, PlantTruth, PulseEvents, TorqueRequest  # noqa: E402
 from rclpy.clock import Clock, ClockType  # noqa: E402
 from rclpy.node import Node  # noqa: E402

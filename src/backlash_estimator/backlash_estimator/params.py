@@ -11,7 +11,7 @@ import dataclasses
 import math
 from typing import Any, Callable, Mapping, Optional
 
-__all__ = ['ParamSpec', 'params_from_mapping', 'load_estimator_config']
+__all__ = ['ParamSpec', 'ValidatedParams', 'params_from_mapping', 'load_estimator_config']
 
 
 @dataclasses.dataclass(frozen=True)
@@ -21,6 +21,18 @@ class ParamSpec:
     description: str
     check: Optional[Callable[[float], bool]] = None
     must: str = ''
+
+
+class ValidatedParams:
+    """Base of the parameter dataclasses: ``from_mapping`` with validation."""
+
+    SPEC: dict = {}
+    SOURCE = 'parameters'  # section named in error messages
+
+    @classmethod
+    def from_mapping(cls, data: Optional[Mapping[str, Any]], source: Optional[str] = None):
+        """Validated parameters from a mapping (unknown keys refused)."""
+        return params_from_mapping(cls, data, source or cls.SOURCE)
 
 
 def params_from_mapping(cls, data: Optional[Mapping[str, Any]], source: str):

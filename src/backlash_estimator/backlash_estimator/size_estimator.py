@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Mapping, Optional
+from typing import Optional
 
 import numpy as np
 
@@ -48,7 +48,7 @@ from powertrain_sim.vehicle import Vehicle
 
 from .delay import DelayLine
 from .kalman import discretize, stationary_gain
-from .params import ParamSpec, params_from_mapping
+from .params import ParamSpec, ValidatedParams
 
 __all__ = ['SizeEstimator', 'SizeParams', 'MODES']
 
@@ -57,7 +57,7 @@ MODE_INDEX = {m: k for k, m in enumerate(MODES)}  # as BacklashSize.MODE_*
 
 
 @dataclasses.dataclass(frozen=True)
-class SizeParams:
+class SizeParams(ValidatedParams):
     """Tuning of the size estimator (units in the field docs)."""
 
     rate: float = 100.0           #: filter rate (Hz)
@@ -76,6 +76,7 @@ class SizeParams:
     alpha_filter_tau: float = 2.0 #: time constant of the alpha_hat low-pass (s)
     alpha_min: float = 0.0        #: lower clamp of the output alpha (rad)
 
+    SOURCE = 'size'
     SPEC = {
         'rate': ParamSpec('filter rate (Hz)', lambda v: 1.0 <= v <= 10000.0, 'within [1, 10000] Hz'),
         'q_omega_m': ParamSpec('process noise on omega_m ((rad/s)^2/s)', lambda v: v >= 0, '>= 0'),
@@ -94,10 +95,6 @@ class SizeParams:
         'alpha_min': ParamSpec('lower clamp of the output alpha (rad)', lambda v: v >= 0, '>= 0'),
     }
 
-    @classmethod
-    def from_mapping(cls, data: Optional[Mapping[str, Any]], source: str = 'size') -> 'SizeParams':
-        """Validated parameters from a mapping (unknown keys refused)."""
-        return params_from_mapping(cls, data, source)
 
 
 class SizeEstimator:

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Mapping, Optional
+from typing import Optional
 
 import numpy as np
 
@@ -35,7 +35,7 @@ from powertrain_sim.vehicle import Vehicle
 
 from .delay import DelayLine
 from .kalman import discretize, stationary_gain
-from .params import ParamSpec, params_from_mapping
+from .params import ParamSpec, ValidatedParams
 
 __all__ = ['StateEstimator', 'StateParams', 'CONTACT', 'BACKLASH']
 
@@ -44,7 +44,7 @@ BACKLASH = 'backlash'
 
 
 @dataclasses.dataclass(frozen=True)
-class StateParams:
+class StateParams(ValidatedParams):
     """Tuning of the state estimator."""
 
     rate: float = 1000.0          #: filter rate (Hz)
@@ -56,6 +56,7 @@ class StateParams:
     r_theta_l: float = 1e-6       #: wheel angle measurement variance (rad^2)
     release_hysteresis: float = 0.0  #: a x must pass -this (rad/s) to leave contact
 
+    SOURCE = 'state'
     SPEC = {
         'rate': ParamSpec('filter rate (Hz)', lambda v: 10.0 <= v <= 20000.0, 'within [10, 20000] Hz'),
         'q_omega_m': ParamSpec('process noise on omega_m ((rad/s)^2/s)', lambda v: v >= 0, '>= 0'),
@@ -67,10 +68,6 @@ class StateParams:
         'release_hysteresis': ParamSpec('hysteresis on leaving contact (rad/s)', lambda v: v >= 0, '>= 0'),
     }
 
-    @classmethod
-    def from_mapping(cls, data: Optional[Mapping[str, Any]], source: str = 'state') -> 'StateParams':
-        """Validated parameters from a mapping (unknown keys refused)."""
-        return params_from_mapping(cls, data, source)
 
 
 class StateEstimator:

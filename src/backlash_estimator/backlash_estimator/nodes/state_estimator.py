@@ -52,7 +52,8 @@ class StateEstimatorNode(EstimatorInputs, Node):
         self.create_subscription(BacklashSize, 'estimation/backlash/size', self._on_size, SENSOR_QOS)
         self.pub = self.create_publisher(PowertrainState, 'estimation/powertrain/state', SENSOR_QOS)
         self.setup_inputs(StateEstimator(vehicle, params), stale_after)
-        self.create_timer(0.01, self._drain, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._size_published = False
+        self.create_timer(0.01, self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f'state estimator at {params.rate} Hz')
 
     def _on_size(self, msg: BacklashSize) -> None:
@@ -60,6 +61,7 @@ class StateEstimatorNode(EstimatorInputs, Node):
                 and math.isfinite(msg.theta_o_neg)):
             self.rejected += 1
             return
+        self._size_published = True
         self.size_ns = max(self.size_ns, time_to_ns(msg.header.stamp))
         self.est.set_alpha(msg.alpha_hat_filtered)
         self.est.set_offset(0.5 * (msg.theta_o_pos + msg.theta_o_neg))
@@ -69,10 +71,15 @@ class StateEstimatorNode(EstimatorInputs, Node):
         self.queue.extend(pairs)
         self._drain()
 
+    def _tick(self) -> None:
+        # the graph query stays off the per-message path: refreshed every 10 ms
+        self._size_published = self.count_publishers('estimation/backlash/size') > 0
+        self._drain()
+
     def _drain(self) -> None:
         # bounded work per callback: a long backlog is worked off over several
         # callbacks (the 10 ms timer), so Ctrl-C / SIGINT is served promptly
-        waiting = self.wait_for_size and self.count_publishers('estimation/backlash/size') > 0
+        waiting = self.wait_for_size and self._size_published
         budget = 500
         while self.queue and budget > 0:
             budget -= 1

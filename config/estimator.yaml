@@ -11,6 +11,8 @@
       wheel:
         tooth_error_std: 0.0015   # rad, per-tooth flank error of the ABS wheel
         q_jerk: 300.0             # rad^2/s^5
+        learn_pattern: true       # learn and remove the flank errors online
+        pattern_memory: 30        # revolutions the learnt pattern remembers
     size:
       rate: 100.0            # Hz (the ECS rate)
       q_omega_m: 1.0         # (rad/s)^2/s

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
-from backlash_msgs.msg import AngleEstimate, BacklashSize, PlantTruth, PowertrainState  # noqa: E402
+from backlash_msgs.msg import BacklashSize, PlantTruth, PowertrainState  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 
 from powertrain_sim.graph import load_graph  # noqa: E402
@@ -49,7 +49,7 @@ def _log_tails(log_dir, codes) -> str:
 
 def test_alpha_on_the_topic_converges(domain, tmp_path):
     node = rclpy.create_node('test_estimation_collector')
-    size, state, truth, angles, diag = [], [], [], [], []
+    size, state, truth, diag = [], [], [], []
     node.create_subscription(BacklashSize, 'estimation/backlash/size', size.append, SENSOR_QOS)
     node.create_subscription(PowertrainState, 'estimation/powertrain/state', state.append, SENSOR_QOS)
     node.create_subscription(PlantTruth, 'sim/truth', truth.append, SENSOR_QOS)
@@ -103,3 +103,9 @@ def test_alpha_on_the_topic_converges(domain, tmp_path):
     # diagnostics of the estimator nodes arrived
     names = {st.name.split('/')[-1] for arr in diag for st in arr.status}
     assert {'engine_prefilter', 'wheel_prefilter', 'size_estimator', 'state_estimator'} <= names
+    # the wheel prefilter learnt its tooth pattern (1.5 mrad flank errors in this graph)
+    wheel = [{kv.key: kv.value for kv in st.values} for arr in diag for st in arr.status
+             if st.name.endswith('wheel_prefilter')]
+    last = wheel[-1]
+    assert int(last['pattern_learnt_teeth']) == 48
+    assert 0.5e-3 < float(last['pattern_rms']) < 2e-3

@@ -25,8 +25,14 @@ from .prefilter import make_prefilter
 from .pulses import PulseDecoder
 from .size_estimator import SizeEstimator, SizeParams
 from .state_estimator import CONTACT, StateEstimator, StateParams
+from .tooth_pattern import PATTERN_KEYS, make_pattern_learner, split_pattern_params
 
-__all__ = ['EstimatorChain', 'ChainResult', 'OUTPUT_COLUMNS']
+__all__ = ['EstimatorChain', 'ChainResult', 'OUTPUT_COLUMNS', 'PREFILTER_KEYS']
+
+#: Keys of a sensor's prefilter section (besides the tooth-pattern keys):
+#: :func:`~.prefilter.make_prefilter`'s tuning arguments.
+PREFILTER_KEYS = frozenset({'tooth_error_std', 'q_jerk', 'q_omega', 'jitter_std', 'stale_time',
+                            'reinit_time', 'omega0', 'omega_std0', 'accel_std0'})
 
 OUTPUT_COLUMNS = ('t', 'alpha_hat', 'alpha_hat_filtered', 'theta_o_pos', 'theta_o_neg', 'size_mode',
                   'theta_b_hat', 'theta_d_hat', 'omega_m_hat', 'omega_l_hat', 'state_mode')
@@ -98,14 +104,26 @@ class EstimatorChain:
         if unknown:
             raise ValueError(f'prefilter: unknown parameter {sorted(unknown)[0]!r} '
                              '(expected the sections engine, wheel)')
-        eng_kw = dict(pp.get('engine') or {})
-        whl_kw = dict(pp.get('wheel') or {})
+        eng_kw, eng_pat = split_pattern_params(pp.get('engine'))
+        whl_kw, whl_pat = split_pattern_params(pp.get('wheel'))
+        for sensor, kw in (('engine', eng_kw), ('wheel', whl_kw)):
+            bad = set(kw) - PREFILTER_KEYS
+            if bad:
+                raise ValueError(f'prefilter.{sensor}: unknown parameter {sorted(bad)[0]!r} (expected '
+                                 f'{", ".join(sorted(PREFILTER_KEYS | set(PATTERN_KEYS)))})')
+            for key, val in kw.items():
+                if isinstance(val, bool) or not isinstance(val, (int, float)):
+                    raise ValueError(f'prefilter.{sensor}: parameter {key!r} must be a number, '
+                                     f'got {val!r}')
         v = vehicle
         self.dec_m = PulseDecoder(v.engine_teeth, v.engine_missing_teeth, 'engine', v.pulse_timer_resolution)
         self.dec_l = PulseDecoder(v.wheel_teeth, 0, 'wheel', v.pulse_timer_resolution)
         self.pf_m = make_prefilter(v.engine_teeth, v.engine_missing_teeth, v.pulse_timer_resolution,
                                    sensor='engine', **eng_kw)
         self.pf_l = make_prefilter(v.wheel_teeth, 0, v.pulse_timer_resolution, sensor='wheel', **whl_kw)
+        # per-tooth flank errors, learnt online (None: not learnt)
+        self.pat_m = make_pattern_learner(v.engine_teeth, v.engine_missing_teeth, eng_pat)
+        self.pat_l = make_pattern_learner(v.wheel_teeth, 0, whl_pat)
         self.use_prefilter = use_prefilter
 
     def run(self, engine_t: np.ndarray, wheel_t: np.ndarray, ecs_t: np.ndarray, ecs_u: np.ndarray,
@@ -137,6 +155,11 @@ class EstimatorChain:
         em_a = [a for _, a in em]
         wl_t = [s * 1e-9 for s, _ in wl]
         wl_a = [a for _, a in wl]
+        # the learners see each edge once, in time order, as in the node
+        if self.pat_m is not None:
+            em_a = self.pat_m.correct_batch(em_t, em_a).tolist()
+        if self.pat_l is not None:
+            wl_a = self.pat_l.correct_batch(wl_t, wl_a).tolist()
         t_start = max(em_t[2], wl_t[2], float(ecs_t[0]) if len(ecs_t) else 0.0)
         t_stop = float(t_end) if t_end is not None else min(em_t[-1], wl_t[-1])
         k0 = int(math.ceil(t_start / dt))

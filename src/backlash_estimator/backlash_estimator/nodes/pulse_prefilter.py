@@ -3,6 +3,8 @@
 Parameter ``sensor`` (engine | wheel) picks the wheel: subscribes
 ``powertrain/<sensor>/pulses`` (backlash_msgs/PulseEvents), decodes the
 edges (60-2 gap, lost and spurious edges, :mod:`backlash_estimator.pulses`),
+optionally corrects each edge for the learnt flank error of its tooth
+(``prefilter.<sensor>.learn_pattern``, :mod:`backlash_estimator.tooth_pattern`),
 runs the event-based prefilter of Paper IV §3.2 at every edge and publishes,
 for every pulse batch, the estimate at the batch stamp on
 ``estimation/<sensor>/angle`` (backlash_msgs/AngleEstimate), so the
@@ -40,6 +42,7 @@ from powertrain_sim.vehicle import load_vehicle, reference_vehicle_path  # noqa:
 
 from ..prefilter import DEFAULTS, make_prefilter  # noqa: E402
 from ..pulses import PulseDecoder, count_delta  # noqa: E402
+from ..tooth_pattern import make_pattern_learner  # noqa: E402
 
 
 class PulsePrefilterNode(Node):
@@ -57,6 +60,12 @@ class PulsePrefilterNode(Node):
         q = declare(self, f'prefilter.{s}.q_jerk', float(DEFAULTS[s]['q_jerk']),
                     'intensity of the white jerk of the triple integrator (rad^2/s^5)',
                     lambda v: v > 0, 'must be > 0')
+        learn = declare(self, f'prefilter.{s}.learn_pattern', False,
+                        'learn the per-tooth flank errors online and correct the edge angles '
+                        '(backlash_estimator.tooth_pattern)')
+        memory = declare(self, f'prefilter.{s}.pattern_memory', 30,
+                         'revolutions the learnt tooth pattern remembers (-)', lambda v: v >= 1,
+                         'must be >= 1')
         self.min_edges = declare(self, 'min_edges', 5, 'edges before the first estimate is published '
                                  '(the filter converges on the first edges)', lambda v: v >= 1,
                                  'must be >= 1')
@@ -68,6 +77,8 @@ class PulsePrefilterNode(Node):
         self.missing = v.engine_missing_teeth if s == 'engine' else 0
         self.decoder = PulseDecoder(self.teeth, self.missing, s, v.pulse_timer_resolution)
         self.pf = make_prefilter(self.teeth, self.missing, v.pulse_timer_resolution, err, sensor=s, q_jerk=q)
+        self.pattern = make_pattern_learner(self.teeth, self.missing,
+                                            {'learn_pattern': learn, 'pattern_memory': memory})
         self.count = None
         self.counters = {'batches': 0, 'edges': 0, 'count_jumps': 0, 'edges_lost_in_transport': 0,
                          'bad_geometry': 0, 'stamp_backwards': 0, 'stale_published': 0,
@@ -85,7 +96,8 @@ class PulsePrefilterNode(Node):
         self.create_timer(1.0, self._diag, clock=steady)
         self.wall0 = time.monotonic()
         self.get_logger().info(f'{s} prefilter: {self.teeth}-{self.missing} wheel, q_jerk={q}, '
-                               f'tooth error {err} rad')
+                               f'tooth error {err} rad, tooth pattern '
+                               f'{"learnt (memory " + str(memory) + " rev)" if learn else "not learnt"}')
 
     def _on_pulses(self, msg: PulseEvents) -> None:
         c = self.counters
@@ -108,6 +120,8 @@ class PulsePrefilterNode(Node):
         decoded = self.decoder.push(edges, now_ns=stamp)
         for j, (t_ns, angle) in enumerate(decoded):
             nxt = decoded[j + 1][1] if j + 1 < len(decoded) else self.decoder.next_angle
+            if self.pattern is not None:
+                angle = self.pattern.correct(t_ns * 1e-9, angle)
             self.pf.edge(t_ns * 1e-9, angle, nxt)
         if not decoded and self.decoder.next_angle is not None:
             self.pf.set_next_angle(self.decoder.next_angle)
@@ -148,6 +162,11 @@ class PulsePrefilterNode(Node):
         values = dict(self.counters)
         values.update({f'decoder_{k}': v for k, v in self.decoder.counters.items()})
         values.update({f'prefilter_{k}': v for k, v in self.pf.counters.items()})
+        if self.pattern is not None:
+            values.update({f'pattern_{k}': v for k, v in self.pattern.counters.items()})
+            values['pattern_learnt_teeth'] = self.pattern.learnt_teeth
+            values['pattern_rms'] = self.pattern.pattern_rms
+            values['pattern_fit_rms'] = self.pattern.fit_rms
         values['update_rate_hz'] = self.counters['edges'] / wall
         values['innovation'] = float(getattr(self.pf, 'innovation', 0.0) or 0.0)
         stale = time.monotonic() - self.last_wall > self.stale_after

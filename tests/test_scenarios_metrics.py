@@ -1,8 +1,6 @@
 """Scenarios (SPEC section 6) and driveability metrics (SPEC section 5)."""
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 

@@ -479,6 +479,19 @@ class PulseDecoder:
             dev = (t - tc - pk) / p1
             if -0.5 * self.tolerance <= dev <= 0.5 * self.tolerance and \
                     (t - tc) / p1 >= self.spurious_ratio:
+                if k == 1 and pos + 1 < self.teeth and self.missing:
+                    # the next tooth, no gap crossed: _accept + _accept_raw inlined
+                    # (the bookkeeping reduces to these lines; ~2/3 of the engine edges)
+                    self._pos = pos + 1
+                    n = self._n + 1
+                    self._n = n
+                    self._t = t
+                    hist.append((n, float(t)))
+                    if len(hist) > 7:
+                        del hist[0]
+                    self.counters['accepted'] += 1
+                    self._out.append((t, TWO_PI * n / self.teeth, False))
+                    return
                 self._accept(t, k)
                 return
         pred = self._predict(hist, self.kmax)

@@ -228,17 +228,22 @@ class StateEstimator:
                 return
             self.initialise(t, theta_m, theta_l, omega_m or 0.0, omega_l or 0.0)
             self._g = {m: self._combined(m) for m in (CONTACT, BACKLASH)}
+            self._buf = np.zeros(10)
         elif self.t is not None and t - self.t > 1.5 * self.dt:
             self._predict_missing(t)
         v = self.vehicle
         prior = self._prior
         u = self.delay.value_at(t - v.L_e, default=float(prior[5]))
         mode = self.mode
-        z = prior.tolist()
-        out = self._g[mode] @ np.array(z + [theta_m, theta_l, u])
+        buf = self._buf                 # [x-, y, u], reused: no array built per step
+        buf[:7] = prior
+        buf[7] = theta_m
+        buf[8] = theta_l
+        buf[9] = u
+        out = self._g[mode] @ buf
         x = out[:7]
-        i0 = theta_m - z[0]
-        i1 = theta_l - z[2]
+        i0 = theta_m - buf[0]
+        i1 = theta_l - buf[2]
         self._isq0 = 0.99 * self._isq0 + 0.01 * i0 * i0
         self._isq1 = 0.99 * self._isq1 + 0.01 * i1 * i1
         self.updates += 1

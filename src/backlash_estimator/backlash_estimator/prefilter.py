@@ -230,7 +230,7 @@ class EventPrefilter:
                  'stale_time', 'reinit_time', 'omega0', 'omega_std0', 'accel_std0', 'name',
                  'counters', 'innovation', '_half', '_rq', '_init', '_t', '_te', '_ze', '_the',
                  '_next', '_interval', '_th', '_w', '_a', '_p00', '_p01', '_p02', '_p11', '_p12',
-                 '_p22')
+                 '_p22', '_late')
 
     def __init__(self, pitch: float, q_jerk: float, r_angle: float = 0.0,
                  timer_resolution: float = 0.0, jitter_std: float = 0.0, q_omega: float = 0.0,
@@ -265,6 +265,7 @@ class EventPrefilter:
         self.q_jerk = float(q_jerk)
         self.q_omega = float(q_omega)
         self.r_angle = float(r_angle)
+        self._late = 2.0 * math.sqrt(self.r_angle)  # a flank may come this much late (rad)
         self.timer_resolution = float(timer_resolution)
         self.jitter_std = float(jitter_std)
         self.stale_time = stale_time
@@ -613,7 +614,15 @@ class EventPrefilter:
         if d <= 0.0:
             return th + w * d + 0.5 * a * d * d, w + a * d
         since = t_s - self._te
-        d_a = min(d, max(0.0, self.stale_time_at() - (self._t - self._te)))
+        st = self.stale_time                    # = stale_time_at(), inlined (hot path)
+        if st is None:
+            iv = self._interval
+            st = 0.2 if iv is None or iv < 0.025 else 8.0 * iv
+        d_a = st - (self._t - self._te)
+        if d_a > d:
+            d_a = d
+        elif d_a < 0.0:
+            d_a = 0.0
         th += w * d_a + 0.5 * a * d_a * d_a
         w += a * d_a
         rest = d - d_a
@@ -622,11 +631,11 @@ class EventPrefilter:
             th += w * rest
             hi = self._ze + dist * (1.0 - 1e-6)
         else:
-            hi = (self._ze + max(dist, self._maxstep) * (1.0 - 1e-6)
-                  + 2.0 * math.sqrt(self.r_angle))
+            hi = (self._ze + (dist if dist > self._maxstep else self._maxstep) * (1.0 - 1e-6)
+                  + self._late)
         if th > hi:
             th = hi
-        lo = min(self._the, self._ze)
+        lo = self._the if self._the < self._ze else self._ze
         if th < lo:
             th = lo
             if w < 0.0:

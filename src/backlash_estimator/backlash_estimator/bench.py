@@ -9,9 +9,11 @@ speed against real time on the 60 s drive.
 """
 from __future__ import annotations
 
+import os
 import tempfile
 import time
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -52,6 +54,19 @@ def _after6(m: dict):
     return max(per) if per else None
 
 
+def _pair_ms(m: dict) -> Optional[str]:
+    med, mx = m.get('contact_time_error_median_converged'), m.get('contact_time_error_max_converged')
+    if med is None or mx is None:
+        return None
+    return f'{1e3 * med:.2f} / {1e3 * mx:.2f} ms'
+
+
+#: The independent simulator's drive (not made by this project), when present
+#: beside the checkout (``make bench`` runs in the repository root);
+#: ``BACKLASH_EXTERNAL_DRIVE`` names another folder.
+EXTERNAL_DRIVE = Path('..') / 'shared' / 'data' / 'external_drive_a'
+
+
 def bench_estimation() -> dict:
     """Run the estimation benchmark; returns the JSON-ready result."""
     ref = default_vehicle()
@@ -63,6 +78,9 @@ def bench_estimation() -> dict:
         for name, scale in (('reference', 1.0), ('alpha_0.5x', 0.5), ('alpha_2x', 2.0)):
             ds = load_dataset(_drive(tmp / name, ref.alpha * scale))
             runs[name] = _metrics(replay(ds))
+        ext = Path(os.environ.get('BACKLASH_EXTERNAL_DRIVE', EXTERNAL_DRIVE))
+        if (ext / 'engine_pulses.csv').is_file():
+            runs['external_drive'] = _metrics(replay(load_dataset(ext)))
         ds = load_dataset(tmp / 'reference')
         runs['no_prefilter'] = _metrics(replay(ds, use_prefilter=False))
         for name, change in (('model_k_plus_10pct', {'k': ref.k * 1.1}),
@@ -107,10 +125,31 @@ def bench_estimation() -> dict:
         Figure('contact_time_error max (after convergence)', r['contact_time_error_max_converged'],
                '<= 0.002 s', (r['contact_time_error_max_converged'] or 1) <= 0.002, 's'),
     ]
+    # "same accuracy" at 0.5x and 2x alpha: the reference's targets, met again
     for name in ('alpha_0.5x', 'alpha_2x'):
         m = runs[name]
-        figs.append(Figure(f'alpha_error at the end ({name})', m['alpha_error'], '<= 0.03',
-                           m['alpha_error'] is not None and m['alpha_error'] <= 0.03))
+        figs += [
+            Figure(f'alpha_error at the end ({name})', m['alpha_error'], '<= 0.03',
+                   m['alpha_error'] is not None and m['alpha_error'] <= 0.03),
+            Figure(f'theta_b_rms_error / alpha after convergence ({name})',
+                   m['theta_b_rms_error_converged'], '<= 0.05',
+                   (m['theta_b_rms_error_converged'] or 1) <= 0.05),
+            Figure(f'contact_time_error median / max after convergence ({name})',
+                   _pair_ms(m), '<= 0.5 / 2 ms',
+                   (m['contact_time_error_median_converged'] or 1) <= 0.0005
+                   and (m['contact_time_error_max_converged'] or 1) <= 0.002),
+        ]
+    if 'external_drive' in runs:
+        m = runs['external_drive']
+        figs += [
+            Figure('external drive: alpha_error at the end', m['alpha_error'], '<= 0.03',
+                   m['alpha_error'] is not None and m['alpha_error'] <= 0.03),
+            Figure('external drive: theta_b_rms_error / alpha after convergence',
+                   m['theta_b_rms_error_converged'], '<= 0.05',
+                   (m['theta_b_rms_error_converged'] or 1) <= 0.05),
+            Figure('external drive: contact_time_error median / max after convergence', _pair_ms(m),
+                   'report (thesis ~ 1 ms)', None),
+        ]
     shift_k = runs['model_k_plus_10pct']['alpha_hat'] / r['alpha_hat'] - 1
     shift_tau = runs['model_tau_Le_plus_50pct']['alpha_hat'] / r['alpha_hat'] - 1
     figs += [

@@ -71,19 +71,27 @@ def traverse_switches(contacts) -> list:
     return out
 
 
-def converged_metrics(truth: dict, alpha_true: float, cols: dict, contacts, m: dict) -> dict:
+#: alpha error (-) the state estimator's alpha must stay within for the
+#: ``*_converged`` figures: the size estimator's accuracy target (issue 3).
+CONVERGED_TOL = 0.03
+
+
+def converged_metrics(truth: dict, alpha_true: float, cols: dict, contacts, m: dict,
+                      tol: float = CONVERGED_TOL) -> dict:
     """theta_b and contact-time metrics from the first traverse after convergence.
 
     The estimators start from an initial guess of alpha (half the true one
     in the benchmarks); until the alpha the state estimator uses -- the
     low-passed alpha_hat_filtered -- has converged, the position estimate is
-    necessarily off. These figures cover the traverses after the filtered
-    estimate's ``traverses_to_converge`` (keys ``*_converged``).
+    necessarily off (a 5 % error of a 0.058 rad gap is 4 ms of contact
+    time). These figures cover the traverses after which the filtered
+    estimate stays within ``tol`` of the truth (keys ``*_converged``;
+    ``traverses_to_converge_filtered``).
     """
     mf = estimation_summary(truth['t'], truth['theta_b'], alpha_true, alpha_t=cols['t'],
                             alpha_hat=cols['alpha_hat_filtered'], est_t=cols['t'],
                             theta_b_hat=cols['theta_b_hat'],
-                            switch_times=traverse_switches(contacts))
+                            switch_times=traverse_switches(contacts), tol=tol)
     conv = mf.get('traverses_to_converge')
     trav = m.get('traverses') or []
     if conv is None or conv >= len(trav):
@@ -110,9 +118,14 @@ def replay(ds, params_file=None, use_prefilter: bool = True, ecs_sync: bool = Tr
     Returns a dict with 'columns' (the estimates), 'summary', 'dataset',
     'contacts' and 'vehicle'.
     """
-    sections = load_estimator_config(params_file or default_params_path())
-    size_p = SizeParams.from_mapping(sections.get('size'), 'size')
-    state_p = StateParams.from_mapping(sections.get('state'), 'state')
+    pfile = params_file or default_params_path()
+    sections = load_estimator_config(pfile)
+    try:
+        size_p = SizeParams.from_mapping(sections.get('size'), 'size')
+        state_p = StateParams.from_mapping(sections.get('state'), 'state')
+        EstimatorChain(ds.vehicle, size_p, state_p, sections.get('prefilter'), use_prefilter)
+    except ValueError as exc:
+        raise ValueError(f'{pfile}: {exc}') from exc
     vehicle = ds.vehicle if initial_alpha is None else ds.vehicle.replace(alpha=initial_alpha)
     ecs_t = np.asarray(ds.ecs['t'], dtype=float)
     sync = None

@@ -51,7 +51,12 @@ def params_from_mapping(cls, data: Optional[Mapping[str, Any]], source: str):
             values[key] = raw
             continue
         if isinstance(default, str):
-            values[key] = str(raw)
+            if not isinstance(raw, str):
+                raise ValueError(f'{source}: parameter {key!r}: expected a string, got {raw!r}')
+            spec = cls.SPEC.get(key)
+            if spec and spec.check and not spec.check(raw):
+                raise ValueError(f'{source}: parameter {key!r}: must be {spec.must}, got {raw!r}')
+            values[key] = raw
             continue
         if isinstance(raw, bool) or not isinstance(raw, (int, float)):
             raise ValueError(f'{source}: parameter {key!r}: expected a number, got {raw!r}')

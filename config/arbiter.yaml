@@ -1,0 +1,19 @@
+# Parameters of the `arbiter` node (backlash_controller.arbiter.ArbiterParams);
+# the laws' tuned parameters come from config/controllers/ (params_file).
+/**:
+  ros__parameters:
+    controller: switching_mod   # industrial pid pid_comp switching switching_mod lq
+    rate: 100.0                 # Hz, must match the plant's control_period
+    inputs: estimated           # estimated | truth
+    a_released: -0.5            # m/s^2 at released pedal
+    a_full: 3.0                 # m/s^2 at full pedal
+    tip_hysteresis: 2.0         # Nm
+    mode_hysteresis: 0.002      # rad
+    min_dwell: 0.02             # s
+    stale_after: 0.03           # s
+    recover_time: 0.2           # s
+    switch_rate: 5000.0         # Nm/s: the largest step at a switch is switch_rate / rate
+    bumpless_time: 0.3          # s
+    max_input_lag: 0.002        # s
+    input_timeout: 1.0          # wall s
+    use_sim_time: true

@@ -1,0 +1,46 @@
+# The closed loop of thesis Fig. 5.1: plant -> prefilters -> size and state
+# estimators -> arbiter -> plant, the scenario node as the driver's pedal.
+# Every node is its own process; the plant runs in lockstep with the arbiter.
+graph: sim_closed_loop
+nodes:
+  - name: plant
+    package: powertrain_sim
+    executable: plant
+    params: [plant.yaml]
+    parameters:
+      duration: 30.0
+      true_alpha: 0.029
+      engine_tooth_error: 0.0005
+      wheel_tooth_error: 0.0015
+      wait_topics: ["powertrain/engine/torque:2", "powertrain/engine/pulses", "powertrain/wheel/pulses",
+                    "estimation/engine/angle:2", "estimation/wheel/angle:2",
+                    "estimation/backlash/size:2", "estimation/powertrain/state",
+                    "powertrain/torque_request:3", "driver/pedal"]
+  - name: scenario
+    package: powertrain_sim
+    executable: scenario
+    params: [scenario_closed_loop.yaml]
+  - name: engine_prefilter
+    package: backlash_estimator
+    executable: pulse_prefilter
+    params: [estimator.yaml]
+    parameters: {sensor: engine, use_sim_time: true}
+  - name: wheel_prefilter
+    package: backlash_estimator
+    executable: pulse_prefilter
+    params: [estimator.yaml]
+    parameters: {sensor: wheel, use_sim_time: true}
+  - name: size_estimator
+    package: backlash_estimator
+    executable: size_estimator
+    params: [estimator.yaml]
+    parameters: {initial_alpha: 0.029, use_sim_time: true}
+  - name: state_estimator
+    package: backlash_estimator
+    executable: state_estimator
+    params: [estimator.yaml]
+    parameters: {use_sim_time: true}
+  - name: arbiter
+    package: backlash_controller
+    executable: arbiter
+    params: [arbiter.yaml]

@@ -1,0 +1,112 @@
+"""Control benchmark (``results/bench/control.json``), run by ``make bench``.
+
+Every controller x {true, estimated states} x true alpha {0.5, 1, 2} x the
+vehicle file's x {no noise, 5 % measurement noise} on the tip-in scenario
+(Paper I Figs. 6-8), with the shipped tuned parameters
+(``config/controllers``). Estimated runs share one 20 s warm-up drive per
+(alpha, noise) under ``industrial`` (the warm-up does not depend on the
+law). Figures of issue 4:
+
+- the best active controller (switching, switching_mod, lq) with estimated
+  states: rise_time at least 30 % shorter than industrial's (also estimated)
+  at no larger contact_jerk;
+- that controller with the true alpha at 0.5x and 2x: contact_jerk <= 1.3x
+  its nominal value;
+- pid_comp beats pid (shorter rise time at no larger contact jerk), and the
+  switching controllers traverse faster than both (true states, Paper I).
+"""
+from __future__ import annotations
+
+import time
+
+from powertrain_sim.bench import Figure, machine_info
+from powertrain_sim.vehicle import default_vehicle
+
+from .closed_loop import finish_loop, prepare_loop
+from .config import load_law_params
+from .laws import CONTROLLERS
+
+__all__ = ['bench_control', 'ACTIVE']
+
+ACTIVE = ('switching', 'switching_mod', 'lq')
+ALPHAS = (0.5, 1.0, 2.0)
+NOISES = (0.0, 0.05)
+KEYS = ('rise_time', 'contact_jerk', 'time_to_contact', 'traverse_time', 'impact_speed', 'settling_time',
+        'max_jerk')
+
+
+def _run_grid(vehicle, law_params, progress=None) -> list[dict]:
+    rows = []
+    for estimated in (False, True):
+        for scale in ALPHAS:
+            for noise in NOISES:
+                t = time.monotonic()
+                loop, _, t0, a_ref = prepare_loop(vehicle, estimated, scale, noise)
+                for name in CONTROLLERS:
+                    res = finish_loop(loop, name, law_params, t0, a_ref)
+                    row = {'controller': name, 'states': 'estimated' if estimated else 'true',
+                           'alpha_scale': scale, 'noise': noise}
+                    row.update({k: res.metrics.get(k) for k in KEYS})
+                    row['fallback_periods'] = int(sum(1 for tt, f in zip(res.status['t'], res.status['fallback'])
+                                                      if tt >= t0 and f))
+                    rows.append(row)
+                if progress:
+                    progress(f'{"estimated" if estimated else "true"} states, alpha x{scale}, noise {noise}: '
+                             f'{time.monotonic() - t:.1f} s')
+    return rows
+
+
+def _find(rows, name, states='true', scale=1.0, noise=0.0):
+    for r in rows:
+        if (r['controller'], r['states'], r['alpha_scale'], r['noise']) == (name, states, scale, noise):
+            return r
+    raise KeyError(name)
+
+
+def bench_control(progress=None) -> dict:
+    """Run the control benchmark; returns the JSON-ready result."""
+    import sys
+    v = default_vehicle()
+    law_params = load_law_params()
+    say = progress or (lambda msg: print(f'bench control: {msg}', file=sys.stderr, flush=True))
+    t_all = time.monotonic()
+    rows = _run_grid(v, law_params, say)
+    wall = time.monotonic() - t_all
+    figs = []
+    ind = _find(rows, 'industrial', 'estimated')
+    ok_rows = [(_find(rows, n, 'estimated'), n) for n in ACTIVE]
+    feasible = [(r['rise_time'], n) for r, n in ok_rows if r['rise_time'] is not None
+                and r['contact_jerk'] is not None and ind['contact_jerk'] is not None
+                and r['contact_jerk'] <= ind['contact_jerk']]
+    best = min(feasible)[1] if feasible else min(
+        ((r['rise_time'] or 9.0), n) for r, n in ok_rows)[1]
+    b = _find(rows, best, 'estimated')
+    ratio = (b['rise_time'] / ind['rise_time']) if b['rise_time'] and ind['rise_time'] else None
+    figs += [
+        Figure('industrial (estimated states): rise_time / contact_jerk',
+               f"{ind['rise_time']:.3f} s / {ind['contact_jerk']:.1f} m/s^3", None, None),
+        Figure(f'best active controller: {best} (estimated states): rise_time / contact_jerk',
+               f"{b['rise_time']:.3f} s / {b['contact_jerk']:.1f} m/s^3" if b['rise_time'] else None,
+               'contact_jerk <= industrial', bool(feasible)),
+        Figure(f'{best} rise_time / industrial rise_time (estimated states)', ratio, '<= 0.70',
+               ratio is not None and ratio <= 0.70 and bool(feasible)),
+    ]
+    for scale in (0.5, 2.0):
+        r = _find(rows, best, 'estimated', scale)
+        q = (r['contact_jerk'] / b['contact_jerk']) if r['contact_jerk'] and b['contact_jerk'] else None
+        figs.append(Figure(f'{best} contact_jerk at alpha x{scale} / nominal (estimated states)', q,
+                           '<= 1.3', q is not None and q <= 1.3))
+    pid, pc = _find(rows, 'pid'), _find(rows, 'pid_comp')
+    beats = (pc['rise_time'] is not None and pid['rise_time'] is not None and pc['rise_time'] < pid['rise_time']
+             and pc['contact_jerk'] <= pid['contact_jerk'] * 1.05)
+    figs.append(Figure('pid_comp vs pid (true states): rise_time', f"{pc['rise_time']:.3f} s vs "
+                       f"{pid['rise_time']:.3f} s (jerk {pc['contact_jerk']:.1f} vs {pid['contact_jerk']:.1f})",
+                       'pid_comp faster at no larger jerk (+5 %)', beats))
+    lin = min(pid['traverse_time'] or 9, pc['traverse_time'] or 9)
+    for n in ('switching', 'switching_mod'):
+        r = _find(rows, n)
+        figs.append(Figure(f'{n} traverse_time vs pid / pid_comp (true states)', r['traverse_time'],
+                           f'< {lin:.3f} s', r['traverse_time'] is not None and r['traverse_time'] < lin, 's'))
+    figs.append(Figure('control benchmark wall time (72 runs)', wall, None, None, 's'))
+    return {'benchmark': 'control', 'machine': machine_info(), 'runs': rows, 'best_active': best,
+            'figures': figs}

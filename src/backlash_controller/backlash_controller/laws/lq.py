@@ -1,0 +1,159 @@
+"""``lq``: linear state feedback with integral action in contact (Paper III §4).
+
+Paper III uses "a linear state feedback controller (LQ), roughly tuned to
+reduce the oscillations when the system is in contact mode; integral
+action is used to reach the desired acceleration; bumpless transfer
+initialises the control signal" when it takes over. Here it is the
+contact-mode law; in the gap the modified backlash law (eq. 17 of Paper I)
+steers the engine side onto the wheel side, as in ``switching_mod``.
+
+Design model, contact on side s (theta_i = s alpha), b_m = b_l = 0 part of
+the dynamics (the rest, with the road load, is a disturbance that the
+integral removes)::
+
+    x = [theta_s, omega_d, T_m, z],  theta_s = theta_d - theta_i,  omega_d = omega_m / i - omega_l
+    T_s = k theta_s + c omega_d
+    d theta_s / dt = omega_d
+    d omega_d / dt = T_m / (J_m i) - T_s (1 / (J_m i^2) + 1 / J_l)
+    d T_m / dt     = (u - T_m) / tau_eng
+    d z / dt       = a - a_ref,   a = r T_s / J_l
+
+discretised (zero-order hold) at the control period; the gain K of the
+discrete LQ problem min sum x' Q x + r_u u^2, Q = diag(q_twist, q_osc,
+q_torque, q_int), from the discrete Riccati equation, with the engine
+delay as d = L_e / dt stored past requests in the state. u = -K x. The
+integral state is initialised (and back-calculated after limits) so that
+u continues from the previous request: bumpless transfer, anti-windup.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy.linalg import solve_discrete_are
+
+from backlash_estimator.kalman import discretize
+from backlash_estimator.params import ParamSpec, ValidatedParams
+
+from ..base import BACKLASH, CONTACT, Controller
+from .switching import backlash_mod_law
+
+__all__ = ['LQ', 'LQParams', 'lq_gain', 'lq_model']
+
+_POS = ParamSpec('weight', lambda v: v > 0, '> 0')
+
+
+@dataclasses.dataclass(frozen=True)
+class LQParams(ValidatedParams):
+    """Weights of the contact-mode LQ and the backlash-mode law."""
+
+    q_int: float = 1.0e4           #: weight on the integral of the acceleration error ((m/s)^-2)
+    q_osc: float = 1.0e3           #: weight on the relative speed omega_d ((rad/s)^-2)
+    q_twist: float = 1.0           #: weight on the twist theta_s (rad^-2)
+    q_torque: float = 1.0e-4       #: weight on T_m (Nm^-2)
+    r_u: float = 1.0e-2            #: weight on the request (Nm^-2)
+    k5: float = 8.0e3              #: backlash law, s^0 coefficient (1/s^3)
+    k6: float = 1.2e3              #: backlash law, s^1 coefficient (1/s^2)
+    k7: float = 60.0               #: backlash law, s^2 coefficient (1/s)
+    landing_offset: float = 0.01   #: aim this far beyond the contact (rad)
+
+    SOURCE = 'controller lq'
+    SPEC = {
+        'q_int': _POS, 'q_osc': _POS, 'q_twist': _POS, 'q_torque': _POS, 'r_u': _POS,
+        'k5': _POS, 'k6': _POS, 'k7': _POS,
+        'landing_offset': ParamSpec('aim beyond the contact (rad)', lambda v: 0 <= v <= 0.2, 'within [0, 0.2] rad'),
+    }
+
+
+def lq_model(v) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous design model (A 4x4, B 4x1) on [theta_s, omega_d, T_m, z] (see module notes)."""
+    jm_i = v.J_m * v.i
+    g = 1.0 / (v.J_m * v.i ** 2) + 1.0 / v.J_l
+    a = np.array([
+        [0.0, 1.0, 0.0, 0.0],
+        [-v.k * g, -v.c * g, 1.0 / jm_i, 0.0],
+        [0.0, 0.0, -1.0 / v.tau_eng, 0.0],
+        [v.r_wheel * v.k / v.J_l, v.r_wheel * v.c / v.J_l, 0.0, 0.0],
+    ])
+    b = np.array([[0.0], [0.0], [1.0 / v.tau_eng], [0.0]])
+    return a, b
+
+
+def lq_gain(v, params: LQParams, dt: float) -> np.ndarray:
+    """State-feedback gain K (1 x (4 + d)) of the discrete LQ problem at period dt.
+
+    The engine delay L_e is d = round(L_e / dt) periods of input delay: the
+    design state is [theta_s, omega_d, T_m, z, u[k-1], ..., u[k-d]].
+    """
+    a, b = lq_model(v)
+    f, g, _ = discretize(a, b, np.zeros((4, 4)), dt)
+    d = int(round(v.L_e / dt))
+    n = 4 + d
+    fa = np.zeros((n, n))
+    ga = np.zeros((n, 1))
+    fa[:4, :4] = f
+    if d == 0:
+        ga[:4] = g
+    else:
+        fa[:4, n - 1:n] = g            # the oldest stored request acts now
+        ga[4, 0] = 1.0                 # u[k] is stored
+        for j in range(5, n):
+            fa[j, j - 1] = 1.0         # shift
+    q = np.zeros((n, n))
+    q[:4, :4] = np.diag([params.q_twist, params.q_osc, params.q_torque, params.q_int])
+    r = np.array([[params.r_u]])
+    p = solve_discrete_are(fa, ga, q, r)
+    return np.linalg.solve(r + ga.T @ p @ ga, ga.T @ p @ fa)
+
+
+class LQ(Controller):
+    """LQ acceleration controller in contact, eq. 17 in the gap."""
+
+    name = 'lq'
+    switching = True
+
+    def __init__(self, vehicle, params: LQParams = LQParams(), dt: float = 0.01):
+        super().__init__(vehicle, params, dt)
+        self.K = lq_gain(vehicle, params, dt)[0]
+        self._hist = [0.0] * (len(self.K) - 4)   # u[k-1] .. u[k-d] (Nm)
+        if not abs(self.K[3]) > 0:
+            raise ValueError('controller lq: the integral gain came out zero; raise q_int')
+        self.z = None           # integral state; None: initialise bumplessly at the next update
+        self._resume = 0.0
+        self._kx = np.concatenate([self.K[:3], self.K[4:]])   # all but the integral's gain
+        self._x = np.zeros(len(self._kx))
+        self._u = 0.0
+
+    def reset(self, inp, u_prev: float) -> None:
+        self.z = None
+        self._resume = float(u_prev)
+        self.mode = CONTACT
+
+    def _state(self, inp, side: int) -> np.ndarray:
+        v = self.vehicle
+        return np.array([inp.theta_d - side * inp.alpha, inp.omega_d(v.i), inp.t_m] + self._hist)
+
+    def update(self, inp, a_ref: float, demand: float, mode: str = CONTACT, side: int = 1) -> float:
+        p = self.params
+        if mode == BACKLASH:
+            self.mode = BACKLASH
+            self.z = None
+            self._u = backlash_mod_law(self.vehicle, inp, side, p.k5, p.k6, p.k7, p.landing_offset)
+            self._resume = demand        # contact mode starts from the demand (slew-bounded)
+            return self._u
+        self.mode = CONTACT
+        x = self._state(inp, side)
+        kx = float(self._kx @ x)
+        if self.z is None:               # bumpless: u = -K x - K_z z = u_prev
+            self.z = (-self._resume - kx) / self.K[3]
+        else:
+            self.z += (inp.accel - a_ref) * self.dt
+        self._x = x
+        self._u = -kx - self.K[3] * self.z
+        return self._u
+
+    def track(self, u_applied: float) -> None:
+        if self.mode == CONTACT and self.z is not None:
+            self.z = (-u_applied - float(self._kx @ self._x)) / self.K[3]   # back-calculation
+        if self._hist:
+            self._hist = [float(u_applied)] + self._hist[:-1]

@@ -1,0 +1,1 @@
+"""ROS 2 nodes of backlash_controller (thin: messages and parameters only)."""

@@ -1,0 +1,215 @@
+"""Tune a controller for minimum rise time under driveability limits (Paper I §4.1).
+
+    python -m backlash_controller.tune --controller NAME --vehicle FILE [--out FILE]
+           [--iterations N] [--restarts R] [--scenario both|tip_in|tip_out]
+
+Each law is simulated on the tip-in and the tip-out scenario (``--scenario``)
+with true states (as in Paper I) and its parameters are optimised (Nelder-Mead on the logarithms of the
+parameters, from the current file's values and ``restarts`` perturbed
+starts) for the shortest mean ``rise_time`` subject to, per scenario,
+
+- ``contact_jerk`` no larger than ``industrial``'s on the same scenario,
+- the acceleration never above ``overshoot`` x a_ref (default 1.2),
+- ``max_jerk`` no larger than ``jerk_factor`` x industrial's contact jerk
+  (default 1.5: no violent oscillation anywhere in the manoeuvre),
+- the acceleration settled (within 5 %) before the end of the scenario,
+- the request within [u_min, T_m_max] unlimited for all but ``sat_time``
+  of the manoeuvre (default 0.15 s).
+
+Each violation adds a penalty proportional to its size, so the optimiser
+can cross infeasible regions. Progress goes to stderr; the result is a
+parameter file the ``arbiter`` node, ``evaluate`` and ``make bench`` read
+(``config/controllers/NAME.yaml`` by default).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+
+from powertrain_sim.cli import run_main, single_threaded_blas
+from powertrain_sim.vehicle import load_vehicle, reference_vehicle_path
+
+from .closed_loop import run_closed_loop
+from .config import default_params_dir, load_law_params, write_law_params
+from .laws import CONTROLLERS
+
+__all__ = ['TUNED_KEYS', 'Tuner', 'main']
+
+#: parameters the tuner varies per law (the rest keep their values)
+TUNED_KEYS = {
+    'industrial': (),
+    'pid': ('kp', 'ki', 'kd'),
+    'pid_comp': ('kp', 'ki', 'kd', 'K', 'tau_filt'),
+    'switching': ('k1', 'k2', 'k3', 'k4', 'landing_offset'),
+    'switching_mod': ('kp', 'ki', 'kd', 'K', 'k5', 'k6', 'k7', 'landing_offset'),
+    'lq': ('q_int', 'q_osc', 'r_u', 'k5', 'k6', 'k7', 'landing_offset'),
+}
+
+
+@dataclasses.dataclass
+class Limits:
+    """Driveability limits of the tuning."""
+
+    contact_jerk: float        #: m/s^3 (industrial's)
+    overshoot: float = 1.2     #: largest a / a_ref (-)
+    jerk_factor: float = 1.5   #: max_jerk / contact_jerk limit (-)
+    sat_time: float = 0.15     #: longest time with the request limited (s)
+
+
+class Tuner:
+    """Penalised rise-time objective of one law on one scenario."""
+
+    def __init__(self, vehicle, name: str, base: dict, limits: dict, scenarios=('tip_in', 'tip_out'),
+                 rate: float = 100.0):
+        self.vehicle, self.name, self.base, self.limits = vehicle, name, dict(base), limits
+        self.scenarios, self.rate = tuple(scenarios), rate
+        self.keys = TUNED_KEYS[name]
+        self.evals = 0
+        self.best = (math.inf, dict(base), None)
+
+    def params_of(self, z: np.ndarray) -> dict:
+        p = dict(self.base)
+        for k, val in zip(self.keys, z):
+            sign = -1.0 if self.base.get(k, 1.0) < 0 else 1.0
+            p[k] = sign * float(math.exp(val))
+        return p
+
+    def z0(self) -> np.ndarray:
+        return np.array([math.log(max(abs(self.base[k]), 1e-6)) for k in self.keys])
+
+    def cost(self, params: dict) -> tuple[float, dict]:
+        """Mean over the scenarios of rise_time + penalties; metrics per scenario."""
+        self.evals += 1
+        try:
+            CONTROLLERS[self.name][1].from_mapping(params, f'controller {self.name}')
+        except ValueError:
+            return 1e6, {}
+        total, ms = 0.0, {}
+        for sc in self.scenarios:
+            try:
+                res = run_closed_loop(self.vehicle, self.name, {self.name: params}, scenario=sc,
+                                      rate=self.rate)
+            except (ValueError, np.linalg.LinAlgError, FloatingPointError):
+                return 1e6, {}
+            c, ms[sc] = self._scenario_cost(res, self.limits[sc])
+            total += c
+        return total / len(self.scenarios), ms
+
+    def _scenario_cost(self, res, lim: Limits) -> tuple[float, dict]:
+        m = res.metrics
+        a_ref = res.a_ref
+        sel = res.truth['t'] >= res.t0
+        acc = res.truth['accel'][sel] * (1 if a_ref > 0 else -1)
+        rise = m['rise_time'] if m['rise_time'] is not None else 3.0
+        pen = 0.0
+        cj = m['contact_jerk'] if m['contact_jerk'] is not None else 1e3
+        pen += 0.2 * max(0.0, cj - lim.contact_jerk)
+        pen += 2.0 * max(0.0, float(np.max(acc)) / abs(a_ref) - lim.overshoot)
+        pen += 0.02 * max(0.0, (m['max_jerk'] or 0) - lim.jerk_factor * lim.contact_jerk)
+        pen += 1.0 if m['settling_time'] is None else 0.0
+        st = res.status
+        lo, hi = self.vehicle.u_min, self.vehicle.T_m_max
+        limited = ((st['u_unlimited'] < lo - 1e-9) | (st['u_unlimited'] > hi + 1e-9)) & (st['t'] >= res.t0)
+        pen += 2.0 * max(0.0, float(np.sum(limited)) / self.rate - lim.sat_time)
+        return rise + pen, m
+
+    def objective(self, z: np.ndarray) -> float:
+        p = self.params_of(z)
+        c, m = self.cost(p)
+        if c < self.best[0]:
+            self.best = (c, p, m)
+        return c
+
+
+def tune(vehicle, name: str, base: dict, iterations: int = 250, restarts: int = 2, seed: int = 0,
+         scenarios=('tip_in', 'tip_out'), progress=None) -> tuple[dict, dict, dict]:
+    """Tune ``name``; returns (parameters, metrics per scenario of the best, limits per scenario)."""
+    from scipy.optimize import minimize
+    limits = {}
+    for sc in scenarios:
+        ref = run_closed_loop(vehicle, 'industrial', scenario=sc).metrics
+        limits[sc] = Limits(contact_jerk=float(ref['contact_jerk']))
+    tuner = Tuner(vehicle, name, base, limits, scenarios)
+    if not tuner.keys:
+        c, m = tuner.cost(dict(base))
+        return dict(base), m, limits
+    rng = np.random.default_rng(seed)
+    starts = [tuner.z0()] + [tuner.z0() + rng.normal(0, 0.5, len(tuner.keys)) for _ in range(restarts)]
+    for j, z in enumerate(starts):
+        def cb(_xk, j=j):
+            if progress:
+                progress(j, tuner)
+        minimize(tuner.objective, z, method='Nelder-Mead', callback=cb,
+                 options={'maxfev': iterations, 'xatol': 1e-3, 'fatol': 1e-4})
+    return tuner.best[1], tuner.best[2], limits
+
+
+def _summary(ms: Optional[dict]) -> str:
+    if not ms:
+        return 'no feasible run yet'
+    f = lambda v, d: 'None' if v is None else f'{v:.{d}f}'  # noqa: E731
+    return '; '.join(f"{sc}: rise {f(m.get('rise_time'), 3)} s, contact jerk {f(m.get('contact_jerk'), 1)}, "
+                     f"max jerk {f(m.get('max_jerk'), 1)} m/s^3" for sc, m in ms.items())
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    single_threaded_blas()
+    p = argparse.ArgumentParser(prog='python -m backlash_controller.tune', description=__doc__.split('\n')[0])
+    p.add_argument('--controller', required=True, choices=sorted(CONTROLLERS))
+    p.add_argument('--vehicle', default=None, help='vehicle file (default: the reference car)')
+    p.add_argument('--out', default=None, help='parameter file to write (default config/controllers/NAME.yaml)')
+    p.add_argument('--start', default=None, help='parameter file or folder to start from (default: shipped)')
+    p.add_argument('--iterations', type=int, default=250, help='evaluations per start')
+    p.add_argument('--restarts', type=int, default=2, help='perturbed starts besides the file values')
+    p.add_argument('--scenario', default='both', choices=('tip_in', 'tip_out', 'both'),
+                   help='scenario(s) of the objective (both: the mean over tip-in and tip-out)')
+    p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--quiet', action='store_true')
+    args = p.parse_args(argv)
+    if args.iterations < 1 or args.restarts < 0:
+        raise ValueError('--iterations must be >= 1 and --restarts >= 0')
+    vfile = args.vehicle or reference_vehicle_path()
+    vehicle = load_vehicle(vfile)
+    name = args.controller
+    try:
+        shipped = load_law_params(args.start)
+    except FileNotFoundError:
+        if args.start:
+            raise
+        shipped = {}
+    base = dataclasses.asdict(shipped.get(name, CONTROLLERS[name][1]()))
+    t_start = time.monotonic()
+    last = [0.0]
+
+    def progress(j, tuner):
+        now = time.monotonic()
+        if args.quiet or now - last[0] < 2.0:
+            return
+        last[0] = now
+        c, _, ms = tuner.best
+        print(f'tune {name}: start {j + 1}/{args.restarts + 1}, {tuner.evals} runs, best cost {c:.4f} '
+              f'({_summary(ms)}), {now - t_start:.0f} s', file=sys.stderr, flush=True)
+
+    scenarios = ('tip_in', 'tip_out') if args.scenario == 'both' else (args.scenario,)
+    params, ms, limits = tune(vehicle, name, base, args.iterations, args.restarts, args.seed, scenarios,
+                              progress)
+    out = Path(args.out) if args.out else default_params_dir() / f'{name}.yaml'
+    lim = ', '.join(f'{sc} {limits[sc].contact_jerk:.2f}' for sc in scenarios)
+    header = (f'{name} tuned by python -m backlash_controller.tune on {Path(vfile).name}, true states,\n'
+              f'objective: mean rise time over {", ".join(scenarios)} under the limits (contact jerk of '
+              f'industrial: {lim} m/s^3).\nResult: {_summary(ms)}.')
+    write_law_params(out, name, params, header)
+    if not args.quiet:
+        print(f'tune {name}: {_summary(ms)}; wrote {out}', file=sys.stderr)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(run_main(main))

@@ -1,0 +1,158 @@
+"""The arbiter core: pedal, fallback on stale/invalid inputs, bumpless transfer, hysteresis, limits."""
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from backlash_controller.arbiter import Arbiter, ArbiterParams
+from backlash_controller.signals import ControlInput
+from powertrain_sim.vehicle import default_vehicle
+
+V = default_vehicle()
+
+
+def inp(t, theta_d=-0.04, accel=-0.5, alpha=0.029, omega_l=15.0, valid=True, **kw):
+    x = dict(t=t, theta_m=V.i * (10.0 + theta_d), omega_m=V.i * omega_l, theta_l=10.0, omega_l=omega_l,
+             accel=accel, t_m=-10.0, t_l=20.0, theta_d=theta_d, alpha=alpha, valid=valid)
+    x.update(kw)
+    return ControlInput(**x)
+
+
+def arb(controller='switching_mod', **kw):
+    return Arbiter(V, ArbiterParams.from_mapping(dict(controller=controller, **kw)))
+
+
+def test_pedal_map_clamp_and_reject():
+    a = arb()
+    assert a.set_pedal(0.5)
+    out = a.step(0.0, inp(0.0))
+    assert out.a_ref == pytest.approx(-0.5 + 0.5 * 3.5)
+    assert a.set_pedal(1.7) and a.pedal == 1.0 and a.counters['pedal_clamped'] == 1
+    assert a.set_pedal(-3) and a.pedal == 0.0 and a.counters['pedal_clamped'] == 2
+    assert not a.set_pedal(float('nan')) and a.pedal == 0.0 and a.counters['pedal_rejected'] == 1
+    assert not a.set_pedal('x') and a.counters['pedal_rejected'] == 2
+    assert a.set_accel_request(1.5) and a.pedal == pytest.approx(2.0 / 3.5)
+
+
+def test_fallback_in_the_same_period_when_inputs_go_stale():
+    a = arb(stale_after=0.03)
+    a.set_pedal(0.1)
+    for k in range(10):
+        out = a.step(k * 0.01, inp(k * 0.01))
+    assert out.controller == 'switching_mod' and not out.fallback
+    # the estimates stop at t = 0.09; at t = 0.13 they are 0.04 s old
+    out = a.step(0.10, inp(0.09))
+    assert out.controller == 'switching_mod'
+    out = a.step(0.13, inp(0.09))
+    assert out.controller == 'industrial' and out.fallback and 'stale' in out.decision
+    assert a.counters['fallbacks'] == 1 and a.counters['stale_inputs'] >= 1
+
+
+@pytest.mark.parametrize('bad', [dict(theta_d=math.nan), dict(accel=math.inf), dict(alpha=0.0)])
+def test_fallback_on_invalid_inputs(bad):
+    a = arb()
+    a.set_pedal(0.1)
+    a.step(0.0, inp(0.0))
+    x = inp(0.01, **bad)
+    if not bad.get('alpha', 1.0) == 0.0:
+        x = dataclasses.replace(x, valid=False)
+    out = a.step(0.01, x)
+    assert out.controller == 'industrial' and out.fallback
+    assert -1e9 < out.u < 1e9 and V.u_min <= out.u <= V.T_m_max
+
+
+def test_recovers_after_recover_time_and_only_in_contact():
+    a = arb(recover_time=0.1)
+    a.set_pedal(0.1)
+    a.step(0.0, None)
+    assert a.active == 'industrial'
+    outs = [a.step(0.01 * k, inp(0.01 * k)) for k in range(1, 20)]
+    first = next(k for k, o in enumerate(outs, 1) if o.controller == 'switching_mod')
+    assert first * 0.01 >= 0.1 + 0.01 - 1e-9
+    # inputs good but the powertrain in the gap: stay on the fallback
+    b = arb(recover_time=0.0)
+    b.step(0.0, None)
+    assert b.step(0.01, inp(0.01, theta_d=0.0)).controller == 'industrial'
+    assert b.step(0.02, inp(0.02, theta_d=-0.04)).controller == 'switching_mod'
+
+
+def test_bumpless_bound_at_every_switch():
+    """A tip-in with the switching law: at each switch of law or mode the request
+    moves at most switch_rate * dt per period."""
+    rate = 2000.0
+    a = arb(switch_rate=rate, stale_after=0.03)
+    dt = a.dt
+    a.set_pedal(0.0)
+    u_prev, steps = None, []
+    td = -0.04
+    for k in range(120):
+        t = k * dt
+        if k == 10:
+            a.set_pedal(0.6)                      # tip-in
+        # theta_d sweeps through the gap: contact -> backlash -> contact
+        td = min(td + (0.004 if k >= 15 else 0.0), 0.06)
+        x = inp(t, theta_d=td, accel=0.0 if abs(td) < 0.029 else 0.5)
+        if 60 <= k < 64:
+            x = inp(t - 0.1, theta_d=td)          # stale: fallback and back
+        out = a.step(t, x)
+        if u_prev is not None and out.decision and ('->' in out.decision):
+            steps.append(abs(out.u - u_prev))
+        u_prev = out.u
+    assert a.counters['mode_switches'] >= 2 and a.counters['fallbacks'] == 1
+    assert steps and max(steps) <= rate * dt + 1e-9
+
+
+def test_mode_hysteresis_no_chatter():
+    """theta_d jittering around the gap edge: the hysteresis keeps the mode."""
+    a = arb(mode_hysteresis=0.002, min_dwell=0.02)
+    a.set_pedal(0.6)
+    a.step(0.0, inp(0.0, theta_d=-0.04))
+    rng = np.random.default_rng(0)
+    for k in range(1, 200):
+        td = -0.029 + 0.0008 * rng.standard_normal()   # within the hysteresis band
+        a.step(0.01 * k, inp(0.01 * k, theta_d=td))
+    assert a.counters['mode_switches'] == 0
+
+
+def test_gap_mode_only_during_a_manoeuvre():
+    """A gap that opens with no tip-in/out (shuffle) stays with the contact law."""
+    a = arb()
+    a.set_pedal(0.6)                   # positive demand from the start: no sign change
+    for k in range(60):
+        a.step(0.01 * k, inp(0.01 * k, theta_d=0.05 if k < 20 else 0.0))
+    assert a.counters['mode_switches'] == 0 and a.mode == 'contact'
+
+
+def test_request_always_within_limits_whatever_the_inputs():
+    rng = np.random.default_rng(1)
+    specials = [math.nan, math.inf, -math.inf, 1e300, -1e300, 0.0]
+    for name in ('industrial', 'pid', 'pid_comp', 'switching', 'switching_mod', 'lq'):
+        a = arb(name)
+        for k in range(400):
+            vals = {f: (rng.choice(specials) if rng.random() < 0.2 else rng.normal(0, 1e3))
+                    for f in ('theta_m', 'omega_m', 'theta_l', 'omega_l', 'accel', 't_m', 't_l', 'theta_d')}
+            a.set_pedal(rng.choice([rng.random(), math.nan, 3.0, -1.0]))
+            x = ControlInput(t=0.01 * k, alpha=abs(rng.normal(0.03, 0.05)), **vals)
+            from backlash_controller.signals import _checked
+            out = a.step(0.01 * k, _checked(x) if rng.random() < 0.9 else None)
+            assert V.u_min <= out.u <= V.T_m_max, (name, k, out)
+            assert math.isfinite(out.u)
+
+
+def test_parameters_validated_by_name():
+    with pytest.raises(ValueError, match="'controller'"):
+        ArbiterParams.from_mapping({'controller': 'fuzzy'})
+    with pytest.raises(ValueError, match="'rate'"):
+        ArbiterParams.from_mapping({'rate': 0.0})
+    with pytest.raises(ValueError, match='unknown parameter'):
+        ArbiterParams.from_mapping({'rat': 100.0})
+
+
+def test_runs_at_1_khz():
+    a = arb(rate=1000.0)
+    assert a.dt == pytest.approx(0.001)
+    a.set_pedal(0.6)
+    for k in range(50):
+        out = a.step(0.001 * k, inp(0.001 * k))
+    assert out.controller == 'switching_mod' and math.isfinite(out.u)

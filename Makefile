@@ -7,7 +7,7 @@
 #
 #   make setup                    create .venv and build src/ (idempotent)
 #   make test [PYTEST_ARGS=...]   pytest tests/ inside the environment
-#   make demo [DEMO_ARGS=...]     python -m powertrain_sim.demo  -> results/demo
+#   make demo [DEMO_ARGS=...]     python -m backlash_controller.demo -> results/demo (closed loop)
 #   make bench [BENCH_ARGS=...]   python -m powertrain_sim.bench -> results/bench
 #   make clean                    remove build/ install/ log/ results/ and the stamp
 #   make distclean                clean, and remove .venv too
@@ -53,7 +53,7 @@ test: ensure-setup
 	exit $$rc
 
 demo: ensure-setup
-	$(IN_ENV) python -m powertrain_sim.demo --out results/demo $(DEMO_ARGS)
+	$(IN_ENV) python -m backlash_controller.demo --out results/demo $(DEMO_ARGS)
 
 bench: ensure-setup
 	$(IN_ENV) python -m powertrain_sim.bench --out results/bench $(BENCH_ARGS)

@@ -12,7 +12,8 @@
     min_dwell: 0.02             # s
     stale_after: 0.03           # s
     recover_time: 0.2           # s
-    switch_rate: 5000.0         # Nm/s: the largest step at a switch is switch_rate / rate
+    min_traverses: 3            # traverses seen by the size estimator before a switching law runs
+    switch_rate: 10000.0        # Nm/s: the largest step at a switch is switch_rate / rate
     bumpless_time: 0.3          # s
     max_input_lag: 0.002        # s
     input_timeout: 1.0          # wall s

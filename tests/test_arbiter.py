@@ -156,3 +156,47 @@ def test_runs_at_1_khz():
     for k in range(50):
         out = a.step(0.001 * k, inp(0.001 * k))
     assert out.controller == 'switching_mod' and math.isfinite(out.u)
+
+
+def test_switching_law_waits_for_alpha_to_be_learnt():
+    a = arb(min_traverses=3)
+    a.set_pedal(0.1)
+    out = a.step(0.0, dataclasses.replace(inp(0.0), source='estimate', traverses=1))
+    assert out.controller == 'industrial' and 'not learnt' in out.decision
+    a2 = arb(min_traverses=3, recover_time=0.0)
+    a2.step(0.0, None)
+    out = a2.step(0.01, dataclasses.replace(inp(0.01), source='estimate', traverses=3))
+    assert out.controller == 'switching_mod'
+
+
+def test_gap_at_tip_takes_the_gap_law_at_the_tip_and_lands_on_the_demanded_side():
+    from backlash_controller.laws import CONTROLLERS
+    a = Arbiter(V, ArbiterParams.from_mapping({'controller': 'switching_mod', 'min_dwell': 0.0}),
+                {'switching_mod': CONTROLLERS['switching_mod'][1](gap_at_tip=True)})
+    a.set_pedal(0.0)
+    a.step(0.0, inp(0.0, theta_d=-0.04))
+    assert a.mode == 'contact'
+    a.set_pedal(0.6)                                  # tip-in
+    a.step(0.01, inp(0.01, theta_d=-0.04))
+    assert a.mode == 'backlash' and a.side == 1       # still on the old side, gap law on
+    a.step(0.02, inp(0.02, theta_d=-0.035))
+    assert a.mode == 'backlash'                       # the old side is not a landing
+    a.step(0.03, inp(0.03, theta_d=0.0))
+    a.step(0.04, inp(0.04, theta_d=0.03))
+    assert a.mode == 'contact' and a.side == 1
+    # later shuffle through the gap: no new gap mode without a new tip
+    a.step(0.05, inp(0.05, theta_d=0.0))
+    assert a.mode == 'contact'
+
+
+def test_gap_at_tip_gives_up_after_max_gap_time():
+    from backlash_controller.laws import CONTROLLERS
+    a = Arbiter(V, ArbiterParams.from_mapping({'controller': 'switching_mod', 'min_dwell': 0.0,
+                                               'max_gap_time': 0.1}),
+                {'switching_mod': CONTROLLERS['switching_mod'][1](gap_at_tip=True)})
+    a.set_pedal(0.0)
+    a.step(0.0, inp(0.0, theta_d=-0.04))
+    a.set_pedal(0.6)
+    for k in range(1, 20):
+        a.step(0.01 * k, inp(0.01 * k, theta_d=-0.04))   # the gap never opens
+    assert a.mode == 'contact' and a.counters['mode_switches'] == 2

@@ -14,7 +14,10 @@ Once per control period (:meth:`Arbiter.step`):
    tip-out, reported in the status.
 3. **Inputs.** The newest :class:`~.signals.ControlInput` (truth or
    estimates). Older than ``stale_after`` s, missing, or invalid (not
-   finite, alpha <= 0): the arbiter falls back to ``industrial`` in this
+   finite, alpha <= 0), or -- for a switching law on estimates -- alpha_hat
+   not yet learnt (fewer than ``min_traverses`` traverses seen by the size
+   estimator: Paper I found a wrong alpha makes these laws unusable): the
+   arbiter falls back to ``industrial`` in this
    very period (which needs only the pedal and a speed) and reports it.
    It returns to the configured law after ``recover_time`` s of good inputs,
    and only in contact.
@@ -26,7 +29,13 @@ Once per control period (:meth:`Arbiter.step`):
    disarmed once the powertrain is in contact on the demanded side: a gap
    that opens within a manoeuvre (a bounce, shuffle through the gap) is left
    to the contact law, which would otherwise be kicked into a limit cycle
-   of landings (measured on tip-outs with eq. 17 at 100 Hz).
+   of landings (measured on tip-outs with eq. 17 at 100 Hz). With the
+   law parameter ``gap_at_tip`` the gap-mode law takes over at the tip-in/out itself,
+   while still in contact on the old side (the thesis's suggestion of
+   switching "as soon as the driver's requested torque changes sign", §3.3.3):
+   it then accelerates the engine into the gap and brakes it for the
+   landing, the shape of the open-loop optimum (Paper II). Contact mode
+   returns on the demanded side, or after ``max_gap_time`` on the old one.
 5. **Bumpless transfer.** At every change of law the new law's states are
    initialised from the last request (:meth:`Controller.reset`). At every
    change of law or mode the request then moves at most ``switch_rate`` Nm/s
@@ -70,7 +79,9 @@ class ArbiterParams(ValidatedParams):
     min_dwell: float = 0.02             #: shortest stay in contact before the gap mode (s)
     stale_after: float = 0.03           #: inputs older than this are stale (s)
     recover_time: float = 0.2           #: good inputs needed before leaving the fallback (s)
-    switch_rate: float = 5000.0         #: slew of the request after a switch (Nm/s)
+    max_gap_time: float = 0.6           #: longest gap mode with no contact on the demanded side (s)
+    min_traverses: int = 3              #: traverses the size estimator must have seen before a switching law runs
+    switch_rate: float = 10000.0        #: slew of the request after a switch (Nm/s)
     bumpless_time: float = 0.3          #: longest slew after a switch (s)
 
     SOURCE = 'arbiter'
@@ -85,6 +96,9 @@ class ArbiterParams(ValidatedParams):
         'min_dwell': ParamSpec('shortest stay in contact (s)', lambda v: 0 <= v <= 1, 'within [0, 1] s'),
         'stale_after': ParamSpec('input age limit (s)', lambda v: v > 0, '> 0'),
         'recover_time': ParamSpec('good inputs before leaving the fallback (s)', lambda v: v >= 0, '>= 0'),
+        'max_gap_time': ParamSpec('longest gap mode (s)', lambda v: 0.05 <= v <= 5, 'within [0.05, 5] s'),
+        'min_traverses': ParamSpec('traverses before a switching law runs on estimates',
+                                   lambda v: 0 <= v <= 1000, 'within [0, 1000]'),
         'switch_rate': ParamSpec('slew after a switch (Nm/s)', lambda v: v > 0, '> 0'),
         'bumpless_time': ParamSpec('longest slew after a switch (s)', lambda v: v >= 0, '>= 0'),
     }
@@ -137,6 +151,7 @@ class Arbiter:
         self.side = -1                 # contact side / target side
         self.demand_sign = -1
         self.armed = False             # a tip-in/out is under way: the gap mode may come
+        self._gap_from_tip = False     # gap mode entered at the tip, still in contact on the old side
         self.pedal = 0.0
         self.u = None                  # last request (Nm)
         self._mode_since = -math.inf
@@ -194,9 +209,12 @@ class Arbiter:
         if not inp.valid:
             self.counters['invalid_inputs'] += 1
             return False, 'invalid inputs'
-        if inp.alpha <= 0 and self.laws[self.primary].switching:
-            self.counters['invalid_inputs'] += 1
-            return False, 'alpha not positive'
+        if self.laws[self.primary].switching:
+            if inp.alpha <= 0:
+                self.counters['invalid_inputs'] += 1
+                return False, 'alpha not positive'
+            if 0 <= inp.traverses < self.params.min_traverses:
+                return False, f'alpha not learnt yet ({inp.traverses} traverses)'
         if t - inp.t > self.params.stale_after:
             self.counters['stale_inputs'] += 1
             return False, f'inputs stale ({t - inp.t:.3f} s old)'
@@ -211,18 +229,31 @@ class Arbiter:
             self.side = 1 if td >= 0 else -1
             if self.side == self.demand_sign:
                 self.armed = False        # on the demanded side: the manoeuvre's traverse is done
-            if self.armed and abs(td) < a - p.mode_hysteresis and t - self._mode_since >= p.min_dwell:
+            if not self.armed or t - self._mode_since < p.min_dwell:
+                return False
+            at_tip = bool(getattr(self.laws[self.active].params, 'gap_at_tip', False))
+            if abs(td) < a - p.mode_hysteresis or at_tip:
                 self.mode = BACKLASH
                 self.side = self.demand_sign
+                self._gap_from_tip = abs(td) >= a - p.mode_hysteresis
                 self._mode_since = t
                 return True
         else:
-            self.side = self.demand_sign
-            if abs(td) >= a:
+            target = self.demand_sign
+            self.side = target
+            landed = td * target >= a
+            # back on the side it left: a bounce (or, with gap_at_tip, not left yet)
+            back = -td * target >= a and (not self._gap_from_tip or t - self._mode_since > p.max_gap_time)
+            if landed or back:
+                if back and self._gap_from_tip:
+                    self.armed = False      # the gap never opened: give up this manoeuvre
+                    self._gap_from_tip = False
                 self.mode = CONTACT
                 self.side = 1 if td >= 0 else -1
                 self._mode_since = t
                 return True
+            if self._gap_from_tip and abs(td) < a:
+                self._gap_from_tip = False  # the gap is open now: a return is a bounce
         return False
 
     def step(self, t: float, inp: Optional[ControlInput]) -> ArbiterOutput:
@@ -260,7 +291,9 @@ class Arbiter:
             law = self.laws[want]
             u_prev = self.u if self.u is not None else demand
             law.reset(inp if inp is not None else self._dummy(t), u_prev)
-            if self.active is not None:
+            if self.active is None:
+                notes.append(f'start: {want}' + (f' ({why})' if why else ''))
+            else:
                 notes.append(f'{self.active} -> {want}' + (f' ({why})' if why else ''))
                 if want == 'industrial' and want != self.primary:
                     self.counters['fallbacks'] += 1

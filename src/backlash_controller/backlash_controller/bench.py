@@ -56,6 +56,47 @@ def _run_grid(vehicle, law_params, progress=None) -> list[dict]:
     return rows
 
 
+def format_grid(rows: list[dict]) -> str:
+    """The 72 runs as a table (one line per controller x states x alpha x noise)."""
+    f = lambda v, d=3: '-' if v is None else f'{v:.{d}f}'  # noqa: E731
+    head = (f'{"controller":<14} {"states":<9} {"alpha":>5} {"noise":>5} {"rise s":>7} {"c.jerk":>7} '
+            f'{"contact s":>9} {"trav s":>7} {"impact":>7} {"settle s":>8} {"max jerk":>8}')
+    lines = [head, '-' * len(head)]
+    for r in rows:
+        lines.append(f'{r["controller"]:<14} {r["states"]:<9} {r["alpha_scale"]:>4}x {r["noise"]:>5.2f} '
+                     f'{f(r["rise_time"]):>7} {f(r["contact_jerk"], 1):>7} {f(r["time_to_contact"]):>9} '
+                     f'{f(r["traverse_time"]):>7} {f(r["impact_speed"], 2):>7} {f(r["settling_time"]):>8} '
+                     f'{f(r["max_jerk"], 1):>8}')
+    return '\n'.join(lines)
+
+
+def plot_grid(rows: list[dict], path) -> None:
+    """rise_time against contact_jerk of every law (nominal alpha, no noise), true and estimated."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4.5), sharey=True)
+    for j, states in enumerate(('true', 'estimated')):
+        for r in rows:
+            if r['states'] != states or r['noise'] != 0.0 or r['rise_time'] is None:
+                continue
+            mk = {0.5: 'v', 1.0: 'o', 2.0: '^'}[r['alpha_scale']]
+            ax[j].scatter(r['contact_jerk'], r['rise_time'], marker=mk,
+                          color=f'C{list(CONTROLLERS).index(r["controller"])}',
+                          label=r['controller'] if r['alpha_scale'] == 1.0 else None)
+        ax[j].set_title(f'{states} states (markers: alpha x0.5 v, x1 o, x2 ^)')
+        ax[j].set_xlabel('contact jerk [m/s$^3$]')
+        ax[j].grid(alpha=0.3)
+    ax[0].set_ylabel('rise time [s]')
+    ax[1].legend(fontsize=8)
+    fig.suptitle('Tip-in: rise time vs contact jerk (Paper I criteria), reference car')
+    fig.tight_layout()
+    from pathlib import Path
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def _find(rows, name, states='true', scale=1.0, noise=0.0):
     for r in rows:
         if (r['controller'], r['states'], r['alpha_scale'], r['noise']) == (name, states, scale, noise):
@@ -72,6 +113,11 @@ def bench_control(progress=None) -> dict:
     t_all = time.monotonic()
     rows = _run_grid(v, law_params, say)
     wall = time.monotonic() - t_all
+    print(format_grid(rows), flush=True)
+    try:
+        plot_grid(rows, 'results/bench/control.png')
+    except OSError as exc:   # a read-only working directory: the JSON still holds everything
+        say(f'could not write results/bench/control.png ({exc})')
     figs = []
     ind = _find(rows, 'industrial', 'estimated')
     ok_rows = [(_find(rows, n, 'estimated'), n) for n in ACTIVE]

@@ -184,7 +184,8 @@ class ClosedLoop:
             est = self.est
             if est.x is None:
                 return None
-            inp = from_estimate(est.t, est.x, est.in_contact, est.alpha, v)
+            inp = from_estimate(est.t, est.x, est.in_contact, est.alpha, v,
+                                traverses=est.size.traverses)
             self.est_log.append((t, inp.theta_d, inp.alpha))
         return _noise(self.rng, self.noise, inp, inp.alpha, v.i)
 

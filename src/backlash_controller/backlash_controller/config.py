@@ -78,6 +78,12 @@ def write_law_params(path: Union[str, Path], name: str, values: dict, header: st
     lines = [f'# {h}' for h in header.splitlines()] + ['/**:', '  ros__parameters:', '    laws:',
                                                        f'      {name}:']
     for k, v in values.items():
-        lines.append(f'        {k}: {float(v)!r}' if not isinstance(v, str) else f'        {k}: {v}')
+        if isinstance(v, bool):
+            text = 'true' if v else 'false'
+        elif isinstance(v, str):
+            text = v
+        else:
+            text = repr(float(v)) if isinstance(v, float) else str(v)
+        lines.append(f'        {k}: {text}')
     path.write_text('\n'.join(lines) + '\n')
     return path

@@ -47,6 +47,8 @@ class ControlInput:
         Half gap in use (rad): true, or the size estimator's.
     source : str
         'truth' or 'estimate'.
+    traverses : int
+        Traverses the size estimator has seen (-1: not estimated, alpha known).
     valid : bool
         False if a value is missing or not finite (the arbiter falls back).
     """
@@ -62,6 +64,7 @@ class ControlInput:
     theta_d: float
     alpha: float
     source: str = 'truth'
+    traverses: int = -1
     valid: bool = True
 
     def omega_d(self, i: float) -> float:
@@ -88,7 +91,7 @@ def from_truth(sample, vehicle: Vehicle) -> ControlInput:
 
 
 def from_estimate(t: float, x: Sequence[float], in_contact: bool, alpha: float,
-                  vehicle: Vehicle, t_m: Optional[float] = None) -> ControlInput:
+                  vehicle: Vehicle, t_m: Optional[float] = None, traverses: int = -1) -> ControlInput:
     """A :class:`ControlInput` from the state estimator (Paper IV).
 
     Parameters
@@ -106,6 +109,8 @@ def from_estimate(t: float, x: Sequence[float], in_contact: bool, alpha: float,
         The estimators' model.
     t_m : float, optional
         Engine torque (Nm), e.g. the ECS's; default the estimate x[5].
+    traverses : int
+        Traverses the size estimator has counted (-1: unknown).
 
     Notes
     -----
@@ -123,4 +128,4 @@ def from_estimate(t: float, x: Sequence[float], in_contact: bool, alpha: float,
     return _checked(ControlInput(
         t=float(t), theta_m=th_m, omega_m=om_m, theta_l=th_l, omega_l=om_l, accel=accel,
         t_m=t_m_hat if t_m is None else float(t_m), t_l=t_l, theta_d=th_d, alpha=float(alpha),
-        source='estimate'))
+        source='estimate', traverses=int(traverses)))

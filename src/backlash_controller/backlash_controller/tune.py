@@ -1,12 +1,13 @@
 """Tune a controller for minimum rise time under driveability limits (Paper I §4.1).
 
     python -m backlash_controller.tune --controller NAME --vehicle FILE [--out FILE]
-           [--iterations N] [--restarts R] [--scenario both|tip_in|tip_out]
+           [--iterations N] [--restarts R] [--scenario tip_in|tip_out|both] [--check tip_out|none]
 
-Each law is simulated on the tip-in and the tip-out scenario (``--scenario``)
-with true states (as in Paper I) and its parameters are optimised (Nelder-Mead on the logarithms of the
+Each law is simulated on the tip-in scenario (``--scenario``) with true
+states (as in Paper I) and its parameters are optimised (Nelder-Mead on the logarithms of the
 parameters, from the current file's values and ``restarts`` perturbed
-starts) for the shortest mean ``rise_time`` subject to, per scenario,
+starts; for the switching laws once with and once without ``gap_at_tip``)
+for the shortest ``rise_time`` subject to
 
 - ``contact_jerk`` no larger than ``industrial``'s on the same scenario,
 - the acceleration never above ``overshoot`` x a_ref (default 1.2),
@@ -16,6 +17,8 @@ starts) for the shortest mean ``rise_time`` subject to, per scenario,
 - the request within [u_min, T_m_max] unlimited for all but ``sat_time``
   of the manoeuvre (default 0.15 s).
 
+The same limits hold on the tip-out (``--check``; its rise time does not
+count): a law tuned for tip-ins must not shunt or oscillate on tip-outs.
 Each violation adds a penalty proportional to its size, so the optimiser
 can cross infeasible regions. Progress goes to stderr; the result is a
 parameter file the ``arbiter`` node, ``evaluate`` and ``make bench`` read
@@ -36,7 +39,7 @@ import numpy as np
 from powertrain_sim.cli import run_main, single_threaded_blas
 from powertrain_sim.vehicle import load_vehicle, reference_vehicle_path
 
-from .closed_loop import run_closed_loop
+from .closed_loop import finish_loop, prepare_loop, run_closed_loop
 from .config import default_params_dir, load_law_params, write_law_params
 from .laws import CONTROLLERS
 
@@ -66,10 +69,12 @@ class Limits:
 class Tuner:
     """Penalised rise-time objective of one law on one scenario."""
 
-    def __init__(self, vehicle, name: str, base: dict, limits: dict, scenarios=('tip_in', 'tip_out'),
-                 rate: float = 100.0):
+    def __init__(self, vehicle, name: str, base: dict, limits: dict, scenarios=('tip_in',),
+                 checks=('tip_out',), rate: float = 100.0):
         self.vehicle, self.name, self.base, self.limits = vehicle, name, dict(base), limits
         self.scenarios, self.rate = tuple(scenarios), rate
+        self.checks = tuple(c for c in checks if c not in self.scenarios)
+        self.prepared = {}   # scenario -> (loop, t0, a_ref) of a shared warm-up (estimated tuning)
         self.keys = TUNED_KEYS[name]
         self.evals = 0
         self.best = (math.inf, dict(base), None)
@@ -85,22 +90,27 @@ class Tuner:
         return np.array([math.log(max(abs(self.base[k]), 1e-6)) for k in self.keys])
 
     def cost(self, params: dict) -> tuple[float, dict]:
-        """Mean over the scenarios of rise_time + penalties; metrics per scenario."""
+        """Rise time + penalties on the objective scenario(s), plus the penalties
+        alone on the check scenario(s); metrics per scenario."""
         self.evals += 1
         try:
             CONTROLLERS[self.name][1].from_mapping(params, f'controller {self.name}')
         except ValueError:
             return 1e6, {}
         total, ms = 0.0, {}
-        for sc in self.scenarios:
+        for sc in self.scenarios + self.checks:
             try:
-                res = run_closed_loop(self.vehicle, self.name, {self.name: params}, scenario=sc,
-                                      rate=self.rate)
+                if sc in self.prepared:
+                    loop, t0, a_ref = self.prepared[sc]
+                    res = finish_loop(loop, self.name, {self.name: params}, t0, a_ref)
+                else:
+                    res = run_closed_loop(self.vehicle, self.name, {self.name: params}, scenario=sc,
+                                          rate=self.rate)
             except (ValueError, np.linalg.LinAlgError, FloatingPointError):
                 return 1e6, {}
-            c, ms[sc] = self._scenario_cost(res, self.limits[sc])
-            total += c
-        return total / len(self.scenarios), ms
+            rise, pen, ms[sc] = self._scenario_cost(res, self.limits[sc])
+            total += (rise / len(self.scenarios) if sc in self.scenarios else 0.0) + pen
+        return total, ms
 
     def _scenario_cost(self, res, lim: Limits) -> tuple[float, dict]:
         m = res.metrics
@@ -118,7 +128,7 @@ class Tuner:
         lo, hi = self.vehicle.u_min, self.vehicle.T_m_max
         limited = ((st['u_unlimited'] < lo - 1e-9) | (st['u_unlimited'] > hi + 1e-9)) & (st['t'] >= res.t0)
         pen += 2.0 * max(0.0, float(np.sum(limited)) / self.rate - lim.sat_time)
-        return rise + pen, m
+        return rise, pen, m
 
     def objective(self, z: np.ndarray) -> float:
         p = self.params_of(z)
@@ -129,25 +139,58 @@ class Tuner:
 
 
 def tune(vehicle, name: str, base: dict, iterations: int = 250, restarts: int = 2, seed: int = 0,
-         scenarios=('tip_in', 'tip_out'), progress=None) -> tuple[dict, dict, dict]:
-    """Tune ``name``; returns (parameters, metrics per scenario of the best, limits per scenario)."""
-    from scipy.optimize import minimize
-    limits = {}
-    for sc in scenarios:
-        ref = run_closed_loop(vehicle, 'industrial', scenario=sc).metrics
+         scenarios=('tip_in',), checks=('tip_out',), progress=None, method: str = 'nm',
+         variants=None, estimated: bool = False, data_seed: int = 1) -> tuple[dict, dict, dict]:
+    """Tune ``name``; returns (parameters, metrics per scenario of the best, limits per scenario).
+
+    ``method`` 'nm': Nelder-Mead from the base and ``restarts`` perturbed
+    starts, ``iterations`` runs each; 'de': differential evolution within
+    +-1.5 of the base's logarithms (about x/4.5 .. x4.5), ``iterations``
+    generations, then Nelder-Mead from its best. ``variants``: structural
+    choices to try (default: ``gap_at_tip`` off and on for the switching laws).
+    ``estimated``: run the laws on the estimators' outputs, after one warm-up
+    drive per scenario (seed ``data_seed``, shared by all runs; keep it apart
+    from the evaluation's seed 0 so that the evaluation is on other data).
+    """
+    from scipy.optimize import differential_evolution, minimize
+    limits, prepared = {}, {}
+    for sc in tuple(scenarios) + tuple(checks):
+        if estimated:
+            loop, _, t0, a_ref = prepare_loop(vehicle, True, scenario=sc, seed=data_seed)
+            prepared[sc] = (loop, t0, a_ref)
+            ref = finish_loop(loop, 'industrial', None, t0, a_ref).metrics
+        else:
+            ref = run_closed_loop(vehicle, 'industrial', scenario=sc).metrics
         limits[sc] = Limits(contact_jerk=float(ref['contact_jerk']))
-    tuner = Tuner(vehicle, name, base, limits, scenarios)
+    tuner = Tuner(vehicle, name, base, limits, scenarios, checks)
+    tuner.prepared = prepared
     if not tuner.keys:
         c, m = tuner.cost(dict(base))
         return dict(base), m, limits
     rng = np.random.default_rng(seed)
-    starts = [tuner.z0()] + [tuner.z0() + rng.normal(0, 0.5, len(tuner.keys)) for _ in range(restarts)]
-    for j, z in enumerate(starts):
-        def cb(_xk, j=j):
-            if progress:
-                progress(j, tuner)
-        minimize(tuner.objective, z, method='Nelder-Mead', callback=cb,
-                 options={'maxfev': iterations, 'xatol': 1e-3, 'fatol': 1e-4})
+    if variants is None:
+        variants = [dict()] if 'gap_at_tip' not in base else [{'gap_at_tip': False}, {'gap_at_tip': True}]
+    j = 0
+    for var in variants:
+        tuner.base = dict(base, **var)
+        z0 = tuner.z0()
+        if method == 'de':
+            def cb(_xk, convergence=0.0, j=j):
+                if progress:
+                    progress(j, tuner)
+            r = differential_evolution(tuner.objective, [(z - 1.5, z + 1.5) for z in z0], maxiter=iterations,
+                                       popsize=8, seed=seed, polish=False, callback=cb, x0=z0, tol=1e-3)
+            starts = [r.x]
+        else:
+            starts = [z0] + [z0 + rng.normal(0, 0.5, len(tuner.keys)) for _ in range(restarts)]
+        for z in starts:
+            def cb2(_xk, j=j):
+                if progress:
+                    progress(j, tuner)
+            minimize(tuner.objective, z, method='Nelder-Mead', callback=cb2,
+                     options={'maxfev': iterations if method == 'nm' else 150, 'xatol': 1e-3,
+                              'fatol': 1e-4})
+            j += 1
     return tuner.best[1], tuner.best[2], limits
 
 
@@ -168,8 +211,19 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument('--start', default=None, help='parameter file or folder to start from (default: shipped)')
     p.add_argument('--iterations', type=int, default=250, help='evaluations per start')
     p.add_argument('--restarts', type=int, default=2, help='perturbed starts besides the file values')
-    p.add_argument('--scenario', default='both', choices=('tip_in', 'tip_out', 'both'),
-                   help='scenario(s) of the objective (both: the mean over tip-in and tip-out)')
+    p.add_argument('--scenario', default='tip_in', choices=('tip_in', 'tip_out', 'both'),
+                   help='scenario(s) of the rise-time objective (both: their mean)')
+    p.add_argument('--check', default='tip_out', choices=('tip_in', 'tip_out', 'none'),
+                   help='scenario whose limits (not its rise time) also count: a law tuned on tip-ins '
+                        'must not shunt or oscillate on tip-outs')
+    p.add_argument('--method', default='nm', choices=('nm', 'de'),
+                   help='nm: Nelder-Mead restarts; de: differential evolution, then Nelder-Mead')
+    p.add_argument('--gap-at-tip', default='both', choices=('both', 'true', 'false'),
+                   help='switching laws: gap-mode law from the tip on, off, or try both')
+    p.add_argument('--estimated', action='store_true',
+                   help="tune on the estimators' outputs (one shared 20 s warm-up per scenario, seed "
+                        '--data-seed) instead of the true states')
+    p.add_argument('--data-seed', type=int, default=1, help='seed of the drive with --estimated')
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--quiet', action='store_true')
     args = p.parse_args(argv)
@@ -194,17 +248,22 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             return
         last[0] = now
         c, _, ms = tuner.best
-        print(f'tune {name}: start {j + 1}/{args.restarts + 1}, {tuner.evals} runs, best cost {c:.4f} '
+        print(f'tune {name}: start {j + 1}, {tuner.evals} runs, best cost {c:.4f} '
               f'({_summary(ms)}), {now - t_start:.0f} s', file=sys.stderr, flush=True)
 
     scenarios = ('tip_in', 'tip_out') if args.scenario == 'both' else (args.scenario,)
+    checks = () if args.check == 'none' else (args.check,)
+    variants = None
+    if 'gap_at_tip' in base and args.gap_at_tip != 'both':
+        variants = [{'gap_at_tip': args.gap_at_tip == 'true'}]
     params, ms, limits = tune(vehicle, name, base, args.iterations, args.restarts, args.seed, scenarios,
-                              progress)
+                              checks, progress, args.method, variants, args.estimated, args.data_seed)
     out = Path(args.out) if args.out else default_params_dir() / f'{name}.yaml'
-    lim = ', '.join(f'{sc} {limits[sc].contact_jerk:.2f}' for sc in scenarios)
-    header = (f'{name} tuned by python -m backlash_controller.tune on {Path(vfile).name}, true states,\n'
-              f'objective: mean rise time over {", ".join(scenarios)} under the limits (contact jerk of '
-              f'industrial: {lim} m/s^3).\nResult: {_summary(ms)}.')
+    lim = ', '.join(f'{sc} {lv.contact_jerk:.2f}' for sc, lv in limits.items())
+    states = f'estimated states (drive seed {args.data_seed})' if args.estimated else 'true states'
+    header = (f'{name} tuned by python -m backlash_controller.tune on {Path(vfile).name}, {states},\n'
+              f'objective: rise time on {", ".join(scenarios)}, limits also on {", ".join(checks) or "-"} '
+              f'(contact jerk of industrial: {lim} m/s^3).\nResult: {_summary(ms)}.')
     write_law_params(out, name, params, header)
     if not args.quiet:
         print(f'tune {name}: {_summary(ms)}; wrote {out}', file=sys.stderr)

@@ -56,6 +56,7 @@ class LQParams(ValidatedParams):
     k6: float = 1.2e3              #: backlash law, s^1 coefficient (1/s^2)
     k7: float = 60.0               #: backlash law, s^2 coefficient (1/s)
     landing_offset: float = 0.01   #: aim this far beyond the contact (rad)
+    gap_at_tip: bool = False       #: the gap-mode law from the tip-in/out on (see the arbiter)
 
     SOURCE = 'controller lq'
     SPEC = {

@@ -60,6 +60,7 @@ class SwitchingParams(ValidatedParams):
     k3: float = 60.0               #: backlash: speed-error gain (1/s)
     k4: float = 900.0              #: backlash: position-error gain (1/s^2)
     landing_offset: float = 0.01   #: aim this far beyond the contact (rad, shaft side)
+    gap_at_tip: bool = False       #: the gap-mode law from the tip-in/out on (see the arbiter)
 
     SOURCE = 'controller switching'
     SPEC = {
@@ -79,6 +80,7 @@ class SwitchingModParams(PIDCompParams):
     k6: float = 1.2e3              #: backlash: s^1 coefficient (1/s^2)
     k7: float = 60.0               #: backlash: s^2 coefficient (1/s)
     landing_offset: float = 0.01   #: aim this far beyond the contact (rad)
+    gap_at_tip: bool = False       #: the gap-mode law from the tip-in/out on (see the arbiter)
 
     SOURCE = 'controller switching_mod'
     SPEC = dict(PIDCompParams.SPEC, **{

@@ -67,7 +67,8 @@ class ArbiterNode(Node):
         defaults = ArbiterParams()
         values = {}
         for key in ('controller', 'rate', 'a_released', 'a_full', 'tip_hysteresis', 'mode_hysteresis',
-                    'min_dwell', 'stale_after', 'recover_time', 'switch_rate', 'bumpless_time'):
+                    'min_dwell', 'stale_after', 'recover_time', 'min_traverses', 'switch_rate',
+                    'bumpless_time'):
             s = spec[key]
             values[key] = d(key, getattr(defaults, key), s.description, s.check, f'must be {s.must}')
         self.inputs = d('inputs', 'estimated', "'estimated' (state and size estimators) or 'truth' "
@@ -91,6 +92,7 @@ class ArbiterNode(Node):
         self.input = None          # newest ControlInput
         self.input_stamp = -1
         self.size_alpha = math.nan
+        self.size_traverses = -1
         self.ticks = deque()       # pending (counter, stamp_ns, wall)
         self.last_tick_ns = None
         self.last_out = None
@@ -127,6 +129,7 @@ class ArbiterNode(Node):
     def _on_size(self, msg: BacklashSize) -> None:
         if math.isfinite(msg.alpha_hat_filtered) and msg.alpha_hat_filtered > 0:
             self.size_alpha = msg.alpha_hat_filtered
+        self.size_traverses = int(msg.traverses)
 
     def _on_state(self, msg: PowertrainState) -> None:
         self.counters['state_msgs'] += 1
@@ -136,7 +139,7 @@ class ArbiterNode(Node):
             return
         alpha = msg.alpha if math.isfinite(msg.alpha) and msg.alpha > 0 else self.size_alpha
         inp = from_estimate(stamp * 1e-9, list(msg.x), msg.mode == PowertrainState.MODE_CONTACT, alpha,
-                            self.vehicle)
+                            self.vehicle, traverses=self.size_traverses)
         if not inp.valid:
             self.counters['bad_state'] += 1   # kept: the arbiter sees it invalid and falls back
         self.input, self.input_stamp = inp, stamp

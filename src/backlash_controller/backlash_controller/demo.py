@@ -1,0 +1,312 @@
+"""Demo: the full closed loop through the ROS 2 graph (thesis Figs. 5.1, 5.2).
+
+``python -m backlash_controller.demo --out results/demo`` (what ``make demo``
+runs) starts plant, scenario (the driver's pedal), both pulse prefilters,
+the size and state estimators and the arbiter as separate processes in
+lockstep on an estimation drive of tip-ins and tip-outs, records in this
+process, prints one row per manoeuvre with its control metrics (SPEC
+section 5) and estimation figures, and writes
+
+- ``OUT/summary.json`` -- the per-manoeuvre table, drive totals, settings;
+- ``OUT/drive.png`` -- acceleration and a_ref, torque, alpha_hat, active
+  law and mode over the whole drive;
+- ``OUT/manoeuvre_<k>.png`` -- a zoom on the first tip-in and tip-out as
+  thesis Fig. 5.2 (acceleration, torque, theta_d true and estimated, mode);
+- ``OUT/truth.csv``, ``OUT/ecs.csv`` and ``OUT/logs/`` (node logs).
+
+The controllers see only the estimators' outputs (pulse sensors and the
+ECS), as in Fig. 5.1; the truth is recorded for the evaluation only.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Optional, Sequence
+
+from powertrain_sim.cli import run_main, single_threaded_blas
+
+single_threaded_blas()
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+
+import numpy as np  # noqa: E402
+
+from powertrain_sim.graph import load_graph  # noqa: E402
+from powertrain_sim.metrics import manoeuvre_metrics  # noqa: E402
+from powertrain_sim.scenarios import make_profile  # noqa: E402
+
+from .laws import CONTROLLERS  # noqa: E402
+
+__all__ = ['main', 'manoeuvre_table']
+
+COLUMNS = ('k', 'kind', 't0', 'a_ref', 'rise_time', 'time_to_contact', 'traverse_time', 'impact_speed',
+           'contact_jerk', 'alpha_hat', 'alpha_error', 'contact_time_error', 'controller')
+
+
+def _recorder():
+    """The Step 1 recorder plus control/status and the estimators' topics."""
+    from backlash_msgs.msg import BacklashSize, ControllerStatus, PowertrainState
+
+    from powertrain_sim.nodes.common import COMMAND_QOS, SENSOR_QOS, time_to_ns
+    from powertrain_sim.nodes.recorder import Recorder
+
+    class ClosedLoopRecorder(Recorder):
+        def __init__(self):
+            super().__init__('demo_recorder')
+            self.status, self.size, self.state = [], [], []
+            self.create_subscription(ControllerStatus, 'control/status', self._on_status, COMMAND_QOS)
+            self.create_subscription(BacklashSize, 'estimation/backlash/size', self._on_size, SENSOR_QOS)
+            self.create_subscription(PowertrainState, 'estimation/powertrain/state', self._on_state,
+                                     SENSOR_QOS)
+
+        def _on_status(self, m):
+            self.status.append((time_to_ns(m.header.stamp) * 1e-9, m.controller, m.mode, m.a_ref,
+                                m.torque_request, m.fallback, m.decision))
+
+        def _on_size(self, m):
+            self.size.append((time_to_ns(m.header.stamp) * 1e-9, m.alpha_hat, m.alpha_hat_filtered))
+
+        def _on_state(self, m):
+            self.state.append((time_to_ns(m.header.stamp) * 1e-9, m.theta_d, m.x[6], m.mode, m.alpha))
+
+    return ClosedLoopRecorder()
+
+
+def run_graph(overrides: dict, timeout: float, log_dir: Path, echo: bool):
+    """Run sim_closed_loop.yaml until the plant finishes; returns (recorder, exit code)."""
+    import rclpy
+
+    from powertrain_sim.nodes.common import drain
+    from powertrain_sim.run_graph import GraphRunner
+    spec = load_graph('sim_closed_loop.yaml', overrides)
+    rclpy.init()
+    rec = _recorder()
+    try:
+        with GraphRunner(spec, log_dir=log_dir, echo=echo) as runner:
+            end = time.monotonic() + timeout
+            first = None
+            last_report = time.monotonic()
+            while first is None and time.monotonic() < end:
+                rclpy.spin_once(rec, timeout_sec=0.05)
+                first = runner.poll()
+                if not echo and time.monotonic() - last_report > 5.0 and rec.truth['t']:
+                    last_report = time.monotonic()
+                    print(f'demo: simulated {rec.truth["t"][-1]:.1f} s', file=sys.stderr, flush=True)
+            drain(rec, lambda: rec.truth_msgs + len(rec.requests) + len(rec.status) + len(rec.state))
+            if first is None:
+                print(f'demo: the graph did not finish within {timeout} s', file=sys.stderr)
+            runner.stop()
+            code = runner.exit_code(timed_out=first is None)
+    finally:
+        rec.destroy_node()
+        rclpy.try_shutdown()
+    return rec, code
+
+
+def _contact_switches(state_t, state_mode):
+    """Instants the state estimator switches backlash -> contact (s)."""
+    m = np.asarray(state_mode) == 0
+    idx = np.flatnonzero(m[1:] & ~m[:-1]) + 1
+    return np.asarray(state_t)[idx]
+
+
+def manoeuvre_table(truth: dict, profile, status: list, size: list, state: list, i_gear: float) -> list[dict]:
+    """One row per manoeuvre: control metrics, alpha_hat at its end, contact-time error."""
+    rows = []
+    size_t = np.array([s[0] for s in size]) if size else np.zeros(0)
+    size_a = np.array([s[2] for s in size]) if size else np.zeros(0)
+    sw = _contact_switches([s[0] for s in state], [s[3] for s in state]) if state else np.zeros(0)
+    alpha = float(truth['alpha'][0])
+    st_t = np.array([s[0] for s in status]) if status else np.zeros(0)
+    for k, man in enumerate(profile.manoeuvres):
+        if man.t0 >= truth['t'][-1] - 0.3:
+            break
+        m = manoeuvre_metrics(truth, man.t0, man.a_after, min(man.t_end, float(truth['t'][-1])),
+                              alpha=alpha, i_gear=i_gear)
+        row = {'k': k, 'kind': man.kind, 't0': man.t0, 'a_ref': man.a_after}
+        row.update({c: m.get(c) for c in COLUMNS if c in m})
+        a_hat = size_a[size_t <= man.t_end][-1] if np.any(size_t <= man.t_end) else None
+        row['alpha_hat'] = None if a_hat is None else float(a_hat)
+        row['alpha_error'] = None if a_hat is None else abs(float(a_hat) - alpha) / alpha
+        tc = m.get('t_contact')
+        if tc is not None and len(sw):
+            after = sw[sw >= m['t_enter']] if m.get('t_enter') is not None else sw
+            row['contact_time_error'] = float(abs(after[0] - tc)) if len(after) else None
+        else:
+            row['contact_time_error'] = None
+        laws = {s[1] for s in status if man.t0 <= s[0] < man.t_end} if len(st_t) else set()
+        row['controller'] = '+'.join(sorted(laws))
+        rows.append(row)
+    return rows
+
+
+def _fmt(v, d=3):
+    if v is None:
+        return '-'
+    if isinstance(v, str):
+        return v
+    return f'{v:.{d}f}'
+
+
+def format_table(rows: list[dict]) -> str:
+    head = (f'{"#":>2} {"kind":<8} {"t0 s":>6} {"a_ref":>6} {"rise s":>7} {"contact s":>9} {"trav s":>7} '
+            f'{"impact":>7} {"c.jerk":>7} {"alpha^":>8} {"a.err":>6} {"ct.err ms":>9}  law')
+    lines = [head, '-' * len(head)]
+    for r in rows:
+        cte = None if r['contact_time_error'] is None else 1e3 * r['contact_time_error']
+        lines.append(f'{r["k"]:>2} {r["kind"]:<8} {r["t0"]:>6.2f} {r["a_ref"]:>6.2f} {_fmt(r["rise_time"]):>7} '
+                     f'{_fmt(r["time_to_contact"]):>9} {_fmt(r["traverse_time"]):>7} '
+                     f'{_fmt(r["impact_speed"], 2):>7} {_fmt(r["contact_jerk"], 1):>7} '
+                     f'{_fmt(r["alpha_hat"], 4):>8} {_fmt(r["alpha_error"] and 100 * r["alpha_error"], 1):>5}% '
+                     f'{_fmt(cte, 2):>9}  {r["controller"]}')
+    return '\n'.join(lines)
+
+
+def _plots(out: Path, truth, rec, rows) -> list[Path]:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    paths = []
+    st = rec.status
+    st_t = np.array([s[0] for s in st])
+    u = np.array([s[4] for s in st])
+    a_ref = np.array([s[3] for s in st])
+    gap = np.array([1.0 if s[2] == 'backlash' else 0.0 for s in st])
+    fb = np.array([1.0 if s[5] else 0.0 for s in st])
+    size_t = np.array([s[0] for s in rec.size])
+    fig, ax = plt.subplots(4, 1, figsize=(11, 9), sharex=True)
+    ax[0].plot(truth['t'], truth['accel'], lw=0.8, label='chassis acceleration')
+    ax[0].step(st_t, a_ref, where='post', lw=0.8, label='a_ref (pedal map)')
+    ax[0].set_ylabel('a [m/s$^2$]')
+    ax[0].legend(loc='upper right', fontsize=8)
+    ax[1].step(st_t, u, where='post', lw=0.8, label='request u (arbiter)')
+    ax[1].plot(truth['t'], truth['t_m'], lw=0.8, label='delivered T_m')
+    ax[1].set_ylabel('torque [Nm]')
+    ax[1].legend(loc='upper right', fontsize=8)
+    if len(size_t):
+        ax[2].plot(size_t, [s[1] for s in rec.size], lw=0.6, label='alpha_hat')
+        ax[2].plot(size_t, [s[2] for s in rec.size], lw=1.0, label='alpha_hat filtered')
+    ax[2].axhline(float(truth['alpha'][0]), color='k', ls='--', lw=0.8, label='true alpha')
+    ax[2].set_ylabel('alpha [rad]')
+    ax[2].legend(loc='lower right', fontsize=8)
+    ax[3].step(st_t, gap, where='post', lw=0.8, label='backlash mode')
+    ax[3].step(st_t, 0.5 * fb, where='post', lw=0.8, label='fallback (industrial)')
+    ax[3].set_ylabel('mode')
+    ax[3].set_xlabel('time [s]')
+    ax[3].legend(loc='upper right', fontsize=8)
+    fig.suptitle('Closed loop through the ROS 2 graph: estimated states only (thesis Fig. 5.1)')
+    fig.tight_layout()
+    p = out / 'drive.png'
+    fig.savefig(p, dpi=100)
+    plt.close(fig)
+    paths.append(p)
+    state_t = np.array([s[0] for s in rec.state])
+    state_td = np.array([s[1] for s in rec.state])
+    for kind in ('tip_in', 'tip_out'):
+        r = next((r for r in rows[1:] if r['kind'] == kind), None) or next(
+            (r for r in rows if r['kind'] == kind), None)
+        if r is None:
+            continue
+        lo, hi = r['t0'] - 0.2, r['t0'] + 0.9
+        sel = (truth['t'] >= lo) & (truth['t'] <= hi)
+        ss = (st_t >= lo) & (st_t <= hi)
+        es = (state_t >= lo) & (state_t <= hi)
+        fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+        t = truth['t'][sel] - r['t0']
+        ax[0].plot(t, truth['accel'][sel], label='chassis acceleration')
+        ax[0].step(st_t[ss] - r['t0'], a_ref[ss], where='post', ls='--', label='a_ref')
+        ax[0].set_ylabel('a [m/s$^2$]')
+        ax[0].legend(fontsize=8)
+        ax[1].step(st_t[ss] - r['t0'], u[ss], where='post', label='request u')
+        ax[1].plot(t, truth['t_m'][sel], '--', label='delivered T_m')
+        ax[1].set_ylabel('torque [Nm]')
+        ax[1].legend(fontsize=8)
+        ax[2].plot(t, truth['theta_d'][sel], label='theta_d true')
+        ax[2].plot(state_t[es] - r['t0'], state_td[es], ':', label='theta_d estimated')
+        ax[2].plot(t, truth['theta_b'][sel], label='theta_b true')
+        a = float(truth['alpha'][0])
+        for y in (-a, a):
+            ax[2].axhline(y, color='grey', lw=0.5)
+        ax[2].set_ylabel('angle [rad]')
+        ax[2].set_xlabel(f'time after the {kind.replace("_", "-")} [s] (t0 = {r["t0"]:.2f} s)')
+        ax[2].legend(fontsize=8)
+        fig.suptitle(f'{kind.replace("_", "-")} #{r["k"]} with {r["controller"]}: rise {_fmt(r["rise_time"])} s, '
+                     f'contact jerk {_fmt(r["contact_jerk"], 1)} m/s$^3$ (cf. thesis Fig. 5.2)')
+        fig.tight_layout()
+        p = out / f'manoeuvre_{r["k"]}_{kind}.png'
+        fig.savefig(p, dpi=100)
+        plt.close(fig)
+        paths.append(p)
+    return paths
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Entry point; returns the exit code."""
+    p = argparse.ArgumentParser(prog='python -m backlash_controller.demo', description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument('--out', type=Path, default=Path('results/demo'))
+    p.add_argument('--controller', default='switching_mod', choices=sorted(CONTROLLERS))
+    p.add_argument('--seconds', type=float, default=30.0, help='simulated time (s)')
+    p.add_argument('--seed', type=int, default=0, help='seed of the drive')
+    p.add_argument('--alpha', type=float, default=0.029, help='true half gap of the plant (rad)')
+    p.add_argument('--initial-alpha', type=float, default=0.0145,
+                   help="the size estimator's initial guess (rad)")
+    p.add_argument('--timeout', type=float, default=600.0, help='wall-time limit (s)')
+    p.add_argument('--echo', action='store_true', help='echo the node logs')
+    args = p.parse_args(argv)
+    if not (args.seconds >= 5 and args.alpha > 0 and args.initial_alpha > 0):
+        raise ValueError('--seconds must be >= 5 and --alpha, --initial-alpha > 0')
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    overrides = {
+        'plant': {'duration': args.seconds, 'true_alpha': args.alpha},
+        'scenario': {'seconds': args.seconds, 'seed': args.seed},
+        'size_estimator': {'initial_alpha': args.initial_alpha},
+        'arbiter': {'controller': args.controller},
+    }
+    print(f'demo: closed loop ({args.controller} on estimated states) through the ROS 2 graph: plant, '
+          f'scenario, 2 prefilters, size and state estimators, arbiter as 7 processes, '
+          f'{args.seconds:.0f} s estimation drive ...', flush=True)
+    wall = time.monotonic()
+    rec, code = run_graph(overrides, args.timeout, out / 'logs', echo=args.echo)
+    wall = time.monotonic() - wall
+    truth = rec.truth_arrays()
+    n = len(truth['t'])
+    if code != 0 or n == 0 or not rec.status:
+        print(f'demo: the graph failed (exit code {code}, {n} truth samples, {len(rec.status)} status '
+              f'messages); see {out / "logs"}', file=sys.stderr)
+        return 1
+    rec.out_dir = str(out)
+    rec.save()
+    from powertrain_sim.vehicle import default_vehicle
+    v = default_vehicle()
+    profile = make_profile('estimation_drive', args.seconds, seed=args.seed)
+    rows = manoeuvre_table(truth, profile, rec.status, rec.size, rec.state, v.i)
+    pngs = _plots(out, truth, rec, rows)
+    fallback_periods = sum(1 for s in rec.status if s[5])
+    u = np.array([s[4] for s in rec.status])
+    summary = {
+        'controller': args.controller, 'inputs': 'estimated', 'seconds': args.seconds, 'seed': args.seed,
+        'alpha_true': args.alpha, 'alpha_initial_guess': args.initial_alpha,
+        'alpha_hat_final': rec.size[-1][2] if rec.size else None,
+        'manoeuvres': rows, 'control_periods': len(rec.status), 'fallback_periods': fallback_periods,
+        'torque_request_range': [float(u.min()), float(u.max())],
+        'torque_limits': [v.u_min, v.T_m_max], 'truth_samples': n, 'wall_time_s': wall,
+        'decisions': [(s[0], s[6]) for s in rec.status if s[6]][:200],
+    }
+    (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
+    print('\nPer manoeuvre (control: SPEC section 5 from the truth; estimation: alpha_hat at the end of '
+          'the manoeuvre, contact-time error of the state estimator):')
+    print(format_table(rows))
+    print(f'\n  {len(rec.status)} control periods, {fallback_periods} on the fallback; torque request '
+          f'within [{u.min():.1f}, {u.max():.1f}] Nm (limits [{v.u_min:.0f}, {v.T_m_max:.0f}]); '
+          f'{wall:.1f} s wall for {args.seconds:.0f} s simulated')
+    print(f'\nwrote {out / "summary.json"}, ' + ', '.join(str(p) for p in pngs))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(run_main(main))

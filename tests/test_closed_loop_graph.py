@@ -1,0 +1,106 @@
+"""Integration: the whole closed loop (thesis Fig. 5.1) as separate processes.
+
+config/graphs/sim_closed_loop.yaml: plant (lockstep), scenario (pedal),
+two pulse_prefilter processes, size_estimator, state_estimator and the
+arbiter running switching_mod on estimated states -- 7 processes -- for 8
+simulated seconds of tip-ins and tip-outs. The test listens and checks that
+every ECS tick got its torque request, the requests stay within the
+limits, the arbiter ran the configured law on the estimates (after the
+start-up fallback), changed mode in the manoeuvres, and that the car did
+what the pedal asked.
+"""
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+from backlash_msgs.msg import ControllerStatus, EngineTorque, PlantTruth, TorqueRequest  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+
+from powertrain_sim.graph import load_graph  # noqa: E402
+from powertrain_sim.nodes.common import COMMAND_QOS, DIAG_QOS, SENSOR_QOS, drain, time_to_ns  # noqa: E402
+from powertrain_sim.run_graph import GraphRunner  # noqa: E402
+from powertrain_sim.scenarios import make_profile  # noqa: E402
+from powertrain_sim.vehicle import default_vehicle  # noqa: E402
+
+SECONDS = 8.0
+
+
+@pytest.fixture
+def domain(monkeypatch):
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(100 + os.getpid() % 50))
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    rclpy.init()
+    yield
+    rclpy.try_shutdown()
+
+
+def _log_tails(log_dir, codes) -> str:
+    out = []
+    for name, code in codes.items():
+        if code != 0:
+            f = log_dir / f'{name}.log'
+            tail = f.read_text().splitlines()[-30:] if f.exists() else ['(no log)']
+            out.append(f'--- {name} exit {code}:\n' + '\n'.join(tail))
+    return '\n'.join(out)
+
+
+def test_closed_loop_graph(domain, tmp_path):
+    node = rclpy.create_node('test_closed_loop_collector')
+    status, requests, ticks, truth, diag = [], [], [], [], []
+    node.create_subscription(ControllerStatus, 'control/status', status.append, COMMAND_QOS)
+    node.create_subscription(TorqueRequest, 'powertrain/torque_request', requests.append, COMMAND_QOS)
+    node.create_subscription(EngineTorque, 'powertrain/engine/torque', ticks.append, SENSOR_QOS)
+    node.create_subscription(PlantTruth, 'sim/truth', truth.append, SENSOR_QOS)
+    node.create_subscription(DiagnosticArray, '/diagnostics', diag.append, DIAG_QOS)
+    spec = load_graph('sim_closed_loop.yaml', {
+        'plant': {'duration': SECONDS, 'start_delay': 2.0},
+        'scenario': {'seconds': SECONDS},
+        'arbiter': {'controller': 'switching_mod', 'min_traverses': 0}})
+    with GraphRunner(spec, echo=False, log_dir=tmp_path) as runner:
+        end = time.monotonic() + 240
+        exited = None
+        while exited is None and time.monotonic() < end:
+            rclpy.spin_once(node, timeout_sec=0.05)
+            exited = runner.poll()
+        assert exited == 'plant', f'the plant should end the run, got {exited!r} ({runner.codes})' + \
+            _log_tails(tmp_path, runner.codes)
+        drain(node, lambda: len(status) + len(truth), quiet=2.0, limit=30.0)
+        runner.stop()
+        assert runner.exit_code() == 0, _log_tails(tmp_path, runner.codes)
+    node.destroy_node()
+    v = default_vehicle()
+    # every tick answered (lockstep), in order
+    tick_counters = [m.counter for m in ticks]
+    req_counters = {m.counter for m in requests}
+    assert len(ticks) >= 0.95 * SECONDS * 100
+    missing = [c for c in tick_counters[:-1] if c not in req_counters]
+    assert not missing, f'{len(missing)} ticks without a request'
+    u = np.array([m.torque for m in requests])
+    assert np.all((u >= v.u_min) & (u <= v.T_m_max))
+    # the arbiter ran switching_mod on the estimates; the fallback only at start-up
+    st_t = np.array([time_to_ns(m.header.stamp) * 1e-9 for m in status])
+    laws = [m.controller for m in status]
+    assert laws.count('switching_mod') > 0.8 * len(laws)
+    fb = np.array([m.fallback for m in status])
+    assert not np.any(fb[st_t > 1.0]), 'no fallback once the estimates flow'
+    assert {m.mode for m in status if m.controller == 'switching_mod'} == {'contact', 'backlash'}
+    assert any('tip_in' in m.decision for m in status) and any('tip_out' in m.decision for m in status)
+    # the car followed the pedal: acceleration near a_ref at the end of each segment
+    tt = np.concatenate([m.t for m in truth])
+    acc = np.concatenate([m.accel for m in truth])
+    prof = make_profile('estimation_drive', SECONDS, seed=0)
+    errs = []
+    for k, t_start in enumerate(prof.times[1:], 1):
+        t_stop = prof.times[k + 1] if k + 1 < len(prof.times) else SECONDS
+        if t_stop - t_start < 1.0 or t_stop > tt[-1]:
+            continue
+        sel = (tt > t_stop - 0.2) & (tt < t_stop)
+        errs.append(abs(np.mean(acc[sel]) - prof.accels[k]))
+    assert errs and max(errs) < 0.25, errs
+    names = {st.name.split('/')[-1] for arr in diag for st in arr.status}
+    assert 'arbiter' in names

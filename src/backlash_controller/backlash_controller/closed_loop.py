@@ -243,7 +243,7 @@ def _check(alpha_scale: float, noise: float) -> None:
 def prepare_loop(vehicle: Vehicle, estimated: bool = False, alpha_scale: float = 1.0,
                  noise: float = 0.0, scenario: str = 'tip_in', rate: float = 100.0, seed: int = 0,
                  warmup: Optional[float] = None, arbiter_params: Optional[dict] = None,
-                 tooth_errors: bool = True, estimator_config=None):
+                 tooth_errors: bool = True, estimator_config=None, after: float = 2.5):
     """A loop run under ``industrial`` up to 0.5 s before the manoeuvre.
 
     Returns (loop, profile, t0, a_ref). :func:`finish_loop` runs a law from
@@ -258,7 +258,7 @@ def prepare_loop(vehicle: Vehicle, estimated: bool = False, alpha_scale: float =
     params = ArbiterParams.from_mapping(ap)
     arb = Arbiter(vehicle, params)
     true_v = vehicle.replace(alpha=vehicle.alpha * alpha_scale)
-    profile, t0, a_ref = scenario_profile(scenario, warmup)
+    profile, t0, a_ref = scenario_profile(scenario, warmup, after=after)
     loop = ClosedLoop(vehicle, true_v, arb, estimated, noise, seed, tooth_errors, v0=profile.v0,
                       a0=profile.accels[0], estimator_config=estimator_config)
     loop.profile = profile
@@ -286,7 +286,7 @@ def run_closed_loop(vehicle: Vehicle, controller: str = 'industrial', law_params
                     estimated: bool = False, alpha_scale: float = 1.0, noise: float = 0.0,
                     scenario: str = 'tip_in', rate: float = 100.0, seed: int = 0,
                     warmup: Optional[float] = None, arbiter_params: Optional[dict] = None,
-                    tooth_errors: bool = True, estimator_config=None) -> LoopResult:
+                    tooth_errors: bool = True, estimator_config=None, after: float = 2.5) -> LoopResult:
     """Run one closed-loop manoeuvre and measure it (SPEC section 5).
 
     Parameters
@@ -312,11 +312,13 @@ def run_closed_loop(vehicle: Vehicle, controller: str = 'industrial', law_params
         manoeuvre; default 20 s with estimated inputs, none with the truth.
     arbiter_params : dict, optional
         Further :class:`ArbiterParams` keys.
+    after : float
+        Seconds simulated after the request step.
     """
     if controller not in CONTROLLERS:
         raise ValueError(f'unknown controller {controller!r} (known: {", ".join(CONTROLLERS)})')
     loop, _, t0, a_ref = prepare_loop(vehicle, estimated, alpha_scale, noise, scenario, rate, seed, warmup,
-                                      arbiter_params, tooth_errors, estimator_config)
+                                      arbiter_params, tooth_errors, estimator_config, after)
     return finish_loop(loop, controller, law_params, t0, a_ref, take=True)
 
 

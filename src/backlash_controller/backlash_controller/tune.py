@@ -18,7 +18,9 @@ for the shortest ``rise_time`` subject to
   of the manoeuvre (default 0.15 s).
 
 The same limits hold on the tip-out (``--check``; its rise time does not
-count): a law tuned for tip-ins must not shunt or oscillate on tip-outs.
+count; its jerk limit is the larger of industrial's tip-out and tip-in
+contact jerks, one comfort limit for the car): a law tuned for tip-ins
+must not shunt or oscillate on tip-outs.
 Each violation adds a penalty proportional to its size, so the optimiser
 can cross infeasible regions. Progress goes to stderr; the result is a
 parameter file the ``arbiter`` node, ``evaluate`` and ``make bench`` read
@@ -75,6 +77,8 @@ class Tuner:
         self.scenarios, self.rate = tuple(scenarios), rate
         self.checks = tuple(c for c in checks if c not in self.scenarios)
         self.prepared = {}   # scenario -> (loop, t0, a_ref) of a shared warm-up (estimated tuning)
+        self.alpha_checks = ()   # alpha scales whose tip-in jerk must stay near the nominal
+        self.alpha_ratio = 1.2
         self.keys = TUNED_KEYS[name]
         self.evals = 0
         self.best = (math.inf, dict(base), None)
@@ -98,6 +102,8 @@ class Tuner:
         except ValueError:
             return 1e6, {}
         total, ms = 0.0, {}
+        penalty = self._alpha_penalty(params, ms)
+        total += penalty
         for sc in self.scenarios + self.checks:
             try:
                 if sc in self.prepared:
@@ -110,7 +116,33 @@ class Tuner:
                 return 1e6, {}
             rise, pen, ms[sc] = self._scenario_cost(res, self.limits[sc])
             total += (rise / len(self.scenarios) if sc in self.scenarios else 0.0) + pen
+            penalty += pen
+        ms['limits_met'] = penalty == 0.0
         return total, ms
+
+    def _alpha_penalty(self, params: dict, ms: dict) -> float:
+        """Robustness to the gap size: the tip-in with the true alpha at each of
+        ``alpha_checks`` x the file's (the law told the true alpha, as a
+        converged alpha_hat would) keeps its contact jerk within
+        ``alpha_ratio`` x the nominal one and settles."""
+        if not self.alpha_checks:
+            return 0.0
+        def run(scale):
+            key = ('tip_in', scale)
+            if key in self.prepared:
+                loop, t0, a_ref = self.prepared[key]
+                return finish_loop(loop, self.name, {self.name: params}, t0, a_ref).metrics
+            return run_closed_loop(self.vehicle, self.name, {self.name: params}, scenario='tip_in',
+                                   rate=self.rate, alpha_scale=scale).metrics
+        cj0 = run(1.0)['contact_jerk'] or 1e3
+        pen = 0.0
+        for scale in self.alpha_checks:
+            m = run(scale)
+            ms[f'tip_in alpha x{scale}'] = m
+            cj = m['contact_jerk'] if m['contact_jerk'] is not None else 1e3
+            pen += 0.2 * max(0.0, cj - self.alpha_ratio * cj0)
+            pen += 1.0 if m['settling_time'] is None else 0.0
+        return pen
 
     def _scenario_cost(self, res, lim: Limits) -> tuple[float, dict]:
         m = res.metrics
@@ -140,7 +172,8 @@ class Tuner:
 
 def tune(vehicle, name: str, base: dict, iterations: int = 250, restarts: int = 2, seed: int = 0,
          scenarios=('tip_in',), checks=('tip_out',), progress=None, method: str = 'nm',
-         variants=None, estimated: bool = False, data_seed: int = 1) -> tuple[dict, dict, dict]:
+         variants=None, estimated: bool = False, data_seed: int = 1,
+         jerk_margin: float = 1.0, alpha_checks=()) -> tuple[dict, dict, dict]:
     """Tune ``name``; returns (parameters, metrics per scenario of the best, limits per scenario).
 
     ``method`` 'nm': Nelder-Mead from the base and ``restarts`` perturbed
@@ -151,6 +184,10 @@ def tune(vehicle, name: str, base: dict, iterations: int = 250, restarts: int = 
     ``estimated``: run the laws on the estimators' outputs, after one warm-up
     drive per scenario (seed ``data_seed``, shared by all runs; keep it apart
     from the evaluation's seed 0 so that the evaluation is on other data).
+    ``jerk_margin``: the contact-jerk limit is this times industrial's (a
+    calibration margin for what the estimates add). ``alpha_checks``: true
+    alpha scales at which the tip-in's contact jerk must stay within 1.2 x
+    the nominal one (robustness to wear, issue 4's 1.3 with a margin).
     """
     from scipy.optimize import differential_evolution, minimize
     limits, prepared = {}, {}
@@ -161,9 +198,20 @@ def tune(vehicle, name: str, base: dict, iterations: int = 250, restarts: int = 
             ref = finish_loop(loop, 'industrial', None, t0, a_ref).metrics
         else:
             ref = run_closed_loop(vehicle, 'industrial', scenario=sc).metrics
-        limits[sc] = Limits(contact_jerk=float(ref['contact_jerk']))
+        limits[sc] = Limits(contact_jerk=jerk_margin * float(ref['contact_jerk']))
+    # a jerk the driver accepts on the objective's manoeuvre is accepted on the
+    # checked one too: the comfort limit is one number for the car
+    top = max(limits[sc].contact_jerk for sc in scenarios)
+    for sc in checks:
+        if sc not in scenarios:
+            limits[sc] = Limits(contact_jerk=max(limits[sc].contact_jerk, top))
     tuner = Tuner(vehicle, name, base, limits, scenarios, checks)
+    if estimated:
+        for scale in (1.0,) + tuple(alpha_checks):
+            loop, _, t0, a_ref = prepare_loop(vehicle, True, alpha_scale=scale, seed=data_seed)
+            prepared[('tip_in', scale)] = (loop, t0, a_ref)
     tuner.prepared = prepared
+    tuner.alpha_checks = tuple(alpha_checks)
     if not tuner.keys:
         c, m = tuner.cost(dict(base))
         return dict(base), m, limits
@@ -198,8 +246,11 @@ def _summary(ms: Optional[dict]) -> str:
     if not ms:
         return 'no feasible run yet'
     f = lambda v, d: 'None' if v is None else f'{v:.{d}f}'  # noqa: E731
-    return '; '.join(f"{sc}: rise {f(m.get('rise_time'), 3)} s, contact jerk {f(m.get('contact_jerk'), 1)}, "
-                     f"max jerk {f(m.get('max_jerk'), 1)} m/s^3" for sc, m in ms.items())
+    met = ms.get('limits_met')
+    runs = {k: m for k, m in ms.items() if isinstance(m, dict)}
+    text = '; '.join(f"{sc}: rise {f(m.get('rise_time'), 3)} s, contact jerk {f(m.get('contact_jerk'), 1)}, "
+                     f"max jerk {f(m.get('max_jerk'), 1)} m/s^3" for sc, m in runs.items())
+    return text + ('' if met is None else ('; all limits met' if met else '; LIMITS NOT ALL MET'))
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -224,11 +275,24 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    help="tune on the estimators' outputs (one shared 20 s warm-up per scenario, seed "
                         '--data-seed) instead of the true states')
     p.add_argument('--data-seed', type=int, default=1, help='seed of the drive with --estimated')
+    p.add_argument('--jerk-margin', type=float, default=1.0,
+                   help="contact-jerk limit as a fraction of industrial's (e.g. 0.9: 10 %% margin)")
+    p.add_argument('--alpha-checks', default='',
+                   help='comma-separated true-alpha scales (e.g. 0.5,2) whose tip-in contact jerk must '
+                        'stay within 1.2 x the nominal one')
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--quiet', action='store_true')
     args = p.parse_args(argv)
     if args.iterations < 1 or args.restarts < 0:
         raise ValueError('--iterations must be >= 1 and --restarts >= 0')
+    try:
+        alpha_checks = tuple(float(x) for x in args.alpha_checks.split(',') if x.strip())
+    except ValueError:
+        raise ValueError(f'--alpha-checks: expected numbers separated by commas, got {args.alpha_checks!r}')
+    if any(not (0.1 <= x <= 10) for x in alpha_checks):
+        raise ValueError(f'--alpha-checks: scales must be within [0.1, 10], got {args.alpha_checks!r}')
+    if not 0.1 <= args.jerk_margin <= 2.0:
+        raise ValueError(f'--jerk-margin must be within [0.1, 2], got {args.jerk_margin}')
     vfile = args.vehicle or reference_vehicle_path()
     vehicle = load_vehicle(vfile)
     name = args.controller
@@ -257,7 +321,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if 'gap_at_tip' in base and args.gap_at_tip != 'both':
         variants = [{'gap_at_tip': args.gap_at_tip == 'true'}]
     params, ms, limits = tune(vehicle, name, base, args.iterations, args.restarts, args.seed, scenarios,
-                              checks, progress, args.method, variants, args.estimated, args.data_seed)
+                              checks, progress, args.method, variants, args.estimated, args.data_seed,
+                              args.jerk_margin, alpha_checks)
     out = Path(args.out) if args.out else default_params_dir() / f'{name}.yaml'
     lim = ', '.join(f'{sc} {lv.contact_jerk:.2f}' for sc, lv in limits.items())
     states = f'estimated states (drive seed {args.data_seed})' if args.estimated else 'true states'

@@ -2,7 +2,7 @@
 # the laws' tuned parameters come from config/controllers/ (params_file).
 /**:
   ros__parameters:
-    controller: switching_mod   # industrial pid pid_comp switching switching_mod lq
+    controller: lq              # industrial pid pid_comp switching switching_mod lq
     rate: 100.0                 # Hz, must match the plant's control_period
     inputs: estimated           # estimated | truth
     a_released: -0.5            # m/s^2 at released pedal

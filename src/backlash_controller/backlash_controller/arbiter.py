@@ -70,7 +70,7 @@ MAX_SPEED = 100.0
 class ArbiterParams(ValidatedParams):
     """Settings of the arbiter (the node's parameters of the same names)."""
 
-    controller: str = 'switching_mod'   #: the law to run: industrial pid pid_comp switching switching_mod lq
+    controller: str = 'lq'              #: the law to run: industrial pid pid_comp switching switching_mod lq
     rate: float = 100.0                 #: control rate (Hz)
     a_released: float = -0.5            #: pedal map: a_ref at released pedal (m/s^2)
     a_full: float = 3.0                 #: pedal map: a_ref at full pedal (m/s^2)

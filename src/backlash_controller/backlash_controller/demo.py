@@ -248,7 +248,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p = argparse.ArgumentParser(prog='python -m backlash_controller.demo', description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument('--out', type=Path, default=Path('results/demo'))
-    p.add_argument('--controller', default='switching_mod', choices=sorted(CONTROLLERS))
+    p.add_argument('--controller', default='lq', choices=sorted(CONTROLLERS))
     p.add_argument('--seconds', type=float, default=30.0, help='simulated time (s)')
     p.add_argument('--seed', type=int, default=0, help='seed of the drive')
     p.add_argument('--alpha', type=float, default=0.029, help='true half gap of the plant (rad)')

@@ -10,6 +10,8 @@
     tip_hysteresis: 2.0         # Nm
     mode_hysteresis: 0.002      # rad
     min_dwell: 0.02             # s
+    max_gap_time: 0.6           # s in the gap mode with no contact on the demanded side
+    max_gap_attempts: 2         # gap-mode entries per manoeuvre
     stale_after: 0.03           # s
     recover_time: 0.2           # s
     min_traverses: 3            # traverses seen by the size estimator before a switching law runs

@@ -200,3 +200,16 @@ def test_gap_at_tip_gives_up_after_max_gap_time():
     for k in range(1, 20):
         a.step(0.01 * k, inp(0.01 * k, theta_d=-0.04))   # the gap never opens
     assert a.mode == 'contact' and a.counters['mode_switches'] == 2
+
+
+def test_gap_mode_attempts_limited_per_manoeuvre():
+    """Landings that bounce back to the old side: after max_gap_attempts the contact law goes on alone."""
+    a = arb(min_dwell=0.0, max_gap_attempts=2)
+    a.set_pedal(0.0)
+    a.step(0.0, inp(0.0, theta_d=-0.04))
+    a.set_pedal(0.6)
+    td_seq = [-0.04, 0.0, -0.04, 0.0, -0.04, 0.0, -0.04, 0.0]   # gap, bounce back, ...
+    for k, td in enumerate(td_seq, 1):
+        a.step(0.01 * k, inp(0.01 * k, theta_d=td))
+    assert a.counters['mode_switches'] == 4          # two entries, two returns; no third entry
+    assert a.mode == 'contact'

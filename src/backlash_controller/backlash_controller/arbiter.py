@@ -36,6 +36,10 @@ Once per control period (:meth:`Arbiter.step`):
    it then accelerates the engine into the gap and brakes it for the
    landing, the shape of the open-loop optimum (Paper II). Contact mode
    returns on the demanded side, or after ``max_gap_time`` on the old one.
+   After ``max_gap_attempts`` entries in one manoeuvre (landings that
+   bounced back to the old side) the contact law finishes the traverse:
+   measured in the closed-loop demo, a small tip-in (0.44 m/s^2) otherwise
+   bounced between the gap law and the old side for 2 s.
 5. **Bumpless transfer.** At every change of law the new law's states are
    initialised from the last request (:meth:`Controller.reset`). At every
    change of law or mode the request then moves at most ``switch_rate`` Nm/s
@@ -80,6 +84,7 @@ class ArbiterParams(ValidatedParams):
     stale_after: float = 0.03           #: inputs older than this are stale (s)
     recover_time: float = 0.2           #: good inputs needed before leaving the fallback (s)
     max_gap_time: float = 0.6           #: longest gap mode with no contact on the demanded side (s)
+    max_gap_attempts: int = 2           #: gap-mode entries per manoeuvre before the contact law finishes it
     min_traverses: int = 3              #: traverses the size estimator must have seen before a switching law runs
     switch_rate: float = 10000.0        #: slew of the request after a switch (Nm/s)
     bumpless_time: float = 0.3          #: longest slew after a switch (s)
@@ -97,6 +102,8 @@ class ArbiterParams(ValidatedParams):
         'stale_after': ParamSpec('input age limit (s)', lambda v: v > 0, '> 0'),
         'recover_time': ParamSpec('good inputs before leaving the fallback (s)', lambda v: v >= 0, '>= 0'),
         'max_gap_time': ParamSpec('longest gap mode (s)', lambda v: 0.05 <= v <= 5, 'within [0.05, 5] s'),
+        'max_gap_attempts': ParamSpec('gap-mode entries per manoeuvre', lambda v: 1 <= v <= 100,
+                                      'within [1, 100]'),
         'min_traverses': ParamSpec('traverses before a switching law runs on estimates',
                                    lambda v: 0 <= v <= 1000, 'within [0, 1000]'),
         'switch_rate': ParamSpec('slew after a switch (Nm/s)', lambda v: v > 0, '> 0'),
@@ -152,6 +159,7 @@ class Arbiter:
         self.demand_sign = -1
         self.armed = False             # a tip-in/out is under way: the gap mode may come
         self._gap_from_tip = False     # gap mode entered at the tip, still in contact on the old side
+        self._attempts = 0             # gap-mode entries in this manoeuvre
         self.pedal = 0.0
         self.u = None                  # last request (Nm)
         self._mode_since = -math.inf
@@ -227,12 +235,15 @@ class Arbiter:
         td = inp.theta_d
         if self.mode == CONTACT:
             self.side = 1 if td >= 0 else -1
-            if self.side == self.demand_sign:
-                self.armed = False        # on the demanded side: the manoeuvre's traverse is done
+            if td * self.demand_sign >= a - p.mode_hysteresis:
+                self.armed = False        # in contact on the demanded side: the traverse is done
             if not self.armed or t - self._mode_since < p.min_dwell:
                 return False
             at_tip = bool(getattr(self.laws[self.active].params, 'gap_at_tip', False))
             if abs(td) < a - p.mode_hysteresis or at_tip:
+                self._attempts += 1
+                if self._attempts >= p.max_gap_attempts:
+                    self.armed = False    # last attempt: a bounce back is left to the contact law
                 self.mode = BACKLASH
                 self.side = self.demand_sign
                 self._gap_from_tip = abs(td) >= a - p.mode_hysteresis
@@ -245,6 +256,8 @@ class Arbiter:
             # back on the side it left: a bounce (or, with gap_at_tip, not left yet)
             back = -td * target >= a and (not self._gap_from_tip or t - self._mode_since > p.max_gap_time)
             if landed or back:
+                if landed:
+                    self.armed = False      # on the demanded side: the traverse is done
                 if back and self._gap_from_tip:
                     self.armed = False      # the gap never opened: give up this manoeuvre
                     self._gap_from_tip = False
@@ -270,6 +283,7 @@ class Arbiter:
             kind = 'tip_in' if self.demand_sign > 0 else 'tip_out'
             self.counters[kind + 's'] += 1
             self.armed = True
+            self._attempts = 0
             notes.append(kind)
         ok, why = self._inputs_ok(t, inp)
         # ---- which law

@@ -67,8 +67,8 @@ class ArbiterNode(Node):
         defaults = ArbiterParams()
         values = {}
         for key in ('controller', 'rate', 'a_released', 'a_full', 'tip_hysteresis', 'mode_hysteresis',
-                    'min_dwell', 'stale_after', 'recover_time', 'min_traverses', 'switch_rate',
-                    'bumpless_time'):
+                    'min_dwell', 'stale_after', 'recover_time', 'min_traverses', 'max_gap_time',
+                    'max_gap_attempts', 'switch_rate', 'bumpless_time'):
             s = spec[key]
             values[key] = d(key, getattr(defaults, key), s.description, s.check, f'must be {s.must}')
         self.inputs = d('inputs', 'estimated', "'estimated' (state and size estimators) or 'truth' "

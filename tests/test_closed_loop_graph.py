@@ -11,7 +11,6 @@ what the pedal asked.
 """
 from __future__ import annotations
 
-import os
 import time
 
 import numpy as np
@@ -24,6 +23,8 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from powertrain_sim.graph import load_graph  # noqa: E402
 from powertrain_sim.nodes.common import COMMAND_QOS, DIAG_QOS, SENSOR_QOS, drain, time_to_ns  # noqa: E402
 from powertrain_sim.run_graph import GraphRunner  # noqa: E402
+
+from graph_util import log_tails, set_ros_domain  # noqa: E402
 from powertrain_sim.scenarios import make_profile  # noqa: E402
 from powertrain_sim.vehicle import default_vehicle  # noqa: E402
 
@@ -32,21 +33,10 @@ SECONDS = 8.0
 
 @pytest.fixture
 def domain(monkeypatch):
-    monkeypatch.setenv('ROS_DOMAIN_ID', str(100 + os.getpid() % 50))
-    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    set_ros_domain(monkeypatch, 100)
     rclpy.init()
     yield
     rclpy.try_shutdown()
-
-
-def _log_tails(log_dir, codes) -> str:
-    out = []
-    for name, code in codes.items():
-        if code != 0:
-            f = log_dir / f'{name}.log'
-            tail = f.read_text().splitlines()[-30:] if f.exists() else ['(no log)']
-            out.append(f'--- {name} exit {code}:\n' + '\n'.join(tail))
-    return '\n'.join(out)
 
 
 def test_closed_loop_graph(domain, tmp_path):
@@ -60,7 +50,7 @@ def test_closed_loop_graph(domain, tmp_path):
     spec = load_graph('sim_closed_loop.yaml', {
         'plant': {'duration': SECONDS, 'start_delay': 2.0},
         'scenario': {'seconds': SECONDS},
-        'arbiter': {'controller': 'switching_mod', 'min_traverses': 0}})
+        'arbiter': {'controller': 'switching_mod', 'min_traverses': 0, 'input_timeout': 10.0}})
     with GraphRunner(spec, echo=False, log_dir=tmp_path) as runner:
         end = time.monotonic() + 240
         exited = None
@@ -68,10 +58,10 @@ def test_closed_loop_graph(domain, tmp_path):
             rclpy.spin_once(node, timeout_sec=0.05)
             exited = runner.poll()
         assert exited == 'plant', f'the plant should end the run, got {exited!r} ({runner.codes})' + \
-            _log_tails(tmp_path, runner.codes)
+            log_tails(tmp_path, runner.codes)
         drain(node, lambda: len(status) + len(truth), quiet=2.0, limit=30.0)
         runner.stop()
-        assert runner.exit_code() == 0, _log_tails(tmp_path, runner.codes)
+        assert runner.exit_code() == 0, log_tails(tmp_path, runner.codes)
     node.destroy_node()
     v = default_vehicle()
     # every tick answered (lockstep), in order

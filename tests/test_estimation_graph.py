@@ -9,7 +9,6 @@ the state estimate tracks the truth.
 """
 from __future__ import annotations
 
-import os
 import time
 
 import numpy as np
@@ -23,28 +22,18 @@ from powertrain_sim.graph import load_graph  # noqa: E402
 from powertrain_sim.nodes.common import DIAG_QOS, SENSOR_QOS, drain, time_to_ns  # noqa: E402
 from powertrain_sim.run_graph import GraphRunner  # noqa: E402
 
+from graph_util import log_tails, set_ros_domain  # noqa: E402
+
 ALPHA = 0.029
 SECONDS = 20.0
 
 
 @pytest.fixture
 def domain(monkeypatch):
-    monkeypatch.setenv('ROS_DOMAIN_ID', str(150 + os.getpid() % 50))
-    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    set_ros_domain(monkeypatch, 150)
     rclpy.init()
     yield
     rclpy.try_shutdown()
-
-
-
-def _log_tails(log_dir, codes) -> str:
-    out = []
-    for name, code in codes.items():
-        if code != 0:
-            f = log_dir / f'{name}.log'
-            tail = f.read_text().splitlines()[-30:] if f.exists() else ['(no log)']
-            out.append(f'--- {name} exit {code}:\n' + '\n'.join(tail))
-    return '\n'.join(out)
 
 
 def test_alpha_on_the_topic_converges(domain, tmp_path):
@@ -73,7 +62,7 @@ def test_alpha_on_the_topic_converges(domain, tmp_path):
         # the estimators lag behind the plant: let them finish the queued data
         drain(node, lambda: len(size) + len(state), quiet=5.0, limit=120.0)
         runner.stop()
-        assert runner.exit_code() == 0, _log_tails(tmp_path, runner.codes)
+        assert runner.exit_code() == 0, log_tails(tmp_path, runner.codes)
     node.destroy_node()
     t_end_ns = int(SECONDS * 1e9)
     # the size estimates of the drive arrived at 100 Hz, in order and without

@@ -34,7 +34,6 @@ os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
 import numpy as np  # noqa: E402
 
-from powertrain_sim.graph import load_graph  # noqa: E402
 from powertrain_sim.metrics import manoeuvre_metrics  # noqa: E402
 from powertrain_sim.scenarios import make_profile  # noqa: E402
 
@@ -72,38 +71,17 @@ def _recorder():
         def _on_state(self, m):
             self.state.append((time_to_ns(m.header.stamp) * 1e-9, m.theta_d, m.x[6], m.mode, m.alpha))
 
+        def count(self):
+            return self.truth_msgs + len(self.requests) + len(self.status) + len(self.state)
+
     return ClosedLoopRecorder()
 
 
 def run_graph(overrides: dict, timeout: float, log_dir: Path, echo: bool):
     """Run sim_closed_loop.yaml until the plant finishes; returns (recorder, exit code)."""
-    import rclpy
-
-    from powertrain_sim.nodes.common import drain
-    from powertrain_sim.run_graph import GraphRunner
-    spec = load_graph('sim_closed_loop.yaml', overrides)
-    rclpy.init()
-    rec = _recorder()
-    try:
-        with GraphRunner(spec, log_dir=log_dir, echo=echo) as runner:
-            end = time.monotonic() + timeout
-            first = None
-            last_report = time.monotonic()
-            while first is None and time.monotonic() < end:
-                rclpy.spin_once(rec, timeout_sec=0.05)
-                first = runner.poll()
-                if not echo and time.monotonic() - last_report > 5.0 and rec.truth['t']:
-                    last_report = time.monotonic()
-                    print(f'demo: simulated {rec.truth["t"][-1]:.1f} s', file=sys.stderr, flush=True)
-            drain(rec, lambda: rec.truth_msgs + len(rec.requests) + len(rec.status) + len(rec.state))
-            if first is None:
-                print(f'demo: the graph did not finish within {timeout} s', file=sys.stderr)
-            runner.stop()
-            code = runner.exit_code(timed_out=first is None)
-    finally:
-        rec.destroy_node()
-        rclpy.try_shutdown()
-    return rec, code
+    from powertrain_sim.demo import record_graph
+    return record_graph('sim_closed_loop.yaml', overrides, timeout, log_dir, echo=echo,
+                        recorder_factory=_recorder, progress_every=0.0 if echo else 5.0)
 
 
 def _contact_switches(state_t, state_mode):

@@ -44,11 +44,19 @@ UNITS = {'t0': 's', 't_enter': 's', 't_contact': 's', 'traverse_time': 's', 'tim
 
 
 def record_graph(config: str, overrides: dict, timeout: float, log_dir: Path,
-                 echo: bool = True):
+                 echo: bool = True, recorder_factory=None, progress_every: float = 0.0):
     """Run a graph until the plant finishes, recording in this process.
 
-    Returns the :class:`~powertrain_sim.nodes.recorder.Recorder` (already
-    shut down) and the runner's exit code.
+    Parameters
+    ----------
+    recorder_factory : callable, optional
+        Makes the recording node (default
+        :class:`~powertrain_sim.nodes.recorder.Recorder`); its ``count()``,
+        if it has one, tells how many messages it holds (for the final drain).
+    progress_every : float
+        Wall seconds between "simulated N s" lines on stderr (0: none).
+
+    Returns the recorder (already shut down) and the runner's exit code.
     """
     import rclpy
 
@@ -56,16 +64,21 @@ def record_graph(config: str, overrides: dict, timeout: float, log_dir: Path,
     from .nodes.recorder import Recorder
     spec = load_graph(config, overrides)
     rclpy.init()
-    rec = Recorder('demo_recorder')
+    rec = recorder_factory() if recorder_factory else Recorder('demo_recorder')
+    count = getattr(rec, 'count', lambda: rec.truth_msgs + len(rec.requests) + len(rec.ecs))
     try:
         with GraphRunner(spec, log_dir=log_dir, echo=echo) as runner:
             end = time.monotonic() + timeout
             first = None
+            last = time.monotonic()
             while first is None and time.monotonic() < end:
                 rclpy.spin_once(rec, timeout_sec=0.05)
                 first = runner.poll()
+                if progress_every and time.monotonic() - last > progress_every and rec.truth['t']:
+                    last = time.monotonic()
+                    print(f'demo: simulated {rec.truth["t"][-1]:.1f} s', file=sys.stderr, flush=True)
             # messages still queued for us (KEEP_ALL: none is lost)
-            drain(rec, lambda: rec.truth_msgs + len(rec.requests) + len(rec.ecs))
+            drain(rec, count)
             if first is None:
                 print(f'demo: the graph did not finish within {timeout} s', file=sys.stderr)
             runner.stop()

@@ -199,3 +199,13 @@ def test_batch_equals_edge_by_edge(pattern):
     assert one.counters['rejected_time'] >= 2
     np.testing.assert_allclose(two.correction, one.correction, rtol=0, atol=1e-12)
     assert list(one._buf) == list(two._buf)
+
+
+def test_forget_clears_the_pattern(pattern):
+    t, a, _ = edges_with_pattern(pattern, 6.0)
+    L = ToothPatternLearner(48)
+    _run(L, t, a)
+    assert L.learnt_teeth == 48
+    L.forget()
+    assert L.learnt_teeth == 0 and np.all(L.correction == 0) and L.counters['forgotten'] == 1
+    assert L.correct(t[-1] + 0.01, a[-1] + L.pitch) == a[-1] + L.pitch

@@ -55,7 +55,10 @@ class OnlineEstimator:
         self.t = None
 
     def _feed(self, dec, pat, pf, stamps_ns: Iterable[int]) -> None:
+        restarts = dec.counters.get('restarts', 0)
         out = dec.push(list(stamps_ns))
+        if pat is not None and dec.counters.get('restarts', 0) != restarts:
+            pat.forget()    # the decoder lost the tooth count: the pattern's index with it
         for j, (s, a) in enumerate(out):
             nxt = out[j + 1][1] if j + 1 < len(out) else dec.next_angle
             t = s * 1e-9

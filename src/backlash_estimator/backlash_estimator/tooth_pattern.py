@@ -165,6 +165,17 @@ class ToothPatternLearner:
         """Forget the window (not the pattern)."""
         self._buf.clear()
 
+    def forget(self) -> None:
+        """Forget the pattern and the window: the tooth index is no longer known
+        (the decoder restarted, or edges were lost on the way). Learnt again
+        within ``min_samples`` revolutions; no correction until then."""
+        self._buf.clear()
+        self._n = [0] * self.teeth
+        self._m = [0.0] * self.teeth
+        self._sum_learnt = 0.0
+        self._learnt = 0
+        self.counters['forgotten'] = self.counters.get('forgotten', 0) + 1
+
     # ---------------------------------------------------------------- learning
     def _fits(self, tw: np.ndarray, aw: np.ndarray) -> np.ndarray:
         """Residuals (rad) of the polynomial fits of windows (rows of tw, aw)."""

@@ -68,10 +68,8 @@ def test_best_controller_robust_to_alpha_double(estimated_runs):
     _robust(estimated_runs, 2.0)
 
 
-@pytest.mark.xfail(strict=True, reason='issue 4 figure not reached: with the true alpha at 0.5x '
-                   "the best law (lq) lands at 1.41x its nominal contact jerk on estimates "
-                   '(BENCHMARKS.md); strict: passing would flag the fix')
 def test_best_controller_robust_to_alpha_half(estimated_runs):
+    """A smaller true gap than the file's: the law still lands softly."""
     _robust(estimated_runs, 0.5)
 
 

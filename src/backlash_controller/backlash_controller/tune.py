@@ -173,7 +173,7 @@ class Tuner:
 def tune(vehicle, name: str, base: dict, iterations: int = 250, restarts: int = 2, seed: int = 0,
          scenarios=('tip_in',), checks=('tip_out',), progress=None, method: str = 'nm',
          variants=None, estimated: bool = False, data_seed: int = 1,
-         jerk_margin: float = 1.0, alpha_checks=()) -> tuple[dict, dict, dict]:
+         jerk_margin: float = 1.0, alpha_checks=(), alpha_ratio: float = 1.2) -> tuple[dict, dict, dict]:
     """Tune ``name``; returns (parameters, metrics per scenario of the best, limits per scenario).
 
     ``method`` 'nm': Nelder-Mead from the base and ``restarts`` perturbed
@@ -186,8 +186,8 @@ def tune(vehicle, name: str, base: dict, iterations: int = 250, restarts: int = 
     from the evaluation's seed 0 so that the evaluation is on other data).
     ``jerk_margin``: the contact-jerk limit is this times industrial's (a
     calibration margin for what the estimates add). ``alpha_checks``: true
-    alpha scales at which the tip-in's contact jerk must stay within 1.2 x
-    the nominal one (robustness to wear, issue 4's 1.3 with a margin).
+    alpha scales at which the tip-in's contact jerk must stay within
+    ``alpha_ratio`` x the nominal one (robustness to wear; issue 4 asks 1.3).
     """
     from scipy.optimize import differential_evolution, minimize
     limits, prepared = {}, {}
@@ -212,6 +212,7 @@ def tune(vehicle, name: str, base: dict, iterations: int = 250, restarts: int = 
             prepared[('tip_in', scale)] = (loop, t0, a_ref)
     tuner.prepared = prepared
     tuner.alpha_checks = tuple(alpha_checks)
+    tuner.alpha_ratio = float(alpha_ratio)
     if not tuner.keys:
         c, m = tuner.cost(dict(base))
         return dict(base), m, limits
@@ -280,6 +281,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument('--alpha-checks', default='',
                    help='comma-separated true-alpha scales (e.g. 0.5,2) whose tip-in contact jerk must '
                         'stay within 1.2 x the nominal one')
+    p.add_argument('--alpha-ratio', type=float, default=1.2,
+                   help='largest contact jerk at the --alpha-checks scales / nominal (-)')
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--quiet', action='store_true')
     args = p.parse_args(argv)
@@ -291,6 +294,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         raise ValueError(f'--alpha-checks: expected numbers separated by commas, got {args.alpha_checks!r}')
     if any(not (0.1 <= x <= 10) for x in alpha_checks):
         raise ValueError(f'--alpha-checks: scales must be within [0.1, 10], got {args.alpha_checks!r}')
+    if not 1.0 <= args.alpha_ratio <= 10.0:
+        raise ValueError(f'--alpha-ratio must be within [1, 10], got {args.alpha_ratio}')
     if not 0.1 <= args.jerk_margin <= 2.0:
         raise ValueError(f'--jerk-margin must be within [0.1, 2], got {args.jerk_margin}')
     vfile = args.vehicle or reference_vehicle_path()
@@ -322,7 +327,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         variants = [{'gap_at_tip': args.gap_at_tip == 'true'}]
     params, ms, limits = tune(vehicle, name, base, args.iterations, args.restarts, args.seed, scenarios,
                               checks, progress, args.method, variants, args.estimated, args.data_seed,
-                              args.jerk_margin, alpha_checks)
+                              args.jerk_margin, alpha_checks, args.alpha_ratio)
     out = Path(args.out) if args.out else default_params_dir() / f'{name}.yaml'
     lim = ', '.join(f'{sc} {lv.contact_jerk:.2f}' for sc, lv in limits.items())
     states = f'estimated states (drive seed {args.data_seed})' if args.estimated else 'true states'

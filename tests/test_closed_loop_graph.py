@@ -68,7 +68,11 @@ def test_closed_loop_graph(domain, tmp_path):
     tick_counters = [m.counter for m in ticks]
     req_counters = {m.counter for m in requests}
     assert len(ticks) >= 0.95 * SECONDS * 100
-    missing = [c for c in tick_counters[:-1] if c not in req_counters]
+    # (this collector may miss the very first messages while it matches the
+    # publishers: count from the first request it saw)
+    first = min(req_counters)
+    assert first < 50
+    missing = [c for c in tick_counters[:-1] if c >= first and c not in req_counters]
     assert not missing, f'{len(missing)} ticks without a request'
     u = np.array([m.torque for m in requests])
     assert np.all((u >= v.u_min) & (u <= v.T_m_max))

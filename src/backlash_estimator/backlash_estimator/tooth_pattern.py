@@ -167,7 +167,7 @@ class ToothPatternLearner:
 
     def forget(self) -> None:
         """Forget the pattern and the window: the tooth index is no longer known
-        (the decoder restarted, or edges were lost on the way). Learnt again
+        (the decoder restarted; edges lost on the way it re-inserts, keeping the count). Learnt again
         within ``min_samples`` revolutions; no correction until then."""
         self._buf.clear()
         self._n = [0] * self.teeth

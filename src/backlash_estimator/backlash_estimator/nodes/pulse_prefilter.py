@@ -116,12 +116,13 @@ class PulsePrefilterNode(Node):
                 c['count_jumps'] += 1
                 if delta > len(edges):
                     c['edges_lost_in_transport'] += delta - len(edges)
-        lost = self.count is not None and count_delta(self.count, msg.edge_count) != len(edges)
         self.count = msg.edge_count
         restarts = self.decoder.counters.get('restarts', 0)
         decoded = self.decoder.push(edges, now_ns=stamp)
-        if self.pattern is not None and (lost or self.decoder.counters.get('restarts', 0) != restarts):
-            self.pattern.forget()   # the tooth index may have shifted: relearn
+        # edges lost on the way are re-inserted by the decoder (the tooth count
+        # stays right); a restart of the decoder loses it: relearn the pattern
+        if self.pattern is not None and self.decoder.counters.get('restarts', 0) != restarts:
+            self.pattern.forget()
         for j, (t_ns, angle) in enumerate(decoded):
             nxt = decoded[j + 1][1] if j + 1 < len(decoded) else self.decoder.next_angle
             if self.pattern is not None:

@@ -83,7 +83,9 @@ def test_alpha_on_the_topic_converges(domain, tmp_path):
     st_t = np.array([time_to_ns(m.header.stamp) * 1e-9 for m in state])
     st_td = np.array([m.theta_d for m in state])
     assert len(state) >= 0.85 * SECONDS * 1000
-    late = st_t > SECONDS / 2
+    # compare where there is truth: after the plant stops, the prefilters publish
+    # stale predictions for as long as the shutdown takes (wall-clock dependent)
+    late = (st_t > SECONDS / 2) & (st_t <= tt[-1])
     err = st_td[late] - np.interp(st_t[late], tt, td)
     assert np.sqrt(np.mean(err ** 2)) < 0.1 * ALPHA
     modes = {m.mode for m in state}

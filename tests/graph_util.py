@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import os
 
+import pytest
+
 
 def set_ros_domain(monkeypatch, base: int) -> None:
     """A DDS domain of its own for this test process, discovery on localhost only."""
@@ -19,3 +21,15 @@ def log_tails(log_dir, codes) -> str:
             tail = f.read_text().splitlines()[-30:] if f.exists() else ['(no log)']
             out.append(f'--- {name} exit {code}:\n' + '\n'.join(tail))
     return '\n'.join(out)
+
+
+def domain_fixture(base: int):
+    """A pytest fixture: own DDS domain (``base`` + pid mod 50), rclpy initialised around the test."""
+    @pytest.fixture
+    def domain(monkeypatch):
+        import rclpy
+        set_ros_domain(monkeypatch, base)
+        rclpy.init()
+        yield
+        rclpy.try_shutdown()
+    return domain

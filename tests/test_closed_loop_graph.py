@@ -24,19 +24,14 @@ from powertrain_sim.graph import load_graph  # noqa: E402
 from powertrain_sim.nodes.common import COMMAND_QOS, DIAG_QOS, SENSOR_QOS, drain, time_to_ns  # noqa: E402
 from powertrain_sim.run_graph import GraphRunner  # noqa: E402
 
-from graph_util import log_tails, set_ros_domain  # noqa: E402
+from graph_util import domain_fixture, log_tails  # noqa: E402
 from powertrain_sim.scenarios import make_profile  # noqa: E402
 from powertrain_sim.vehicle import default_vehicle  # noqa: E402
 
 SECONDS = 8.0
 
 
-@pytest.fixture
-def domain(monkeypatch):
-    set_ros_domain(monkeypatch, 100)
-    rclpy.init()
-    yield
-    rclpy.try_shutdown()
+domain = domain_fixture(100)
 
 
 def test_closed_loop_graph(domain, tmp_path):

@@ -22,18 +22,13 @@ from powertrain_sim.graph import load_graph  # noqa: E402
 from powertrain_sim.nodes.common import DIAG_QOS, SENSOR_QOS, drain, time_to_ns  # noqa: E402
 from powertrain_sim.run_graph import GraphRunner  # noqa: E402
 
-from graph_util import log_tails, set_ros_domain  # noqa: E402
+from graph_util import domain_fixture, log_tails  # noqa: E402
 
 ALPHA = 0.029
 SECONDS = 20.0
 
 
-@pytest.fixture
-def domain(monkeypatch):
-    set_ros_domain(monkeypatch, 150)
-    rclpy.init()
-    yield
-    rclpy.try_shutdown()
+domain = domain_fixture(150)
 
 
 def test_alpha_on_the_topic_converges(domain, tmp_path):

@@ -56,13 +56,9 @@ from typing import Optional
 
 import numpy as np
 
-__all__ = ['ToothPatternLearner', 'PATTERN_DEFAULTS', 'make_pattern_learner', 'split_pattern_params']
+__all__ = ['ToothPatternLearner', 'make_pattern_learner', 'split_pattern_params']
 
 TWO_PI = 2.0 * math.pi
-
-#: Defaults of the learner's parameters (see :class:`ToothPatternLearner`).
-PATTERN_DEFAULTS = {'window': 0, 'degree': 3, 'memory': 30, 'min_samples': 3,
-                    'max_window_time': 1.0, 'max_residual': 0.01}
 
 
 class ToothPatternLearner:

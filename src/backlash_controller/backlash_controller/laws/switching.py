@@ -138,7 +138,6 @@ class Switching(Controller):
              + self.J0 * (v.i * a_ref_l - p.k1 * (inp.omega_m - v.i * om_ref)
                           - p.k2 * (inp.theta_m - v.i * th_ref - v.i * theta_i)))        # (12)
         self._ref = [th_ref + om_ref * self.dt + 0.5 * a_ref_l * self.dt ** 2, om_ref + a_ref_l * self.dt]
-        self._theta_i = theta_i
         return u
 
     def _backlash(self, inp, side: int) -> float:
@@ -174,7 +173,6 @@ class SwitchingMod(Controller):
         fields = {f.name for f in dataclasses.fields(PIDCompParams)}
         self.contact_law = PIDComp(vehicle, PIDCompParams(**{k: getattr(params, k) for k in fields}), dt)
         self._u = 0.0
-        self._last_inp = None
 
     def reset(self, inp, u_prev: float) -> None:
         self.contact_law.reset(inp, u_prev)

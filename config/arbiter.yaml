@@ -5,7 +5,7 @@
     controller: lq              # industrial pid pid_comp switching switching_mod lq
     rate: 100.0                 # Hz, must match the plant's control_period
     inputs: estimated           # estimated | truth
-    a_released: -0.5            # m/s^2 at released pedal
+    a_released: -1.0            # m/s^2 at released pedal
     a_full: 3.0                 # m/s^2 at full pedal
     tip_hysteresis: 2.0         # Nm
     mode_hysteresis: 0.002      # rad

@@ -111,6 +111,20 @@ def test_estimation_drive_planned_speed_stays_within_limits(seed):
     assert min(v) >= 4.0 - 1e-9 and max(v) <= 9.0 + 1e-9, f'planned speed {max(v):.3f} m/s'
 
 
+@pytest.mark.parametrize('seed', [0, 1, 2, 3, 408])
+def test_every_request_of_the_estimation_drive_is_on_the_pedal_map(seed):
+    """The closed loop drives the estimation drive through the pedal: a request
+    beyond the map's released-pedal acceleration would be clamped (measured: the
+    drive's -0.9 m/s^2 became -0.5 with the earlier map, and its tip-outs never
+    reached their a_ref)."""
+    from powertrain_sim.pedal import PedalMap
+    pm = PedalMap()
+    p = estimation_drive(60.0, seed=seed)
+    for a in p.accels:
+        assert pm.a_released <= a <= pm.a_full
+        assert pm.accel(pm.pedal(a)) == pytest.approx(a)
+
+
 def test_estimation_drive_true_speed_seed_1292(ref_vehicle):
     # Same requirement as above on the simulated truth, for a seed where the plan ratchets
     # upwards (each braking segment ends above v_max - 1 - 0.8 a and the next tip-in is

@@ -4,8 +4,9 @@ A linear map, documented so that calibration engineers can replace it::
 
     a_ref = a_released + pedal * (a_full - a_released),  pedal in [0, 1]
 
-with a_released = -0.5 m/s^2 (engine braking at released pedal, the tip-in
-start of SPEC section 6) and a_full = 3.0 m/s^2. A pedal outside [0, 1] is
+with a_released = -1.0 m/s^2 (the strongest engine braking at released
+pedal the estimation drive asks for, -0.9 m/s^2, is on the map; the
+tip-in's -0.5 m/s^2 of SPEC section 6 is pedal 0.125) and a_full = 3.0 m/s^2. A pedal outside [0, 1] is
 clamped; a non-finite pedal is refused by the caller (see the arbiter).
 """
 from __future__ import annotations
@@ -28,7 +29,7 @@ class PedalMap:
         Requested acceleration at full pedal (m/s^2).
     """
 
-    a_released: float = -0.5
+    a_released: float = -1.0
     a_full: float = 3.0
 
     def __post_init__(self):

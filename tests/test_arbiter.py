@@ -27,12 +27,12 @@ def test_pedal_map_clamp_and_reject():
     a = arb()
     assert a.set_pedal(0.5)
     out = a.step(0.0, inp(0.0))
-    assert out.a_ref == pytest.approx(-0.5 + 0.5 * 3.5)
+    assert out.a_ref == pytest.approx(-1.0 + 0.5 * 4.0)   # default map -1.0 .. 3.0 m/s^2
     assert a.set_pedal(1.7) and a.pedal == 1.0 and a.counters['pedal_clamped'] == 1
     assert a.set_pedal(-3) and a.pedal == 0.0 and a.counters['pedal_clamped'] == 2
     assert not a.set_pedal(float('nan')) and a.pedal == 0.0 and a.counters['pedal_rejected'] == 1
     assert not a.set_pedal('x') and a.counters['pedal_rejected'] == 2
-    assert a.set_accel_request(1.5) and a.pedal == pytest.approx(2.0 / 3.5)
+    assert a.set_accel_request(1.5) and a.pedal == pytest.approx(2.5 / 4.0)
 
 
 def test_fallback_in_the_same_period_when_inputs_go_stale():
@@ -101,6 +101,42 @@ def test_bumpless_bound_at_every_switch():
         u_prev = out.u
     assert a.counters['mode_switches'] >= 2 and a.counters['fallbacks'] == 1
     assert steps and max(steps) <= rate * dt + 1e-9
+
+
+class Scripted:
+    """A law whose outputs are given (Nm), one per period."""
+
+    name, switching, mode, params = 'scripted', False, 'contact', None
+
+    def __init__(self, outs):
+        self.outs = list(outs)
+
+    def reset(self, inp, u_prev):
+        pass
+
+    def update(self, inp, a_ref, demand, mode='contact', side=1):
+        return self.outs.pop(0)
+
+    def track(self, u):
+        pass
+
+
+def test_bumpless_slew_ends_when_the_law_comes_back_across_the_request():
+    """After a switch the request slews towards the law's output; when that output
+    turns and crosses the slewed request (a gap law that first drives the engine
+    hard one way, then brakes), the transfer is complete and the law is followed
+    at once -- the slew must not hold back its braking."""
+    a = arb('pid', recover_time=0.0)      # switch_rate 10000 Nm/s at 100 Hz: 100 Nm per period
+    a.set_pedal(0.3)
+    a.force_industrial_until = 0.05
+    for k in range(5):
+        u0 = a.step(k * 0.01, inp(k * 0.01)).u
+    a.laws['pid'] = Scripted([u0 - 800.0, u0 - 700.0, u0 + 150.0, u0 + 20.0])
+    us = [a.step(k * 0.01, inp(k * 0.01)).u for k in range(5, 9)]
+    assert us[0] == pytest.approx(u0 - 100.0)     # the switch: one bounded step
+    assert us[1] == pytest.approx(u0 - 200.0)     # still slewing towards the law
+    assert us[2] == pytest.approx(u0 + 150.0)     # the law came back across: followed
+    assert us[3] == pytest.approx(u0 + 20.0)
 
 
 def test_mode_hysteresis_no_chatter():
@@ -213,3 +249,56 @@ def test_gap_mode_attempts_limited_per_manoeuvre():
         a.step(0.01 * k, inp(0.01 * k, theta_d=td))
     assert a.counters['mode_switches'] == 4          # two entries, two returns; no third entry
     assert a.mode == 'contact'
+
+
+def _lq_arbiter(**law):
+    from backlash_controller.laws.lq import LQParams
+    return Arbiter(V, ArbiterParams.from_mapping({'controller': 'lq', 'min_dwell': 0.0}),
+                   {'lq': LQParams(**law)})
+
+
+def _moving(t, theta_d, omega_d):
+    return inp(t, theta_d=theta_d, omega_m=V.i * (15.0 + omega_d))
+
+
+def test_contact_lead_gives_contact_mode_before_the_predicted_contact():
+    """contact_lead = 0.02 s: contact mode once theta_d + omega_d * 0.02 reaches alpha."""
+    a = _lq_arbiter(contact_lead=0.02)
+    a.set_pedal(0.0)
+    a.step(0.0, inp(0.0, theta_d=-0.04))
+    a.set_pedal(0.6)                                          # tip-in
+    a.step(0.01, _moving(0.01, -0.02, 0.6))
+    assert a.mode == 'backlash'
+    a.step(0.02, _moving(0.02, 0.0, 0.6))                     # 0.0 + 0.012 < 0.029
+    assert a.mode == 'backlash'
+    a.step(0.03, _moving(0.03, 0.018, 0.6))                   # 0.018 + 0.012 >= 0.029
+    assert a.mode == 'contact' and a.side == 1
+
+
+def test_contact_lead_keeps_the_demanded_side_until_the_contact():
+    """A long lead can give contact mode with theta_d still on the old side's half of
+    the gap: the law must aim at the demanded side, not at the sign of theta_d."""
+    a = _lq_arbiter(contact_lead=0.1)
+    a.set_pedal(0.0)
+    a.step(0.0, inp(0.0, theta_d=-0.04))
+    a.set_pedal(0.6)
+    a.step(0.01, _moving(0.01, -0.02, 0.3))                   # -0.02 + 0.03 < 0.029: gap
+    assert a.mode == 'backlash'
+    a.step(0.02, _moving(0.02, -0.01, 0.5))                   # -0.01 + 0.05 >= 0.029: contact mode
+    assert a.mode == 'contact' and a.side == 1
+    a.step(0.03, _moving(0.03, -0.005, 0.5))
+    assert a.mode == 'contact' and a.side == 1                # still closing in on +alpha
+    a.step(0.04, _moving(0.04, 0.03, 0.0))
+    assert a.mode == 'contact' and a.side == 1
+
+
+def test_without_contact_lead_contact_mode_waits_for_the_contact():
+    a = _lq_arbiter()
+    a.set_pedal(0.0)
+    a.step(0.0, inp(0.0, theta_d=-0.04))
+    a.set_pedal(0.6)
+    a.step(0.01, _moving(0.01, -0.02, 0.6))
+    a.step(0.02, _moving(0.02, 0.025, 1.0))
+    assert a.mode == 'backlash'
+    a.step(0.03, _moving(0.03, 0.03, 0.5))
+    assert a.mode == 'contact' and a.side == 1

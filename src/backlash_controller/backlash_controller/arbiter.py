@@ -5,7 +5,7 @@ Once per control period (:meth:`Arbiter.step`):
 1. **Pedal.** A position in [0, 1] (``driver/pedal``); outside it is
    clamped, non-finite is rejected (the last valid pedal is held); both
    counted. The documented linear pedal map (:class:`powertrain_sim.pedal.PedalMap`)
-   gives a_ref = a_released + pedal (a_full - a_released), default -0.5 ..
+   gives a_ref = a_released + pedal (a_full - a_released), default -1.0 ..
    3.0 m/s^2. A message may instead carry an acceleration request directly.
 2. **Demand.** The driver's feed-forward torque for a_ref at the present
    speed (rigid-body balance with the nominal road load,
@@ -36,6 +36,11 @@ Once per control period (:meth:`Arbiter.step`):
    it then accelerates the engine into the gap and brakes it for the
    landing, the shape of the open-loop optimum (Paper II). Contact mode
    returns on the demanded side, or after ``max_gap_time`` on the old one.
+   A law with the parameter ``contact_lead`` (``lq``) gets contact mode that
+   long before the predicted contact (theta_d + omega_d contact_lead on the
+   demanded side): the engine torque starts rising for the new side through
+   the engine's delay and lag while the last of the gap closes (the side
+   stays the demanded one until the contact).
    After ``max_gap_attempts`` entries in one manoeuvre (landings that
    bounced back to the old side) the contact law finishes the traverse:
    measured in the closed-loop demo, a small tip-in (0.44 m/s^2) otherwise
@@ -44,7 +49,9 @@ Once per control period (:meth:`Arbiter.step`):
    initialised from the last request (:meth:`Controller.reset`). At every
    change of law or mode the request then moves at most ``switch_rate`` Nm/s
    (``switch_rate * dt`` per period: the documented bound of a step at a
-   switch) until it meets the law's output, at most ``bumpless_time`` s.
+   switch) until it meets the law's output or the law's output comes back
+   across it (the step is then smaller than the slew's), at most
+   ``bumpless_time`` s.
 6. **Limits.** The request is clipped to [u_min, T_m_max] of the vehicle
    whatever happened before; a non-finite law output falls back to
    ``industrial``.
@@ -76,7 +83,7 @@ class ArbiterParams(ValidatedParams):
 
     controller: str = 'lq'              #: the law to run: industrial pid pid_comp switching switching_mod lq
     rate: float = 100.0                 #: control rate (Hz)
-    a_released: float = -0.5            #: pedal map: a_ref at released pedal (m/s^2)
+    a_released: float = -1.0            #: pedal map: a_ref at released pedal (m/s^2)
     a_full: float = 3.0                 #: pedal map: a_ref at full pedal (m/s^2)
     tip_hysteresis: float = 2.0         #: demand beyond zero that makes a tip-in/out (Nm)
     mode_hysteresis: float = 0.002      #: |theta_d| below alpha - this opens the gap (rad)
@@ -159,12 +166,14 @@ class Arbiter:
         self.demand_sign = -1
         self.armed = False             # a tip-in/out is under way: the gap mode may come
         self._gap_from_tip = False     # gap mode entered at the tip, still in contact on the old side
+        self._early = False            # contact mode taken ahead of the contact (the law's contact_lead)
         self._attempts = 0             # gap-mode entries in this manoeuvre
         self.pedal = 0.0
         self.u = None                  # last request (Nm)
         self._mode_since = -math.inf
         self._good_since = None
         self._slew_until = -math.inf
+        self._slew_dir = 0             # sign of (law - request) when the slew began
         self.counters = {'pedal_clamped': 0, 'pedal_rejected': 0, 'stale_inputs': 0,
                          'invalid_inputs': 0, 'fallbacks': 0, 'law_failures': 0, 'mode_switches': 0,
                          'tip_ins': 0, 'tip_outs': 0, 'limited': 0}
@@ -234,7 +243,11 @@ class Arbiter:
         a = inp.alpha
         td = inp.theta_d
         if self.mode == CONTACT:
-            self.side = 1 if td >= 0 else -1
+            if self._early and td * self.demand_sign < a - p.mode_hysteresis:
+                self.side = self.demand_sign  # contact mode ahead of the contact: still closing in
+            else:
+                self._early = False
+                self.side = 1 if td >= 0 else -1
             if td * self.demand_sign >= a - p.mode_hysteresis:
                 self.armed = False        # in contact on the demanded side: the traverse is done
             if not self.armed or t - self._mode_since < p.min_dwell:
@@ -253,16 +266,21 @@ class Arbiter:
             target = self.demand_sign
             self.side = target
             landed = td * target >= a
+            # the law's contact_lead: contact mode when the contact is predicted within it
+            lead = float(getattr(self.laws[self.active].params, 'contact_lead', 0.0) or 0.0)
+            early = (not landed and lead > 0 and not self._gap_from_tip
+                     and (td + inp.omega_d(self.vehicle.i) * lead) * target >= a)
             # back on the side it left: a bounce (or, with gap_at_tip, not left yet)
             back = -td * target >= a and (not self._gap_from_tip or t - self._mode_since > p.max_gap_time)
-            if landed or back:
-                if landed:
+            if landed or early or back:
+                if landed or early:
                     self.armed = False      # on the demanded side: the traverse is done
                 if back and self._gap_from_tip:
                     self.armed = False      # the gap never opened: give up this manoeuvre
                     self._gap_from_tip = False
                 self.mode = CONTACT
-                self.side = 1 if td >= 0 else -1
+                self._early = early and not back
+                self.side = target if self._early else (1 if td >= 0 else -1)
                 self._mode_since = t
                 return True
             if self._gap_from_tip and abs(td) < a:
@@ -316,6 +334,7 @@ class Arbiter:
             self.fallback = want != self.primary
             if want == self.primary and self.laws[want].switching and inp is not None:
                 self.mode = CONTACT
+                self._early = False
                 self.side = 1 if inp.theta_d >= 0 else -1
                 self._mode_since = t
         law = self.laws[self.active]
@@ -327,6 +346,7 @@ class Arbiter:
                 switched = True
         if switched:
             self._slew_until = t + p.bumpless_time
+            self._slew_dir = 0
         # ---- the law
         x = inp if inp is not None else self._dummy(t)
         u_law = law.update(x, a_ref, demand, self.mode, self.side)
@@ -344,10 +364,14 @@ class Arbiter:
         # ---- bumpless slew after a switch, then limits
         if self.u is not None and t < self._slew_until:
             du = p.switch_rate * self.dt
-            if abs(u - self.u) > du:
+            d = int(u > self.u) - int(u < self.u)
+            if self._slew_dir == 0:
+                self._slew_dir = d
+            if abs(u - self.u) > du and d == self._slew_dir:
                 u = self.u + math.copysign(du, u - self.u)
             else:
-                self._slew_until = -math.inf     # met the law: transfer complete
+                # met the law, or its output came back across the request: transfer complete
+                self._slew_until = -math.inf
         lo, hi = v.u_min, v.T_m_max
         if not math.isfinite(u):
             u = self.u if self.u is not None else 0.0

@@ -181,6 +181,70 @@ def test_lq_gain_stabilises_the_delayed_design_model():
         assert np.max(np.abs(eig)) < 1.0
 
 
+def _delayed_design(dt, h):
+    from backlash_estimator.kalman import discretize
+    a, b = lq_model(V)
+    f, g, _ = discretize(a, b, np.zeros((4, 4)), dt)
+    d = int(round(V.L_e / dt))
+    n = 4 + h
+    fa, ga = np.zeros((n, n)), np.zeros((n, 1))
+    fa[:4, :4] = f
+    fa[:4, 4 + d - 1:4 + d] = g
+    ga[4, 0] = 1.0
+    for j in range(5, n):
+        fa[j, j - 1] = 1.0
+    return fa, ga
+
+
+def test_lq_gain_with_rate_penalty_is_optimal():
+    """With r_du > 0 the gain minimises sum x'Qx + r_u u^2 + r_du (u - u_prev)^2: any
+    perturbed gain costs more from the same start (the cost summed by simulation,
+    not from the Riccati solution)."""
+    p = LQParams(r_u=1e-3, r_du=0.3)
+    dt = 0.01
+    k = lq_gain(V, p, dt)
+    fa, ga = _delayed_design(dt, k.shape[1] - 4)
+    q = np.diag([p.q_twist, p.q_osc, p.q_torque, p.q_int])
+
+    def cost(kk, x0):
+        x, j = x0.copy(), 0.0
+        for _ in range(1500):
+            u = float(-(kk @ x)[0])
+            j += x[:4] @ q @ x[:4] + p.r_u * u * u + p.r_du * (u - x[4]) ** 2
+            x = fa @ x + ga[:, 0] * u
+        return j
+
+    rng = np.random.default_rng(3)
+    x0 = np.array([0.01, 0.2, 30.0, 1e-3, 25.0])
+    j0 = cost(k, x0)
+    assert math.isfinite(j0)
+    for _ in range(12):
+        dk = k * (1.0 + 0.02 * rng.standard_normal(k.shape))
+        assert cost(dk, x0) > j0
+    # the rate penalty changes the gain (it is not ignored)
+    assert not np.allclose(k, lq_gain(V, LQParams(r_u=1e-3), dt))
+
+
+def test_lq_rate_penalty_smooths_the_request_on_noisy_inputs():
+    """The same noisy inputs in steady contact: r_du makes the per-period change
+    of the request smaller."""
+    def chatter(r_du):
+        c = LQ(V, LQParams(r_u=6e-4, q_osc=34.0, q_int=1e6, r_du=r_du), DT)
+        rng = np.random.default_rng(0)
+        us = []
+        c.reset(inp(), 30.0)
+        for k in range(300):
+            e = rng.standard_normal(3)
+            x = inp(t=k * DT, theta_d=0.045 + 2e-4 * e[0], omega_m=V.i * (15.0 + 0.01 * e[1]),
+                    t_m=30.0 + 0.7 * e[2], accel=0.5)
+            u = c.update(x, 0.5, 30.0, CONTACT, side=1)
+            c.track(u)
+            us.append(u)
+        return float(np.std(np.diff(us[50:])))
+
+    assert chatter(0.3) < 0.25 * chatter(0.0)
+
+
 def test_lq_bumpless_start_and_integral():
     c = LQ(V, LQParams(), DT)
     x = inp(theta_d=0.06, t_m=40.0, accel=1.0)

@@ -5,7 +5,11 @@ reduce the oscillations when the system is in contact mode; integral
 action is used to reach the desired acceleration; bumpless transfer
 initialises the control signal" when it takes over. Here it is the
 contact-mode law; in the gap the modified backlash law (eq. 17 of Paper I)
-steers the engine side onto the wheel side, as in ``switching_mod``.
+steers the engine side onto the wheel side, as in ``switching_mod``, aiming
+``landing_offset`` beyond the contact on tip-ins and ``landing_offset_out``
+on tip-outs: the engine's torque range is lopsided (T_m_min = -50 Nm,
+T_m_max = 200 Nm on the reference car), so it accelerates into the gap
+hard and brakes weakly on a tip-in and the other way round on a tip-out.
 
 Design model, contact on side s (theta_i = s alpha), b_m = b_l = 0 part of
 the dynamics (the rest, with the road load, is a disturbance that the
@@ -20,8 +24,10 @@ integral removes)::
 
 discretised (zero-order hold) at the control period; the gain K of the
 discrete LQ problem min sum x' Q x + r_u u^2, Q = diag(q_twist, q_osc,
-q_torque, q_int), from the discrete Riccati equation, with the engine
-delay as d = L_e / dt stored past requests in the state. u = -K x. The
+q_torque, q_int), plus r_du (u[k] - u[k-1])^2, a penalty on the change of
+the request per period that keeps the request smooth on noisy estimates,
+from the discrete Riccati equation, with the engine delay as d = L_e / dt
+stored past requests in the state. u = -K x. The
 integral state is initialised (and back-calculated after limits) so that
 u continues from the previous request: bumpless transfer, anti-windup.
 """
@@ -52,17 +58,24 @@ class LQParams(ValidatedParams):
     q_twist: float = 1.0           #: weight on the twist theta_s (rad^-2)
     q_torque: float = 1.0e-4       #: weight on T_m (Nm^-2)
     r_u: float = 1.0e-2            #: weight on the request (Nm^-2)
+    r_du: float = 0.0              #: weight on the change of the request per period (Nm^-2)
     k5: float = 8.0e3              #: backlash law, s^0 coefficient (1/s^3)
     k6: float = 1.2e3              #: backlash law, s^1 coefficient (1/s^2)
     k7: float = 60.0               #: backlash law, s^2 coefficient (1/s)
-    landing_offset: float = 0.01   #: aim this far beyond the contact (rad)
+    landing_offset: float = 0.01   #: aim this far beyond the contact, tip-ins (rad)
+    landing_offset_out: float = 0.01   #: the same on tip-outs (rad)
     gap_at_tip: bool = False       #: the gap-mode law from the tip-in/out on (see the arbiter)
+    contact_lead: float = 0.0      #: contact mode this long before the predicted contact (s)
 
     SOURCE = 'controller lq'
     SPEC = {
         'q_int': _POS, 'q_osc': _POS, 'q_twist': _POS, 'q_torque': _POS, 'r_u': _POS,
+        'r_du': ParamSpec('weight', lambda v: v >= 0, '>= 0'),
         'k5': _POS, 'k6': _POS, 'k7': _POS,
         'landing_offset': ParamSpec('aim beyond the contact (rad)', lambda v: 0 <= v <= 0.2, 'within [0, 0.2] rad'),
+        'landing_offset_out': ParamSpec('aim beyond the contact on tip-outs (rad)', lambda v: 0 <= v <= 0.2,
+                                        'within [0, 0.2] rad'),
+        'contact_lead': ParamSpec('lead of the contact mode (s)', lambda v: 0 <= v <= 0.1, 'within [0, 0.1] s'),
     }
 
 
@@ -81,30 +94,44 @@ def lq_model(v) -> tuple[np.ndarray, np.ndarray]:
 
 
 def lq_gain(v, params: LQParams, dt: float) -> np.ndarray:
-    """State-feedback gain K (1 x (4 + d)) of the discrete LQ problem at period dt.
+    """State-feedback gain K (1 x (4 + h)) of the discrete LQ problem at period dt.
 
     The engine delay L_e is d = round(L_e / dt) periods of input delay: the
-    design state is [theta_s, omega_d, T_m, z, u[k-1], ..., u[k-d]].
+    design state is [theta_s, omega_d, T_m, z, u[k-1], ..., u[k-h]], h = d
+    (h = 1 when d = 0 and r_du > 0: u[k-1] is then kept for the rate
+    penalty only). The cost per period is::
+
+        x' Q x + r_u u[k]^2 + r_du (u[k] - u[k-1])^2
+          = x' Q' x + (r_u + r_du) u^2 + 2 x' N u,   Q' = Q + r_du e4 e4',  N = -r_du e4
+
+    (e4 picks u[k-1]); K = (R + G' P G)^-1 (G' P F + N') with P from the
+    discrete Riccati equation with the cross term N.
     """
     a, b = lq_model(v)
     f, g, _ = discretize(a, b, np.zeros((4, 4)), dt)
     d = int(round(v.L_e / dt))
-    n = 4 + d
+    h = max(d, 1 if params.r_du > 0 else 0)
+    n = 4 + h
     fa = np.zeros((n, n))
     ga = np.zeros((n, 1))
     fa[:4, :4] = f
     if d == 0:
         ga[:4] = g
     else:
-        fa[:4, n - 1:n] = g            # the oldest stored request acts now
+        fa[:4, 4 + d - 1:4 + d] = g    # the oldest stored request acts now
+    if h:
         ga[4, 0] = 1.0                 # u[k] is stored
         for j in range(5, n):
             fa[j, j - 1] = 1.0         # shift
     q = np.zeros((n, n))
     q[:4, :4] = np.diag([params.q_twist, params.q_osc, params.q_torque, params.q_int])
-    r = np.array([[params.r_u]])
-    p = solve_discrete_are(fa, ga, q, r)
-    return np.linalg.solve(r + ga.T @ p @ ga, ga.T @ p @ fa)
+    r = np.array([[params.r_u + params.r_du]])
+    cross = np.zeros((n, 1))
+    if params.r_du > 0:
+        q[4, 4] += params.r_du
+        cross[4, 0] = -params.r_du
+    p = solve_discrete_are(fa, ga, q, r, s=cross)
+    return np.linalg.solve(r + ga.T @ p @ ga, ga.T @ p @ fa + cross.T)
 
 
 class LQ(Controller):
@@ -139,7 +166,8 @@ class LQ(Controller):
         if mode == BACKLASH:
             self.mode = BACKLASH
             self.z = None
-            self._u = backlash_mod_law(self.vehicle, inp, side, p.k5, p.k6, p.k7, p.landing_offset)
+            offset = p.landing_offset if side > 0 else p.landing_offset_out
+            self._u = backlash_mod_law(self.vehicle, inp, side, p.k5, p.k6, p.k7, offset)
             self._resume = demand        # contact mode starts from the demand (slew-bounded)
             return self._u
         self.mode = CONTACT

@@ -13,6 +13,13 @@ inputs a warm-up drive of alternating tip-ins and tip-outs comes first
 the vehicle file's guess, as it would have in a car that has been driving;
 the metrics cover the final manoeuvre only.
 
+Drives (:func:`run_drive`): the closed loop on a whole estimation drive
+(SPEC section 6: tip-ins and tip-outs from varied accelerations, the
+drive ``make demo`` runs through the ROS graph), measured per manoeuvre
+(:func:`drive_metrics`) and summarised (:func:`drive_summary`: the worst
+contact jerk of each kind, the mean rise time, and the request's chatter
+in steady driving, :func:`request_chatter`).
+
 Measurement noise (``noise`` = N): white Gaussian noise of N times a signal
 level is added to each signal the controller sees (Paper I §4.3 used
 about 5 % of the signal level): acceleration 2 m/s^2, engine torque
@@ -46,7 +53,9 @@ from .arbiter import Arbiter, ArbiterParams
 from .laws import CONTROLLERS, make_controller
 from .signals import from_estimate, from_truth
 
-__all__ = ['LoopResult', 'ClosedLoop', 'run_closed_loop', 'prepare_loop', 'finish_loop', 'clone', 'scenario_profile', 'NOISE_LEVELS', 'SCENARIO_NAMES']
+__all__ = ['LoopResult', 'DriveResult', 'ClosedLoop', 'run_closed_loop', 'run_drive', 'drive_metrics',
+           'drive_summary', 'request_chatter', 'prepare_loop', 'finish_loop', 'clone', 'scenario_profile',
+           'NOISE_LEVELS', 'SCENARIO_NAMES']
 
 SCENARIO_NAMES = ('tip_in', 'tip_out')
 
@@ -325,3 +334,136 @@ def run_closed_loop(vehicle: Vehicle, controller: str = 'industrial', law_params
 def clone(loop: ClosedLoop) -> ClosedLoop:
     """An independent copy of a loop (e.g. after a shared warm-up)."""
     return copy.deepcopy(loop)
+
+
+#: a manoeuvre's first this many seconds are not steady driving (:func:`request_chatter`)
+SETTLE_AFTER_TIP = 1.0
+
+
+@dataclasses.dataclass
+class DriveResult:
+    """A closed-loop estimation drive.
+
+    Attributes
+    ----------
+    truth, status, estimate, counters
+        As in :class:`LoopResult`.
+    profile : DriverProfile
+        The drive.
+    manoeuvres : list of dict
+        Per manoeuvre (:func:`drive_metrics`).
+    summary : dict
+        :func:`drive_summary`.
+    """
+
+    truth: dict
+    status: dict
+    estimate: Optional[dict]
+    counters: dict
+    profile: DriverProfile
+    manoeuvres: list
+    summary: dict
+
+
+def drive_metrics(truth: dict, profile: DriverProfile, i_gear: float, status: Optional[dict] = None,
+                  margin: float = 0.3) -> list[dict]:
+    """SPEC section 5 metrics of every manoeuvre of a drive.
+
+    Each row: 'k', 'kind', 't0', 'a_before', 'a_ref' and the metric keys;
+    with ``status`` also 'controller' (the laws active in the manoeuvre,
+    joined by '+'). Manoeuvres that start less than ``margin`` s before the
+    end of the data are left out.
+    """
+    rows = []
+    t_last = float(truth['t'][-1])
+    alpha = float(truth['alpha'][0])
+    for k, man in enumerate(profile.manoeuvres):
+        if man.t0 >= t_last - margin:
+            break
+        m = manoeuvre_metrics(truth, man.t0, man.a_after, min(man.t_end, t_last), alpha=alpha, i_gear=i_gear)
+        row = {'k': k, 'kind': man.kind, 't0': man.t0, 'a_before': man.a_before, 'a_ref': man.a_after}
+        row.update(m)
+        if status is not None:
+            t = np.asarray(status['t'])
+            sel = np.flatnonzero((t >= man.t0) & (t < man.t_end))
+            row['controller'] = '+'.join(sorted({status['controller'][j] for j in sel}))
+        rows.append(row)
+    return rows
+
+
+def request_chatter(status: dict, profile: DriverProfile, t_from: float = 0.0) -> Optional[float]:
+    """Chatter of the torque request in steady driving (Nm).
+
+    The standard deviation of the request's change per control period over
+    the periods after ``t_from`` that lie at least :data:`SETTLE_AFTER_TIP` s
+    after every change of the driver's request (steady driving, where a
+    smooth driver request should give a smooth torque request); None if
+    there are none.
+    """
+    t = np.asarray(status['t'], dtype=float)
+    u = np.asarray(status['u'], dtype=float)
+    if len(t) < 3:
+        return None
+    du = np.diff(u)
+    tt = t[1:]
+    quiet = tt >= t_from
+    for t_step in profile.times[1:]:
+        quiet &= ~((tt > t_step - 0.05) & (tt < t_step + SETTLE_AFTER_TIP))
+    return float(np.std(du[quiet])) if np.count_nonzero(quiet) >= 10 else None
+
+
+def drive_summary(rows: list[dict], status: Optional[dict] = None, profile: Optional[DriverProfile] = None,
+                  law: Optional[str] = None) -> dict:
+    """Worst contact jerk and mean rise time per kind, and the request chatter.
+
+    With ``law``, only the manoeuvres run by that law alone count (not those
+    under the fallback while alpha_hat is learnt); 'manoeuvres' says how
+    many. A manoeuvre that never reaches 0.9 a_ref counts as 'not_risen'.
+    """
+    out = {}
+    use = [r for r in rows if law is None or r.get('controller') == law]
+    for kind in ('tip_in', 'tip_out'):
+        rs = [r for r in use if r['kind'] == kind]
+        cj = [r['contact_jerk'] for r in rs if r['contact_jerk'] is not None]
+        rise = [r['rise_time'] for r in rs if r['rise_time'] is not None]
+        out[kind] = {
+            'manoeuvres': len(rs), 'contact_jerk_max': max(cj) if cj else None,
+            'contact_jerk_mean': float(np.mean(cj)) if cj else None,
+            'rise_time_mean': float(np.mean(rise)) if rise else None,
+            'rise_time_max': max(rise) if rise else None, 'not_risen': len(rs) - len(rise),
+        }
+    if status is not None and profile is not None:
+        t_from = min((r['t0'] for r in use), default=0.0) if law is not None else 0.0
+        out['request_chatter'] = request_chatter(status, profile, t_from)
+    return out
+
+
+def run_drive(vehicle: Vehicle, controller: str = 'lq', law_params: Optional[dict] = None,
+              estimated: bool = True, alpha_scale: float = 1.0, noise: float = 0.0, seconds: float = 30.0,
+              seed: int = 0, rate: float = 100.0, arbiter_params: Optional[dict] = None,
+              tooth_errors: bool = True, estimator_config=None) -> DriveResult:
+    """Run the closed loop on the estimation drive (seed ``seed``) and measure each manoeuvre.
+
+    The arbiter runs ``controller`` from the start; on estimated inputs a
+    switching law waits for alpha_hat (``min_traverses``, ``industrial`` until
+    then), as in the car and in ``make demo``. Other parameters as
+    :func:`run_closed_loop`.
+    """
+    from powertrain_sim.scenarios import make_profile
+    if controller not in CONTROLLERS:
+        raise ValueError(f'unknown controller {controller!r} (known: {", ".join(CONTROLLERS)})')
+    _check(alpha_scale, noise)
+    ap = dict(arbiter_params or {})
+    ap.update(controller=controller, rate=float(rate))
+    params = ArbiterParams.from_mapping(ap)
+    arb = Arbiter(vehicle, params, law_params)
+    profile = make_profile('estimation_drive', seconds=seconds, seed=seed)
+    true_v = vehicle.replace(alpha=vehicle.alpha * alpha_scale)
+    loop = ClosedLoop(vehicle, true_v, arb, estimated, noise, seed, tooth_errors, v0=profile.v0,
+                      a0=profile.accels[0], estimator_config=estimator_config)
+    pm = PedalMap(params.a_released, params.a_full)
+    loop.run_until(profile.duration, lambda t: pm.pedal(profile.a_ref(t)))
+    res = loop.result(0.0, profile.accels[0], profile.duration)
+    rows = drive_metrics(res.truth, profile, vehicle.i, res.status)
+    return DriveResult(res.truth, res.status, res.estimate, res.counters, profile, rows,
+                       drive_summary(rows, res.status, profile, law=controller))

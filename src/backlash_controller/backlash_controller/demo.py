@@ -93,20 +93,18 @@ def _contact_switches(state_t, state_mode):
 
 def manoeuvre_table(truth: dict, profile, status: list, size: list, state: list, i_gear: float) -> list[dict]:
     """One row per manoeuvre: control metrics, alpha_hat at its end, contact-time error."""
-    rows = []
+    from .closed_loop import drive_metrics
     size_t = np.array([s[0] for s in size]) if size else np.zeros(0)
     size_a = np.array([s[2] for s in size]) if size else np.zeros(0)
     sw = _contact_switches([s[0] for s in state], [s[3] for s in state]) if state else np.zeros(0)
     alpha = float(truth['alpha'][0])
-    st_t = np.array([s[0] for s in status]) if status else np.zeros(0)
-    for k, man in enumerate(profile.manoeuvres):
-        if man.t0 >= truth['t'][-1] - 0.3:
-            break
-        m = manoeuvre_metrics(truth, man.t0, man.a_after, min(man.t_end, float(truth['t'][-1])),
-                              alpha=alpha, i_gear=i_gear)
-        row = {'k': k, 'kind': man.kind, 't0': man.t0, 'a_ref': man.a_after}
-        row.update({c: m.get(c) for c in COLUMNS if c in m})
-        a_hat = size_a[size_t <= man.t_end][-1] if np.any(size_t <= man.t_end) else None
+    st = {'t': np.array([s[0] for s in status]), 'controller': [s[1] for s in status]}
+    rows = []
+    for m in drive_metrics(truth, profile, i_gear, st):
+        row = {c: m.get(c) for c in COLUMNS if c in m}
+        row['a_before'] = m['a_before']
+        man_end = next(x.t_end for x in profile.manoeuvres if x.t0 == m['t0'])
+        a_hat = size_a[size_t <= man_end][-1] if np.any(size_t <= man_end) else None
         row['alpha_hat'] = None if a_hat is None else float(a_hat)
         row['alpha_error'] = None if a_hat is None else abs(float(a_hat) - alpha) / alpha
         tc = m.get('t_contact')
@@ -115,8 +113,6 @@ def manoeuvre_table(truth: dict, profile, status: list, size: list, state: list,
             row['contact_time_error'] = float(abs(after[0] - tc)) if len(after) else None
         else:
             row['contact_time_error'] = None
-        laws = {s[1] for s in status if man.t0 <= s[0] < man.t_end} if len(st_t) else set()
-        row['controller'] = '+'.join(sorted(laws))
         rows.append(row)
     return rows
 
@@ -266,11 +262,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     pngs = _plots(out, truth, rec, rows)
     fallback_periods = sum(1 for s in rec.status if s[5])
     u = np.array([s[4] for s in rec.status])
+    from .closed_loop import drive_summary
+    totals = drive_summary(rows, {'t': np.array([s[0] for s in rec.status]), 'u': u}, profile,
+                           law=args.controller)
     summary = {
         'controller': args.controller, 'inputs': 'estimated', 'seconds': args.seconds, 'seed': args.seed,
         'alpha_true': args.alpha, 'alpha_initial_guess': args.initial_alpha,
         'alpha_hat_final': rec.size[-1][2] if rec.size else None,
-        'manoeuvres': rows, 'control_periods': len(rec.status), 'fallback_periods': fallback_periods,
+        'manoeuvres': rows, 'totals': totals, 'control_periods': len(rec.status), 'fallback_periods': fallback_periods,
         'torque_request_range': [float(u.min()), float(u.max())],
         'torque_limits': [v.u_min, v.T_m_max], 'truth_samples': n, 'wall_time_s': wall,
         'decisions': [(s[0], s[6]) for s in rec.status if s[6]][:200],
@@ -279,7 +278,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     print('\nPer manoeuvre (control: SPEC section 5 from the truth; estimation: alpha_hat at the end of '
           'the manoeuvre, contact-time error of the state estimator):')
     print(format_table(rows))
-    print(f'\n  {len(rec.status)} control periods, {fallback_periods} on the fallback; torque request '
+    f = lambda v, d=1: '-' if v is None else f'{v:.{d}f}'  # noqa: E731
+    ti, to = totals['tip_in'], totals['tip_out']
+    print(f'\n  {args.controller} ran {ti["manoeuvres"]} tip-ins and {to["manoeuvres"]} tip-outs alone: worst contact '
+          f'jerk {f(ti["contact_jerk_max"])} / {f(to["contact_jerk_max"])} m/s^3, mean rise time '
+          f'{f(ti["rise_time_mean"], 3)} / {f(to["rise_time_mean"], 3)} s; request chatter in steady driving '
+          f'{f(totals.get("request_chatter"), 2)} Nm per period')
+    print(f'  {len(rec.status)} control periods, {fallback_periods} on the fallback; torque request '
           f'within [{u.min():.1f}, {u.max():.1f}] Nm (limits [{v.u_min:.0f}, {v.T_m_max:.0f}]); '
           f'{wall:.1f} s wall for {args.seconds:.0f} s simulated')
     print(f'\nwrote {out / "summary.json"}, ' + ', '.join(str(p) for p in pngs))

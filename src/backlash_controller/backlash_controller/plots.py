@@ -5,7 +5,7 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 
-__all__ = ['plot_loop', 'plot_compare']
+__all__ = ['plot_loop', 'plot_compare', 'plot_drive']
 
 
 def _mpl():
@@ -93,5 +93,42 @@ def plot_compare(results: Sequence, labels: Sequence[str], path, title: str = ''
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_drive(res, path, title: str = '') -> Path:
+    """A whole drive: acceleration and a_ref with each manoeuvre's contact jerk,
+    request and delivered torque, alpha in use, law and mode."""
+    plt = _mpl()
+    tr, st = res.truth, res.status
+    fig, ax = plt.subplots(4, 1, figsize=(11, 9), sharex=True)
+    ax[0].plot(tr['t'], tr['accel'], lw=0.8, label='chassis acceleration')
+    ax[0].step(st['t'], st['a_ref'], where='post', lw=0.8, label='a_ref (pedal map)')
+    for r in res.manoeuvres:
+        if r.get('contact_jerk') is not None:
+            ax[0].annotate(f"{r['contact_jerk']:.0f}", (r['t0'], 0.0), fontsize=7, color='C3',
+                           xytext=(2, 8 if r['kind'] == 'tip_in' else -12), textcoords='offset points')
+    ax[0].set_ylabel('a [m/s$^2$]')
+    ax[0].legend(loc='upper right', fontsize=8, title='red: contact jerk [m/s$^3$]', title_fontsize=7)
+    ax[1].step(st['t'], st['u'], where='post', lw=0.8, label='request u')
+    ax[1].plot(tr['t'], tr['t_m'], lw=0.8, label='delivered T_m')
+    ax[1].set_ylabel('torque [Nm]')
+    ax[1].legend(loc='upper right', fontsize=8)
+    if res.estimate is not None:
+        ax[2].plot(res.estimate['t'], res.estimate['alpha'], lw=0.8, label='alpha in use (alpha_hat)')
+    ax[2].axhline(float(tr['alpha'][0]), color='k', ls='--', lw=0.8, label='true alpha')
+    ax[2].set_ylabel('alpha [rad]')
+    ax[2].legend(loc='lower right', fontsize=8)
+    ax[3].step(st['t'], st['backlash_mode'], where='post', lw=0.8, label='backlash mode')
+    ax[3].step(st['t'], st['fallback'] * 0.5, where='post', lw=0.8, label='fallback (industrial)')
+    ax[3].set_ylabel('mode')
+    ax[3].set_xlabel('time [s]')
+    ax[3].legend(loc='upper right', fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
     return path

@@ -14,6 +14,19 @@ law). Figures of issue 4:
   its nominal value;
 - pid_comp beats pid (shorter rise time at no larger contact jerk), and the
   switching controllers traverse faster than both (true states, Paper I).
+
+Drives (``drives`` in the JSON): the best active controller and
+``industrial`` on 30 s estimation drives (seeds 0-3: tip-ins and tip-outs
+from accelerations of 0.3-1.5 m/s^2, what ``make demo`` drives), estimated
+states, the estimators starting from half the true alpha as in the demo
+(the law waits for alpha_hat, under ``industrial``). Figures: the worst
+contact jerk over each drive's tip-ins and over its tip-outs run by the law
+no larger than ``industrial``'s worst of the same kind on the same drive
+(the goal: tip-ins *and* tip-outs free of shunt), the mean rise time per
+kind against industrial's, and the request's chatter in steady driving
+(std of the change per control period, at least 1 s after every change of
+the driver's request) <= 5 Nm (2.5 % of T_m_max: no audible or visible
+torque noise from state feedback on estimates).
 """
 from __future__ import annotations
 
@@ -22,15 +35,18 @@ import time
 from powertrain_sim.bench import Figure, machine_info
 from powertrain_sim.vehicle import default_vehicle
 
-from .closed_loop import finish_loop, prepare_loop
+from .closed_loop import finish_loop, prepare_loop, run_drive
 from .config import load_law_params
 from .laws import CONTROLLERS
 
-__all__ = ['bench_control', 'ACTIVE']
+__all__ = ['bench_control', 'bench_drives', 'ACTIVE', 'DRIVE_SEEDS', 'CHATTER_LIMIT']
 
 ACTIVE = ('switching', 'switching_mod', 'lq')
 ALPHAS = (0.5, 1.0, 2.0)
 NOISES = (0.0, 0.05)
+DRIVE_SEEDS = (0, 1, 2, 3)
+#: largest std of the request's change per period in steady driving (Nm)
+CHATTER_LIMIT = 5.0
 KEYS = ('rise_time', 'contact_jerk', 'time_to_contact', 'traverse_time', 'impact_speed', 'settling_time',
         'max_jerk')
 
@@ -54,6 +70,64 @@ def _run_grid(vehicle, law_params, progress=None) -> list[dict]:
                     progress(f'{"estimated" if estimated else "true"} states, alpha x{scale}, noise {noise}: '
                              f'{time.monotonic() - t:.1f} s')
     return rows
+
+
+def bench_drives(vehicle, law_params, law: str, seeds=DRIVE_SEEDS, progress=None) -> list[dict]:
+    """``law`` and ``industrial`` on estimation drives; one summary per (law, seed)."""
+    out = []
+    guess = vehicle.replace(alpha=0.5 * vehicle.alpha)    # as make demo: alpha_hat starts at half
+    for seed in seeds:
+        for name in (law, 'industrial'):
+            t = time.monotonic()
+            res = run_drive(guess, name, law_params, estimated=True, alpha_scale=2.0, seed=seed)
+            out.append({'controller': name, 'seed': seed, 'summary': res.summary,
+                        'manoeuvres': [{k: r.get(k) for k in ('k', 'kind', 't0', 'a_before', 'a_ref',
+                                                              'rise_time', 'contact_jerk', 'impact_speed',
+                                                              'traverse_time', 'controller')}
+                                       for r in res.manoeuvres]})
+            if progress:
+                progress(f'drive seed {seed}, {name}: {time.monotonic() - t:.1f} s')
+    return out
+
+
+def format_drives(drives: list[dict]) -> str:
+    """One line per (law, seed): worst contact jerk and mean rise time per kind, chatter."""
+    f = lambda v, d=3: '-' if v is None else f'{v:.{d}f}'  # noqa: E731
+    head = (f'{"controller":<14} {"seed":>4} {"tip-ins":>7} {"worst jerk":>10} {"mean rise":>9} '
+            f'{"tip-outs":>8} {"worst jerk":>10} {"mean rise":>9} {"chatter Nm":>10}')
+    lines = [head, '-' * len(head)]
+    for d in drives:
+        s, i, o = d['summary'], d['summary']['tip_in'], d['summary']['tip_out']
+        lines.append(f'{d["controller"]:<14} {d["seed"]:>4} {i["manoeuvres"]:>7} {f(i["contact_jerk_max"], 1):>10} '
+                     f'{f(i["rise_time_mean"]):>9} {o["manoeuvres"]:>8} {f(o["contact_jerk_max"], 1):>10} '
+                     f'{f(o["rise_time_mean"]):>9} {f(s.get("request_chatter"), 2):>10}')
+    return '\n'.join(lines)
+
+
+def _drive_figures(drives: list[dict], law: str) -> list:
+    figs = []
+    by = {(d['controller'], d['seed']): d['summary'] for d in drives}
+    seeds = sorted({d['seed'] for d in drives})
+    for kind in ('tip_in', 'tip_out'):
+        worse, rat, txt = [], [], []
+        for seed in seeds:
+            a, b = by[(law, seed)][kind], by[('industrial', seed)][kind]
+            ja, jb = a['contact_jerk_max'], b['contact_jerk_max']
+            ok = ja is not None and jb is not None and ja <= jb and a['not_risen'] == 0 and a['manoeuvres'] > 0
+            worse.append(not ok)
+            txt.append(f'{"-" if ja is None else f"{ja:.1f}"}/{"-" if jb is None else f"{jb:.1f}"}')
+            if a['rise_time_mean'] and b['rise_time_mean']:
+                rat.append(a['rise_time_mean'] / b['rise_time_mean'])
+        figs.append(Figure(f'drives (estimated): {law} worst {kind} contact jerk / industrial\'s, seeds '
+                           f'{",".join(map(str, seeds))} (m/s^3)', ' '.join(txt),
+                           f'{law} <= industrial on every drive', not any(worse)))
+        figs.append(Figure(f'drives (estimated): {law} mean {kind} rise_time / industrial\'s (per drive)',
+                           ' '.join(f'{r:.2f}' for r in rat), None, None))
+    ch = [by[(law, seed)].get('request_chatter') for seed in seeds]
+    figs.append(Figure(f'drives (estimated): {law} request chatter in steady driving (Nm per period)',
+                       ' '.join('-' if c is None else f'{c:.2f}' for c in ch), f'<= {CHATTER_LIMIT:g}',
+                       all(c is not None and c <= CHATTER_LIMIT for c in ch)))
+    return figs
 
 
 def format_grid(rows: list[dict]) -> str:
@@ -154,5 +228,11 @@ def bench_control(progress=None) -> dict:
         figs.append(Figure(f'{n} traverse_time vs pid / pid_comp (true states)', r['traverse_time'],
                            f'< {lin:.3f} s', r['traverse_time'] is not None and r['traverse_time'] < lin, 's'))
     figs.append(Figure('control benchmark wall time (72 runs)', wall, None, None, 's'))
+    t_d = time.monotonic()
+    drives = bench_drives(v, law_params, best, progress=say)
+    print(format_drives(drives), flush=True)
+    figs += _drive_figures(drives, best)
+    figs.append(Figure(f'drive benchmark wall time ({len(drives)} drives of 30 s)', time.monotonic() - t_d,
+                       None, None, 's'))
     return {'benchmark': 'control', 'machine': machine_info(), 'runs': rows, 'best_active': best,
-            'figures': figs}
+            'drives': drives, 'figures': figs}

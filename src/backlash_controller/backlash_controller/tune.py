@@ -1,7 +1,7 @@
 """Tune a controller for minimum rise time under driveability limits (Paper I §4.1).
 
     python -m backlash_controller.tune --controller NAME --vehicle FILE [--out FILE]
-           [--iterations N] [--restarts R] [--scenario tip_in|tip_out|both] [--check tip_out|none]
+           [--iterations N] [--restarts R] [--scenario tip_in|tip_out|both] [--check tip_out,drive|none]
 
 Each law is simulated on the tip-in scenario (``--scenario``) with true
 states (as in Paper I) and its parameters are optimised (Nelder-Mead on the logarithms of the
@@ -17,10 +17,19 @@ for the shortest ``rise_time`` subject to
 - the request within [u_min, T_m_max] unlimited for all but ``sat_time``
   of the manoeuvre (default 0.15 s).
 
-The same limits hold on the tip-out (``--check``; its rise time does not
-count; its jerk limit is the larger of industrial's tip-out and tip-in
-contact jerks, one comfort limit for the car): a law tuned for tip-ins
-must not shunt or oscillate on tip-outs.
+The same limits hold on the tip-out (``--check``; with ``--check-limits
+own``, the default, its contact jerk and rise time no larger than
+``industrial``'s on the tip-out; with ``comfort`` its jerk limit is the
+larger of industrial's tip-out and tip-in contact jerks, one comfort limit
+for the car, and its rise time free): a law tuned for tip-ins must not
+shunt or oscillate on tip-outs. The ``drive`` check runs the law
+on a 30 s estimation drive (seed ``--drive-seed``, default 4, apart from the
+bench's drives 0-3; true states: tip-ins and
+tip-outs from accelerations of 0.3-1.5 m/s^2, what ``make demo`` drives)
+and holds every manoeuvre the law runs to the same limits (contact jerk,
+max jerk, reaching 0.9 a_ref; with ``own``, industrial's worst contact
+jerk and mean rise time of the kind on that drive): one tuned tip-in and
+tip-out do not show how a law lands from other starting accelerations.
 Each violation adds a penalty proportional to its size, so the optimiser
 can cross infeasible regions. Progress goes to stderr; the result is a
 parameter file the ``arbiter`` node, ``evaluate`` and ``make bench`` read
@@ -41,11 +50,14 @@ import numpy as np
 from powertrain_sim.cli import run_main, single_threaded_blas
 from powertrain_sim.vehicle import load_vehicle, reference_vehicle_path
 
-from .closed_loop import finish_loop, prepare_loop, run_closed_loop
+from .closed_loop import finish_loop, prepare_loop, run_closed_loop, run_drive
 from .config import default_params_dir, load_law_params, write_law_params
 from .laws import CONTROLLERS
 
-__all__ = ['TUNED_KEYS', 'Tuner', 'main']
+__all__ = ['TUNED_KEYS', 'CHECKS', 'Tuner', 'main']
+
+#: scenarios whose limits (not their rise times) can be checked
+CHECKS = ('tip_in', 'tip_out', 'drive')
 
 #: parameters the tuner varies per law (the rest keep their values)
 TUNED_KEYS = {
@@ -54,7 +66,7 @@ TUNED_KEYS = {
     'pid_comp': ('kp', 'ki', 'kd', 'K', 'tau_filt'),
     'switching': ('k1', 'k2', 'k3', 'k4', 'landing_offset'),
     'switching_mod': ('kp', 'ki', 'kd', 'K', 'k5', 'k6', 'k7', 'landing_offset'),
-    'lq': ('q_int', 'q_osc', 'r_u', 'k5', 'k6', 'k7', 'landing_offset'),
+    'lq': ('q_int', 'q_osc', 'r_u', 'k5', 'k6', 'k7', 'landing_offset', 'landing_offset_out', 'contact_lead'),
 }
 
 
@@ -66,6 +78,7 @@ class Limits:
     overshoot: float = 1.2     #: largest a / a_ref (-)
     jerk_factor: float = 1.5   #: max_jerk / contact_jerk limit (-)
     sat_time: float = 0.15     #: longest time with the request limited (s)
+    rise_time: Optional[float] = None   #: a checked scenario's rise time no longer than this (s)
 
 
 class Tuner:
@@ -82,6 +95,8 @@ class Tuner:
         self.keys = TUNED_KEYS[name]
         self.evals = 0
         self.best = (math.inf, dict(base), None)
+        self.drive_seed = 0      # seed of the 'drive' check
+        self._why = []           # limits violated in the last cost() (for the report)
 
     def params_of(self, z: np.ndarray) -> dict:
         p = dict(self.base)
@@ -102,9 +117,18 @@ class Tuner:
         except ValueError:
             return 1e6, {}
         total, ms = 0.0, {}
+        self._why = []
         penalty = self._alpha_penalty(params, ms)
         total += penalty
         for sc in self.scenarios + self.checks:
+            if sc == 'drive':
+                try:
+                    pen, ms[sc] = self._drive_cost(params, self.limits[sc])
+                except (ValueError, np.linalg.LinAlgError, FloatingPointError):
+                    return 1e6, {}
+                total += pen
+                penalty += pen
+                continue
             try:
                 if sc in self.prepared:
                     loop, t0, a_ref = self.prepared[sc]
@@ -114,11 +138,19 @@ class Tuner:
                                           rate=self.rate)
             except (ValueError, np.linalg.LinAlgError, FloatingPointError):
                 return 1e6, {}
-            rise, pen, ms[sc] = self._scenario_cost(res, self.limits[sc])
+            rise, pen, ms[sc] = self._scenario_cost(res, self.limits[sc], sc)
             total += (rise / len(self.scenarios) if sc in self.scenarios else 0.0) + pen
             penalty += pen
         ms['limits_met'] = penalty == 0.0
+        ms['violations'] = list(self._why)
         return total, ms
+
+    def _pen(self, where: str, what: str, weight: float, excess: float) -> float:
+        """A penalty weight x excess (if positive), noted as a violated limit."""
+        if excess > 0:
+            self._why.append(f'{where}: {what} {excess:+.3g}')
+            return weight * excess
+        return 0.0
 
     def _alpha_penalty(self, params: dict, ms: dict) -> float:
         """Robustness to the gap size: the tip-in with the true alpha at each of
@@ -140,11 +172,35 @@ class Tuner:
             m = run(scale)
             ms[f'tip_in alpha x{scale}'] = m
             cj = m['contact_jerk'] if m['contact_jerk'] is not None else 1e3
-            pen += 0.2 * max(0.0, cj - self.alpha_ratio * cj0)
-            pen += 1.0 if m['settling_time'] is None else 0.0
+            where = f'tip_in alpha x{scale}'
+            pen += self._pen(where, 'contact jerk over alpha_ratio x nominal', 0.2, cj - self.alpha_ratio * cj0)
+            pen += self._pen(where, 'not settled', 1.0, 1.0 if m['settling_time'] is None else 0.0)
         return pen
 
-    def _scenario_cost(self, res, lim: Limits) -> tuple[float, dict]:
+    def _drive_cost(self, params: dict, lims: dict) -> tuple[float, dict]:
+        """Penalties of every manoeuvre the law runs on the estimation drive (true states);
+        ``lims`` per kind ('tip_in', 'tip_out'), a rise-time limit on the kind's mean."""
+        res = run_drive(self.vehicle, self.name, {self.name: params}, estimated=False, seed=self.drive_seed,
+                        rate=self.rate)
+        pen = 0.0
+        for r in res.manoeuvres:
+            if r.get('controller') != self.name:
+                continue
+            lim = lims[r['kind']]
+            cj = r['contact_jerk'] if r['contact_jerk'] is not None else 1e3
+            where = f"drive {r['kind']} #{r['k']}"
+            pen += self._pen(where, 'contact jerk over the limit', 0.2, cj - lim.contact_jerk)
+            pen += self._pen(where, 'max jerk over the limit', 0.02,
+                             (r['max_jerk'] or 0) - lim.jerk_factor * lim.contact_jerk)
+            pen += self._pen(where, 'never at 0.9 a_ref', 0.5, 1.0 if r['rise_time'] is None else 0.0)
+        for kind, lim in lims.items():
+            mean = res.summary[kind]['rise_time_mean']
+            if lim.rise_time is not None and mean is not None:
+                pen += self._pen(f'drive {kind}s', "mean rise time over industrial's (s)", 1.0,
+                                 mean - lim.rise_time)
+        return pen, dict(res.summary, kind='drive')
+
+    def _scenario_cost(self, res, lim: Limits, where: str = '') -> tuple[float, dict]:
         m = res.metrics
         a_ref = res.a_ref
         sel = res.truth['t'] >= res.t0
@@ -152,14 +208,19 @@ class Tuner:
         rise = m['rise_time'] if m['rise_time'] is not None else 3.0
         pen = 0.0
         cj = m['contact_jerk'] if m['contact_jerk'] is not None else 1e3
-        pen += 0.2 * max(0.0, cj - lim.contact_jerk)
-        pen += 2.0 * max(0.0, float(np.max(acc)) / abs(a_ref) - lim.overshoot)
-        pen += 0.02 * max(0.0, (m['max_jerk'] or 0) - lim.jerk_factor * lim.contact_jerk)
-        pen += 1.0 if m['settling_time'] is None else 0.0
+        pen += self._pen(where, 'contact jerk over the limit', 0.2, cj - lim.contact_jerk)
+        pen += self._pen(where, 'overshoot a / a_ref over the limit', 2.0,
+                         float(np.max(acc)) / abs(a_ref) - lim.overshoot)
+        pen += self._pen(where, 'max jerk over the limit', 0.02,
+                         (m['max_jerk'] or 0) - lim.jerk_factor * lim.contact_jerk)
+        pen += self._pen(where, 'not settled', 1.0, 1.0 if m['settling_time'] is None else 0.0)
+        if lim.rise_time is not None:
+            pen += self._pen(where, "rise time over industrial's (s)", 1.0, rise - lim.rise_time)
         st = res.status
         lo, hi = self.vehicle.u_min, self.vehicle.T_m_max
         limited = ((st['u_unlimited'] < lo - 1e-9) | (st['u_unlimited'] > hi + 1e-9)) & (st['t'] >= res.t0)
-        pen += 2.0 * max(0.0, float(np.sum(limited)) / self.rate - lim.sat_time)
+        pen += self._pen(where, 'request limited longer than sat_time (s)', 2.0,
+                         float(np.sum(limited)) / self.rate - lim.sat_time)
         return rise, pen, m
 
     def objective(self, z: np.ndarray) -> float:
@@ -173,7 +234,8 @@ class Tuner:
 def tune(vehicle, name: str, base: dict, iterations: int = 250, restarts: int = 2, seed: int = 0,
          scenarios=('tip_in',), checks=('tip_out',), progress=None, method: str = 'nm',
          variants=None, estimated: bool = False, data_seed: int = 1,
-         jerk_margin: float = 1.0, alpha_checks=(), alpha_ratio: float = 1.2) -> tuple[dict, dict, dict]:
+         jerk_margin: float = 1.0, alpha_checks=(), alpha_ratio: float = 1.2,
+         drive_seed: int = 4, check_limits: str = 'own') -> tuple[dict, dict, dict]:
     """Tune ``name``; returns (parameters, metrics per scenario of the best, limits per scenario).
 
     ``method`` 'nm': Nelder-Mead from the base and ``restarts`` perturbed
@@ -188,24 +250,45 @@ def tune(vehicle, name: str, base: dict, iterations: int = 250, restarts: int = 
     calibration margin for what the estimates add). ``alpha_checks``: true
     alpha scales at which the tip-in's contact jerk must stay within
     ``alpha_ratio`` x the nominal one (robustness to wear; issue 4 asks 1.3).
+    A 'drive' check runs the estimation drive of seed ``drive_seed`` on true
+    states. ``check_limits`` 'own': a checked scenario (and each kind of
+    manoeuvre on the drive) is held to industrial's contact jerk and rise
+    time on that same scenario (kind); 'comfort': to the larger of its and
+    the objective's contact jerk (one comfort limit for the car), rise time
+    free.
     """
+    if check_limits not in ('own', 'comfort'):
+        raise ValueError(f"check_limits must be 'own' or 'comfort', got {check_limits!r}")
+    unknown = [c for c in checks if c not in CHECKS]
+    if unknown:
+        raise ValueError(f'unknown check {unknown[0]!r} (known: {", ".join(CHECKS)})')
     from scipy.optimize import differential_evolution, minimize
     limits, prepared = {}, {}
     for sc in tuple(scenarios) + tuple(checks):
+        if sc == 'drive':
+            continue
         if estimated:
             loop, _, t0, a_ref = prepare_loop(vehicle, True, scenario=sc, seed=data_seed)
             prepared[sc] = (loop, t0, a_ref)
             ref = finish_loop(loop, 'industrial', None, t0, a_ref).metrics
         else:
             ref = run_closed_loop(vehicle, 'industrial', scenario=sc).metrics
-        limits[sc] = Limits(contact_jerk=jerk_margin * float(ref['contact_jerk']))
-    # a jerk the driver accepts on the objective's manoeuvre is accepted on the
-    # checked one too: the comfort limit is one number for the car
+        limits[sc] = Limits(contact_jerk=jerk_margin * float(ref['contact_jerk']),
+                            rise_time=ref['rise_time'] if sc not in scenarios and check_limits == 'own' else None)
+    # 'comfort': a jerk the driver accepts on the objective's manoeuvre is
+    # accepted on the checked one too (one comfort limit for the car)
     top = max(limits[sc].contact_jerk for sc in scenarios)
     for sc in checks:
-        if sc not in scenarios:
+        if sc not in scenarios and sc != 'drive' and check_limits == 'comfort':
             limits[sc] = Limits(contact_jerk=max(limits[sc].contact_jerk, top))
+    if 'drive' in checks:
+        ref = run_drive(vehicle, 'industrial', None, estimated=False, seed=drive_seed).summary
+        limits['drive'] = {
+            kind: (Limits(contact_jerk=jerk_margin * ref[kind]['contact_jerk_max'],
+                          rise_time=ref[kind]['rise_time_mean']) if check_limits == 'own'
+                   else Limits(contact_jerk=top)) for kind in ('tip_in', 'tip_out')}
     tuner = Tuner(vehicle, name, base, limits, scenarios, checks)
+    tuner.drive_seed = int(drive_seed)
     if estimated:
         for scale in (1.0,) + tuple(alpha_checks):
             loop, _, t0, a_ref = prepare_loop(vehicle, True, alpha_scale=scale, seed=data_seed)
@@ -248,10 +331,16 @@ def _summary(ms: Optional[dict]) -> str:
         return 'no feasible run yet'
     f = lambda v, d: 'None' if v is None else f'{v:.{d}f}'  # noqa: E731
     met = ms.get('limits_met')
-    runs = {k: m for k, m in ms.items() if isinstance(m, dict)}
+    runs = {k: m for k, m in ms.items() if isinstance(m, dict) and m.get('kind') != 'drive'}
     text = '; '.join(f"{sc}: rise {f(m.get('rise_time'), 3)} s, contact jerk {f(m.get('contact_jerk'), 1)}, "
                      f"max jerk {f(m.get('max_jerk'), 1)} m/s^3" for sc, m in runs.items())
-    return text + ('' if met is None else ('; all limits met' if met else '; LIMITS NOT ALL MET'))
+    d = ms.get('drive')
+    if isinstance(d, dict):
+        text += '; drive: worst contact jerk tip-in {} / tip-out {} m/s^3'.format(
+            f(d['tip_in']['contact_jerk_max'], 1), f(d['tip_out']['contact_jerk_max'], 1))
+    if met is None:
+        return text
+    return text + ('; all limits met' if met else '; LIMITS NOT ALL MET: ' + ', '.join(ms.get('violations', [])))
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -265,9 +354,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument('--restarts', type=int, default=2, help='perturbed starts besides the file values')
     p.add_argument('--scenario', default='tip_in', choices=('tip_in', 'tip_out', 'both'),
                    help='scenario(s) of the rise-time objective (both: their mean)')
-    p.add_argument('--check', default='tip_out', choices=('tip_in', 'tip_out', 'none'),
-                   help='scenario whose limits (not its rise time) also count: a law tuned on tip-ins '
-                        'must not shunt or oscillate on tip-outs')
+    p.add_argument('--check', default='tip_out,drive',
+                   help='comma-separated scenarios whose limits (not their rise times) also count: '
+                        'tip_in, tip_out, drive (the estimation drive, see --drive-seed), or none; '
+                        'a law tuned on tip-ins must not shunt or oscillate on tip-outs')
+    p.add_argument('--check-limits', default='own', choices=('own', 'comfort'),
+                   help="own: a checked scenario (each kind on the drive) keeps industrial's contact jerk "
+                        "and rise time on it; comfort: the larger of its and the objective's contact jerk")
+    p.add_argument('--drive-seed', type=int, default=4,
+                   help="seed of the 'drive' check's estimation drive (default 4: apart from make bench's 0-3)")
     p.add_argument('--method', default='nm', choices=('nm', 'de'),
                    help='nm: Nelder-Mead restarts; de: differential evolution, then Nelder-Mead')
     p.add_argument('--gap-at-tip', default='both', choices=('both', 'true', 'false'),
@@ -321,19 +416,28 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
               f'({_summary(ms)}), {now - t_start:.0f} s', file=sys.stderr, flush=True)
 
     scenarios = ('tip_in', 'tip_out') if args.scenario == 'both' else (args.scenario,)
-    checks = () if args.check == 'none' else (args.check,)
+    checks = () if args.check.strip() == 'none' else tuple(c.strip() for c in args.check.split(',') if c.strip())
+    bad = [c for c in checks if c not in CHECKS]
+    if bad:
+        raise ValueError(f'--check: unknown scenario {bad[0]!r} (known: {", ".join(CHECKS)}, or none)')
     variants = None
     if 'gap_at_tip' in base and args.gap_at_tip != 'both':
         variants = [{'gap_at_tip': args.gap_at_tip == 'true'}]
     params, ms, limits = tune(vehicle, name, base, args.iterations, args.restarts, args.seed, scenarios,
                               checks, progress, args.method, variants, args.estimated, args.data_seed,
-                              args.jerk_margin, alpha_checks, args.alpha_ratio)
+                              args.jerk_margin, alpha_checks, args.alpha_ratio, args.drive_seed,
+                              args.check_limits)
     out = Path(args.out) if args.out else default_params_dir() / f'{name}.yaml'
-    lim = ', '.join(f'{sc} {lv.contact_jerk:.2f}' for sc, lv in limits.items())
+    flat = {}
+    for sc, lv in limits.items():
+        flat.update({f'{sc} {k}s': v for k, v in lv.items()} if isinstance(lv, dict) else {sc: lv})
+    lim = ', '.join(f'{sc} {lv.contact_jerk:.2f}' + (f' / {lv.rise_time:.3f} s' if lv.rise_time else '')
+                    for sc, lv in flat.items())
     states = f'estimated states (drive seed {args.data_seed})' if args.estimated else 'true states'
     header = (f'{name} tuned by python -m backlash_controller.tune on {Path(vfile).name}, {states},\n'
               f'objective: rise time on {", ".join(scenarios)}, limits also on {", ".join(checks) or "-"} '
-              f'(contact jerk of industrial: {lim} m/s^3).\nResult: {_summary(ms)}.')
+              f'(--check-limits {args.check_limits}; contact jerk m/s^3 / rise time of industrial: {lim}).\n'
+              f'Result: {_summary(ms)}.')
     write_law_params(out, name, params, header)
     if not args.quiet:
         print(f'tune {name}: {_summary(ms)}; wrote {out}', file=sys.stderr)

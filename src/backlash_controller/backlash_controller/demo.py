@@ -34,7 +34,6 @@ os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
 import numpy as np  # noqa: E402
 
-from powertrain_sim.metrics import manoeuvre_metrics  # noqa: E402
 from powertrain_sim.scenarios import make_profile  # noqa: E402
 
 from .laws import CONTROLLERS  # noqa: E402

@@ -34,6 +34,7 @@ u continues from the previous request: bumpless transfer, anti-windup.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 from scipy.linalg import solve_discrete_are
@@ -66,6 +67,9 @@ class LQParams(ValidatedParams):
     landing_offset_out: float = 0.01   #: the same on tip-outs (rad)
     gap_at_tip: bool = False       #: the gap-mode law from the tip-in/out on (see the arbiter)
     contact_lead: float = 0.0      #: contact mode this long before the predicted contact (s)
+    steady_after: float = 0.0      #: steady-driving gain after this long with an unchanged a_ref in contact (s; 0: off)
+    r_du_steady: float = 0.0       #: r_du of the steady-driving gain (Nm^-2)
+    steady_blend: float = 0.5      #: the gain moves to the steady one over this long (s)
 
     SOURCE = 'controller lq'
     SPEC = {
@@ -76,6 +80,9 @@ class LQParams(ValidatedParams):
         'landing_offset_out': ParamSpec('aim beyond the contact on tip-outs (rad)', lambda v: 0 <= v <= 0.2,
                                         'within [0, 0.2] rad'),
         'contact_lead': ParamSpec('lead of the contact mode (s)', lambda v: 0 <= v <= 0.1, 'within [0, 0.1] s'),
+        'steady_after': ParamSpec('time before the steady-driving gain (s)', lambda v: 0 <= v <= 60, 'within [0, 60] s'),
+        'r_du_steady': ParamSpec('weight', lambda v: v >= 0, '>= 0'),
+        'steady_blend': ParamSpec('blend time (s)', lambda v: 0 <= v <= 10, 'within [0, 10] s'),
     }
 
 
@@ -93,13 +100,13 @@ def lq_model(v) -> tuple[np.ndarray, np.ndarray]:
     return a, b
 
 
-def lq_gain(v, params: LQParams, dt: float) -> np.ndarray:
+def lq_gain(v, params: LQParams, dt: float, keep_prev: bool = False) -> np.ndarray:
     """State-feedback gain K (1 x (4 + h)) of the discrete LQ problem at period dt.
 
     The engine delay L_e is d = round(L_e / dt) periods of input delay: the
     design state is [theta_s, omega_d, T_m, z, u[k-1], ..., u[k-h]], h = d
-    (h = 1 when d = 0 and r_du > 0: u[k-1] is then kept for the rate
-    penalty only). The cost per period is::
+    (h = 1 when d = 0 and r_du > 0 or ``keep_prev``: u[k-1] is then kept
+    for the rate penalty only). The cost per period is::
 
         x' Q x + r_u u[k]^2 + r_du (u[k] - u[k-1])^2
           = x' Q' x + (r_u + r_du) u^2 + 2 x' N u,   Q' = Q + r_du e4 e4',  N = -r_du e4
@@ -110,7 +117,7 @@ def lq_gain(v, params: LQParams, dt: float) -> np.ndarray:
     a, b = lq_model(v)
     f, g, _ = discretize(a, b, np.zeros((4, 4)), dt)
     d = int(round(v.L_e / dt))
-    h = max(d, 1 if params.r_du > 0 else 0)
+    h = max(d, 1 if (params.r_du > 0 or keep_prev) else 0)
     n = 4 + h
     fa = np.zeros((n, n))
     ga = np.zeros((n, 1))
@@ -135,27 +142,57 @@ def lq_gain(v, params: LQParams, dt: float) -> np.ndarray:
 
 
 class LQ(Controller):
-    """LQ acceleration controller in contact, eq. 17 in the gap."""
+    """LQ acceleration controller in contact, eq. 17 in the gap.
+
+    Gain scheduling (``steady_after`` > 0): after ``steady_after`` s in
+    contact with an unchanged a_ref the gain moves, linearly over
+    ``steady_blend`` s, to the one of ``r_du_steady`` (steady driving: a
+    smooth request on noisy estimates matters more than bandwidth); the
+    transient gain returns at once at the next change of a_ref or gap. At
+    every change of gain the integral is re-derived from the last applied
+    request, so that the request continues (bumpless).
+    """
 
     name = 'lq'
     switching = True
 
     def __init__(self, vehicle, params: LQParams = LQParams(), dt: float = 0.01):
         super().__init__(vehicle, params, dt)
-        self.K = lq_gain(vehicle, params, dt)[0]
-        self._hist = [0.0] * (len(self.K) - 4)   # u[k-1] .. u[k-d] (Nm)
-        if not abs(self.K[3]) > 0:
-            raise ValueError('controller lq: the integral gain came out zero; raise q_int')
+        sched = params.steady_after > 0
+        self.K_transient = lq_gain(vehicle, params, dt, keep_prev=sched)[0]
+        self.K_steady = (lq_gain(vehicle, dataclasses.replace(params, r_du=params.r_du_steady), dt,
+                                 keep_prev=True)[0] if sched else None)
+        for k in (self.K_transient, self.K_steady):
+            if k is not None and not abs(k[3]) > 0:
+                raise ValueError('controller lq: the integral gain came out zero; raise q_int')
+        self._hist = [0.0] * (len(self.K_transient) - 4)   # u[k-1] .. u[k-d] (Nm)
         self.z = None           # integral state; None: initialise bumplessly at the next update
         self._resume = 0.0
-        self._kx = np.concatenate([self.K[:3], self.K[4:]])   # all but the integral's gain
+        self._use(self.K_transient)
+        self.steady = 0.0       # weight of the steady-driving gain in use (0..1)
+        self._quiet = 0.0       # s in contact with an unchanged a_ref
+        self._a_ref = math.nan
         self._x = np.zeros(len(self._kx))
         self._u = 0.0
+        self._applied = 0.0
+
+    def _use(self, k: np.ndarray) -> None:
+        self.K = k
+        self._kx = np.concatenate([k[:3], k[4:]])   # all but the integral's gain
 
     def reset(self, inp, u_prev: float) -> None:
         self.z = None
         self._resume = float(u_prev)
         self.mode = CONTACT
+        self._quiet = 0.0
+        self._set_steady(0.0)
+
+    def _set_steady(self, w: float) -> None:
+        if w != self.steady:
+            self.steady = w
+            self._use(self.K_transient if w <= 0 else (1.0 - w) * self.K_transient + w * self.K_steady)
+            if self.z is not None:           # bumpless: the integral takes up the change of gain
+                self.z = (-self._applied - float(self._kx @ self._x)) / self.K[3]
 
     def _state(self, inp, side: int) -> np.ndarray:
         v = self.vehicle
@@ -166,11 +203,20 @@ class LQ(Controller):
         if mode == BACKLASH:
             self.mode = BACKLASH
             self.z = None
+            self._quiet = 0.0
+            self._set_steady(0.0)
             offset = p.landing_offset if side > 0 else p.landing_offset_out
             self._u = backlash_mod_law(self.vehicle, inp, side, p.k5, p.k6, p.k7, offset)
             self._resume = demand        # contact mode starts from the demand (slew-bounded)
             return self._u
         self.mode = CONTACT
+        if self.K_steady is not None:
+            same = abs(a_ref - self._a_ref) <= 1e-6 and self.z is not None
+            self._quiet = self._quiet + self.dt if same else 0.0
+            ramp = (self._quiet - p.steady_after) / p.steady_blend if p.steady_blend > 0 else (
+                1.0 if self._quiet >= p.steady_after - 1e-9 else -1.0)
+            self._set_steady(min(max(ramp, 0.0), 1.0))
+        self._a_ref = a_ref
         x = self._state(inp, side)
         kx = float(self._kx @ x)
         if self.z is None:               # bumpless: u = -K x - K_z z = u_prev
@@ -182,6 +228,7 @@ class LQ(Controller):
         return self._u
 
     def track(self, u_applied: float) -> None:
+        self._applied = float(u_applied)
         if self.mode == CONTACT and self.z is not None:
             self.z = (-u_applied - float(self._kx @ self._x)) / self.K[3]   # back-calculation
         if self._hist:

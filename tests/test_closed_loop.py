@@ -11,8 +11,10 @@ import numpy as np
 import pytest
 
 from backlash_controller import evaluate as evaluate_mod
-from backlash_controller.bench import ACTIVE
-from backlash_controller.closed_loop import finish_loop, prepare_loop, run_closed_loop, scenario_profile
+from backlash_controller.bench import ACTIVE, CHATTER_LIMIT
+from backlash_controller.closed_loop import (drive_summary, finish_loop, prepare_loop, request_chatter,
+                                             run_closed_loop, run_drive, scenario_profile)
+from powertrain_sim.scenarios import DriverProfile
 from backlash_controller.config import load_law_params, write_law_params
 from powertrain_sim.vehicle import default_vehicle
 
@@ -112,6 +114,58 @@ def test_tip_out_has_no_limit_cycle():
         assert res.metrics['max_jerk'] < 60.0, name
 
 
+def test_drive_tip_ins_and_tip_outs_free_of_shunt():
+    """make demo's drive on the core: estimated states, alpha_hat starting from half the
+    true gap, lq from the moment alpha_hat has seen 3 traverses. Every tip-in and every
+    tip-out lq runs lands no harder than industrial's worst of that kind on the same
+    drive and reaches its a_ref sooner on average; the request is smooth in steady
+    driving. (Measured before the fix: 5 of 6 tip-outs of the demo at 60-88 m/s^3,
+    and +-36 Nm of request chatter.)"""
+    guess = V.replace(alpha=0.5 * V.alpha)
+    runs = {n: run_drive(guess, n, LAWS, estimated=True, alpha_scale=2.0, seed=0) for n in ('lq', 'industrial')}
+    a, b = runs['lq'].summary, runs['industrial'].summary
+    for kind in ('tip_in', 'tip_out'):
+        assert a[kind]['manoeuvres'] >= 4, (kind, a)
+        assert a[kind]['not_risen'] == 0, (kind, a)
+        assert a[kind]['contact_jerk_max'] <= b[kind]['contact_jerk_max'], (kind, a[kind], b[kind])
+        # measured on the bench's drives: 0.60-0.69 (tip-ins) and 0.82-0.85 (tip-outs) of industrial's
+        faster = {'tip_in': 0.75, 'tip_out': 0.95}[kind]
+        assert a[kind]['rise_time_mean'] < faster * b[kind]['rise_time_mean'], (kind, a[kind], b[kind])
+    assert a['request_chatter'] <= CHATTER_LIMIT
+    u = runs['lq'].status['u']
+    assert np.all((u >= V.u_min) & (u <= V.T_m_max))
+
+
+def test_request_chatter_and_drive_summary_hand_values():
+    """Chatter: std of the per-period change in steady driving only (a +-1 Nm
+    alternation gives changes of +-2 Nm, std 2); the steps at the driver's request
+    changes (and the second after each) do not count."""
+    prof = DriverProfile('x', (0.0, 2.0), (-0.4, 1.0), 5.0, 5.0)
+    t = np.arange(0, 5.0, 0.01)
+    u = 20.0 + np.where(np.arange(len(t)) % 2 == 0, 1.0, -1.0) + np.where(t >= 2.0, 300.0, 0.0)
+    u[(t >= 2.0) & (t < 2.5)] += np.linspace(0, 200, np.count_nonzero((t >= 2.0) & (t < 2.5)))
+    assert request_chatter({'t': t, 'u': u}, prof) == pytest.approx(2.0, rel=1e-4)
+    rows = [{'kind': 'tip_in', 'contact_jerk': 20.0, 'rise_time': 0.3, 'controller': 'lq'},
+            {'kind': 'tip_in', 'contact_jerk': 30.0, 'rise_time': None, 'controller': 'lq'},
+            {'kind': 'tip_out', 'contact_jerk': 50.0, 'rise_time': 0.2, 'controller': 'industrial'}]
+    s = drive_summary(rows, law='lq')
+    assert s['tip_in'] == {'manoeuvres': 2, 'contact_jerk_max': 30.0, 'contact_jerk_mean': 25.0,
+                           'rise_time_mean': 0.3, 'rise_time_max': 0.3, 'not_risen': 1}
+    assert s['tip_out']['manoeuvres'] == 0 and s['tip_out']['contact_jerk_max'] is None
+
+
+def test_evaluate_cli_drive(tmp_path):
+    out = tmp_path / 'drive.json'
+    assert evaluate_mod.main(['--controller', 'pid_comp', '--scenario', 'drive', '--seconds', '12',
+                              '--out', str(out), '--plot', str(tmp_path / 'd.png')]) == 0
+    d = json.loads(out.read_text())
+    assert d['scenario'] == 'drive' and len(d['manoeuvres']) >= 3
+    assert {r['kind'] for r in d['manoeuvres']} == {'tip_in', 'tip_out'}
+    # pid_comp is slow on tip-outs: the last one (1.1 s of data) has not landed yet
+    assert all(r['contact_jerk'] is not None for r in d['manoeuvres'][:-1])
+    assert d['summary']['tip_in']['manoeuvres'] >= 1 and (tmp_path / 'd.png').stat().st_size > 10_000
+
+
 def test_scenario_profile_shapes():
     prof, t0, a_ref = scenario_profile('tip_in', 0.0)
     assert prof.accels == (-0.5, 1.5) and t0 == 1.0 and a_ref == 1.5
@@ -160,3 +214,45 @@ def test_write_and_read_law_params(tmp_path):
     assert got['pid'].kp == 12.5 and got['pid'].ki == 80.0
     with pytest.raises(ValueError, match='kp'):
         write_law_params(tmp_path / 'x.yaml', 'pid', {'kp': -1.0})
+
+
+def test_demo_manoeuvre_table_from_a_core_drive():
+    """The demo's per-manoeuvre table on recorded-like data: control columns as
+    drive_metrics, alpha_hat at the end of each manoeuvre, and the contact-time
+    error of a state estimate that switches exactly at the true contacts (0 to
+    the 1 ms truth step)."""
+    from backlash_controller.demo import manoeuvre_table
+    res = run_drive(V, 'pid_comp', LAWS, estimated=False, seconds=12.0, seed=0)
+    tr = res.truth
+    status = [(t, c, 'contact', 0.0, u, False, '') for t, c, u in
+              zip(res.status['t'], res.status['controller'], res.status['u'])]
+    size = [(t, 0.03, 0.03) for t in np.arange(0.0, 12.0, 0.5)]
+    mode = np.where(np.abs(tr['theta_b']) >= V.alpha - 1e-9, 0, 1)
+    state = list(zip(tr['t'], tr['theta_d'], tr['theta_b'], mode, tr['alpha']))
+    rows = manoeuvre_table(tr, res.profile, status, size, state, V.i)
+    assert [r['k'] for r in rows] == [r['k'] for r in res.manoeuvres]
+    for r, m in zip(rows, res.manoeuvres):
+        assert r['contact_jerk'] == m['contact_jerk'] and r['controller'] == 'pid_comp'
+        assert r['alpha_hat'] == 0.03 and r['alpha_error'] == pytest.approx(0.001 / V.alpha)
+        if m['t_contact'] is not None:
+            assert r['contact_time_error'] <= 0.0011
+
+
+def test_tune_cli_checks_the_drive_and_writes_a_file_the_loop_reads(tmp_path, capsys):
+    from backlash_controller import tune as tune_mod
+    out = tmp_path / 'pid.yaml'
+    assert tune_mod.main(['--controller', 'pid', '--iterations', '4', '--restarts', '0',
+                          '--check', 'tip_out,drive', '--out', str(out)]) == 0
+    text = out.read_text()
+    assert 'limits also on tip_out, drive' in text and 'drive: worst contact jerk' in text
+    got = load_law_params(out)['pid']
+    assert run_closed_loop(V, 'pid', {'pid': got}).metrics['rise_time'] is not None
+    err = capsys.readouterr().err
+    assert 'tune pid:' in err and ('all limits met' in err or 'LIMITS NOT ALL MET: ' in err)
+
+
+def test_tune_cli_bad_check_named(capsys):
+    from backlash_controller import tune as tune_mod
+    from powertrain_sim.cli import run_main
+    assert run_main(tune_mod.main, ['--controller', 'pid', '--check', 'tip_out,hill']) == 2
+    assert "'hill'" in capsys.readouterr().err

@@ -4,6 +4,9 @@
 # r_du = 1.0 (fixed during the tuning) and the steady-driving gain (steady_after 0.5 s, r_du_steady 20,
 # steady_blend 0.5 s) were set by hand from the request chatter on estimated states (make bench's
 # drives): 3.0-7.6 Nm per period with r_du 1.0 alone, 0.9-2.5 Nm with the steady gain; see BENCHMARKS.md.
+# landing_offset: 0.042 by hand instead of the tuner's 0.0468 (10 % lower): on estimated states with the
+# true alpha at 2x it landed at 1.25-1.40x its nominal contact jerk (drives 0-3), 1.28-1.37x on the
+# held-out drives 5-7; with 0.042 at 1.16-1.31x and 1.14-1.24x, rise times 0.61-0.67x industrial's.
 /**:
   ros__parameters:
     laws:
@@ -17,7 +20,7 @@
         k5: 16694.929630571256
         k6: 2020.0065517020143
         k7: 79.57446513608657
-        landing_offset: 0.04676601396154607
+        landing_offset: 0.042
         landing_offset_out: 0.026012149399112824
         gap_at_tip: true
         contact_lead: 0.010815756563562737

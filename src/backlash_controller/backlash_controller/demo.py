@@ -10,8 +10,9 @@ section 5) and estimation figures, and writes
 - ``OUT/summary.json`` -- the per-manoeuvre table, drive totals, settings;
 - ``OUT/drive.png`` -- acceleration and a_ref, torque, alpha_hat, active
   law and mode over the whole drive;
-- ``OUT/manoeuvre_<k>.png`` -- a zoom on the first tip-in and tip-out as
-  thesis Fig. 5.2 (acceleration, torque, theta_d true and estimated, mode);
+- ``OUT/manoeuvre_<k>_<kind>.png`` -- a zoom on the first tip-in and tip-out
+  the configured law ran (after alpha_hat was learnt) as thesis Fig. 5.2
+  (acceleration, torque, theta_d true and estimated, mode);
 - ``OUT/truth.csv``, ``OUT/ecs.csv`` and ``OUT/logs/`` (node logs).
 
 The controllers see only the estimators' outputs (pulse sensors and the
@@ -138,7 +139,7 @@ def format_table(rows: list[dict]) -> str:
     return '\n'.join(lines)
 
 
-def _plots(out: Path, truth, rec, rows) -> list[Path]:
+def _plots(out: Path, truth, rec, rows, law: str) -> list[Path]:
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -179,7 +180,8 @@ def _plots(out: Path, truth, rec, rows) -> list[Path]:
     state_t = np.array([s[0] for s in rec.state])
     state_td = np.array([s[1] for s in rec.state])
     for kind in ('tip_in', 'tip_out'):
-        r = next((r for r in rows[1:] if r['kind'] == kind), None) or next(
+        # the first manoeuvre of the kind the configured law ran alone (else the first of the kind)
+        r = next((r for r in rows if r['kind'] == kind and r['controller'] == law), None) or next(
             (r for r in rows if r['kind'] == kind), None)
         if r is None:
             continue
@@ -258,7 +260,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     v = default_vehicle()
     profile = make_profile('estimation_drive', args.seconds, seed=args.seed)
     rows = manoeuvre_table(truth, profile, rec.status, rec.size, rec.state, v.i)
-    pngs = _plots(out, truth, rec, rows)
+    pngs = _plots(out, truth, rec, rows, args.controller)
     fallback_periods = sum(1 for s in rec.status if s[5])
     u = np.array([s[4] for s in rec.status])
     from .closed_loop import drive_summary

@@ -302,3 +302,22 @@ def test_without_contact_lead_contact_mode_waits_for_the_contact():
     assert a.mode == 'backlash'
     a.step(0.03, _moving(0.03, 0.03, 0.5))
     assert a.mode == 'contact' and a.side == 1
+
+
+def test_gap_mode_that_never_lands_times_out_towards_the_demanded_side():
+    """Estimates that never show the landing (theta_d stuck inside the gap): after
+    max_gap_time the gap mode ends, counted and named, and the contact law aims at
+    the demanded side -- the arbiter must not hold the engine in the gap for good
+    (seen once in the 7-process graph: gap mode from a tip-out to the end of the run)."""
+    a = arb(min_dwell=0.0, max_gap_time=0.2)
+    a.set_pedal(0.6)
+    a.step(0.0, inp(0.0, theta_d=0.04, accel=0.5))
+    a.set_pedal(0.0)                                       # tip-out
+    a.step(0.01, inp(0.01, theta_d=0.0))
+    assert a.mode == 'backlash' and a.side == -1
+    outs = [a.step(0.01 * k, inp(0.01 * k, theta_d=-0.01)) for k in range(2, 30)]
+    assert a.mode == 'contact' and a.side == -1 and a.counters['gap_timeouts'] == 1
+    assert any('timed out' in o.decision for o in outs)
+    switch = next(k for k, o in enumerate(outs) if 'timed out' in o.decision)
+    assert 0.2 <= outs[switch].t - 0.01 <= 0.2 + 0.011
+    assert all(o.mode == 'contact' for o in outs[switch:])   # no re-entry without a new tip

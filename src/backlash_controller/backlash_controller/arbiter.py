@@ -35,7 +35,10 @@ Once per control period (:meth:`Arbiter.step`):
    switching "as soon as the driver's requested torque changes sign", §3.3.3):
    it then accelerates the engine into the gap and brakes it for the
    landing, the shape of the open-loop optimum (Paper II). Contact mode
-   returns on the demanded side, or after ``max_gap_time`` on the old one.
+   returns on the demanded side, or after ``max_gap_time`` on the old one;
+   a gap mode that has not landed after ``max_gap_time`` ends too (counted
+   as ``gap_timeouts`` on ``/diagnostics``, named in the decision): the
+   contact law then finishes the traverse towards the demanded side.
    A law with the parameter ``contact_lead`` (``lq``) gets contact mode that
    long before the predicted contact (theta_d + omega_d contact_lead on the
    demanded side): the engine torque starts rising for the new side through
@@ -90,7 +93,7 @@ class ArbiterParams(ValidatedParams):
     min_dwell: float = 0.02             #: shortest stay in contact before the gap mode (s)
     stale_after: float = 0.03           #: inputs older than this are stale (s)
     recover_time: float = 0.2           #: good inputs needed before leaving the fallback (s)
-    max_gap_time: float = 0.6           #: longest gap mode with no contact on the demanded side (s)
+    max_gap_time: float = 0.6           #: longest gap mode without a landing on the demanded side (s)
     max_gap_attempts: int = 2           #: gap-mode entries per manoeuvre before the contact law finishes it
     min_traverses: int = 3              #: traverses the size estimator must have seen before a switching law runs
     switch_rate: float = 10000.0        #: slew of the request after a switch (Nm/s)
@@ -176,7 +179,8 @@ class Arbiter:
         self._slew_dir = 0             # sign of (law - request) when the slew began
         self.counters = {'pedal_clamped': 0, 'pedal_rejected': 0, 'stale_inputs': 0,
                          'invalid_inputs': 0, 'fallbacks': 0, 'law_failures': 0, 'mode_switches': 0,
-                         'tip_ins': 0, 'tip_outs': 0, 'limited': 0}
+                         'tip_ins': 0, 'tip_outs': 0, 'limited': 0, 'gap_timeouts': 0}
+        self._mode_note = ''
         self._last_speed = 0.0
         #: run ``industrial`` before this time whatever the inputs (warm-up, commissioning) (s)
         self.force_industrial_until = -math.inf
@@ -271,15 +275,23 @@ class Arbiter:
             early = (not landed and lead > 0 and not self._gap_from_tip
                      and (td + inp.omega_d(self.vehicle.i) * lead) * target >= a)
             # back on the side it left: a bounce (or, with gap_at_tip, not left yet)
-            back = -td * target >= a and (not self._gap_from_tip or t - self._mode_since > p.max_gap_time)
-            if landed or early or back:
-                if landed or early:
-                    self.armed = False      # on the demanded side: the traverse is done
+            late = t - self._mode_since > p.max_gap_time
+            back = -td * target >= a and (not self._gap_from_tip or late)
+            # no landing within max_gap_time (e.g. estimates that disagree with the car):
+            # the contact law finishes the traverse towards the demanded side
+            timeout = late and not (landed or early or back)
+            if landed or early or back or timeout:
+                if landed or early or timeout:
+                    self.armed = False      # on the demanded side (or given up): the traverse is done
                 if back and self._gap_from_tip:
                     self.armed = False      # the gap never opened: give up this manoeuvre
                     self._gap_from_tip = False
+                if timeout:
+                    self.counters['gap_timeouts'] += 1
+                    self._gap_from_tip = False
+                    self._mode_note = f'gap mode timed out after {p.max_gap_time:g} s'
                 self.mode = CONTACT
-                self._early = early and not back
+                self._early = (early or timeout) and not back
                 self.side = target if self._early else (1 if td >= 0 else -1)
                 self._mode_since = t
                 return True
@@ -342,7 +354,8 @@ class Arbiter:
         if law.switching and ok:
             if self._update_mode(t, inp):
                 self.counters['mode_switches'] += 1
-                notes.append(f'mode -> {self.mode}')
+                notes.append(f'mode -> {self.mode}' + (f' ({self._mode_note})' if self._mode_note else ''))
+                self._mode_note = ''
                 switched = True
         if switched:
             self._slew_until = t + p.bumpless_time

@@ -175,11 +175,16 @@ def test_scenario_profile_shapes():
         scenario_profile('hill_start', 0.0)
 
 
-def test_1_khz_control_rate_runs():
-    res = run_closed_loop(V, 'switching_mod', LAWS, rate=1000.0)
+@pytest.mark.parametrize('name', ['switching_mod', 'lq'])
+def test_1_khz_control_rate_runs(name):
+    res = run_closed_loop(V, name, LAWS, rate=1000.0)
     st = res.status
     assert np.median(np.diff(st['t'])) == pytest.approx(0.001)
     assert res.metrics['rise_time'] is not None and math.isfinite(res.metrics['contact_jerk'])
+    if name == 'lq':   # its gains are designed for the period: as fast and as soft as at 100 Hz
+        m100 = run_closed_loop(V, name, LAWS).metrics
+        assert res.metrics['rise_time'] <= 1.1 * m100['rise_time']
+        assert res.metrics['contact_jerk'] <= 1.1 * m100['contact_jerk']
 
 
 def test_evaluate_cli_writes_spec_metrics(tmp_path):

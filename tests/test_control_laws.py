@@ -245,6 +245,34 @@ def test_lq_rate_penalty_smooths_the_request_on_noisy_inputs():
     assert chatter(0.3) < 0.25 * chatter(0.0)
 
 
+def test_lq_gain_scheduling_is_bumpless_and_returns_at_a_change():
+    """steady_after 0.1 s, steady_blend 0.1 s: the gain blends to the r_du_steady one
+    (weight 0 -> 1 over 10 periods), the request does not step when it does, and a
+    change of a_ref brings the transient gain back at once."""
+    p = LQParams(r_u=6e-4, r_du=0.3, steady_after=0.1, steady_blend=0.1, r_du_steady=20.0)
+    c = LQ(V, p, DT)
+    assert not np.allclose(c.K_transient, c.K_steady)
+    x = inp(theta_d=0.045, t_m=30.0, accel=0.49)
+    c.reset(x, 30.0)
+    us, ws = [], []
+    for _ in range(40):
+        u = c.update(x, 0.5, 30.0, CONTACT, side=1)
+        c.track(u)
+        us.append(u)
+        ws.append(c.steady)
+    assert ws[5] == 0.0 and 0.0 < ws[14] < 1.0 and ws[-1] == 1.0
+    assert all(b >= a for a, b in zip(ws, ws[1:]))             # a ramp, not a jump
+    assert np.allclose(c.K, c.K_steady)
+    # with constant inputs only the integral moves the request: a few 0.01 Nm per period,
+    # from the first period on (the stored past requests start at the takeover's request)
+    assert np.max(np.abs(np.diff(us))) < 0.1
+    u_before = us[-1]
+    u = c.update(x, 0.8, 40.0, CONTACT, side=1)                # a new request
+    assert c.steady == 0.0 and np.allclose(c.K, c.K_transient)
+    # bumpless at the change of gain: the request moves by the integral's own step only
+    assert u - u_before == pytest.approx(-c.K[3] * (0.49 - 0.8) * DT, abs=0.05)   # (+ the delay state's share)
+
+
 def test_lq_bumpless_start_and_integral():
     c = LQ(V, LQParams(), DT)
     x = inp(theta_d=0.06, t_m=40.0, accel=1.0)

@@ -183,6 +183,8 @@ class LQ(Controller):
     def reset(self, inp, u_prev: float) -> None:
         self.z = None
         self._resume = float(u_prev)
+        self._applied = float(u_prev)
+        self._hist = [float(u_prev)] * len(self._hist)   # the requests before the takeover
         self.mode = CONTACT
         self._quiet = 0.0
         self._set_steady(0.0)

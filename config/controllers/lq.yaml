@@ -6,7 +6,8 @@
 # drives): 3.0-7.6 Nm per period with r_du 1.0 alone, 0.9-2.5 Nm with the steady gain; see BENCHMARKS.md.
 # landing_offset: 0.042 by hand instead of the tuner's 0.0468 (10 % lower): on estimated states with the
 # true alpha at 2x it landed at 1.25-1.40x its nominal contact jerk (drives 0-3), 1.28-1.37x on the
-# held-out drives 5-7; with 0.042 at 1.16-1.31x and 1.14-1.24x, rise times 0.61-0.67x industrial's.
+# held-out drives 5-7; with 0.042 at 1.18-1.32x and 1.18-1.24x, rise times 0.61-0.67x industrial's
+# (measured after the last change of the law's code; BENCHMARKS.md has the table).
 /**:
   ros__parameters:
     laws:

@@ -74,6 +74,13 @@ def evaluate_drive(vehicle, controller: str, estimated: bool = False, alpha_scal
     return out, res
 
 
+def _write(path, summary: dict) -> Path:
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(summary, indent=2) + '\n')
+    return out
+
+
 def _print_drive(summary: dict, out: Path) -> None:
     fmt = lambda v, d=3: '-' if v is None else f'{v:.{d}f}'  # noqa: E731
     print(f'{"#":>2} {"kind":<8} {"t0 s":>6} {"a from":>6} {"a_ref":>6} {"rise s":>7} {"c.jerk":>7} '
@@ -114,9 +121,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             raise ValueError(f'--seconds must be within [5, 3600], got {args.seconds}')
         summary, res = evaluate_drive(vehicle, args.controller, args.estimated, args.alpha_scale, args.noise,
                                       args.seconds, args.rate, args.seed, law_params)
-        out = Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(summary, indent=2) + '\n')
+        out = _write(args.out, summary)
         if args.plot:
             from .plots import plot_drive
             plot_drive(res, args.plot, f'{args.controller} ({"estimated" if args.estimated else "true"} states)'
@@ -125,9 +130,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return 0
     summary, res = evaluate(vehicle, args.controller, args.estimated, args.alpha_scale, args.noise,
                             args.scenario, args.rate, args.seed, law_params)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(summary, indent=2) + '\n')
+    out = _write(args.out, summary)
     if args.plot:
         from .plots import plot_loop
         plot_loop(res, args.plot, f'{args.controller} ({"estimated" if args.estimated else "true"} states)')

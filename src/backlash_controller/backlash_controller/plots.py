@@ -15,6 +15,17 @@ def _mpl():
     return plt
 
 
+def _save(plt, fig, title: str, path, dpi: int) -> Path:
+    """Title, layout, write the PNG (its folder made), close; returns the path."""
+    fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
 def plot_loop(res, path, title: str = '', window: Optional[tuple] = None) -> Path:
     """Acceleration, torque, theta_d / theta_b and mode of one run (thesis Fig. 5.2).
 
@@ -65,13 +76,7 @@ def plot_loop(res, path, title: str = '', window: Optional[tuple] = None) -> Pat
         ttl += f"  rise {m['rise_time']:.3f} s"
     if m.get('contact_jerk') is not None:
         ttl += f", contact jerk {m['contact_jerk']:.1f} m/s$^3$"
-    fig.suptitle(ttl.strip())
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, ttl.strip(), path, 110)
 
 
 def plot_compare(results: Sequence, labels: Sequence[str], path, title: str = '') -> Path:
@@ -88,13 +93,7 @@ def plot_compare(results: Sequence, labels: Sequence[str], path, title: str = ''
     ax[1].set_ylabel('request u [Nm]')
     ax[1].set_xlabel('time after the request step [s]')
     ax[0].legend(fontsize=8)
-    fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, title, path, 110)
 
 
 def plot_drive(res, path, title: str = '') -> Path:
@@ -125,10 +124,4 @@ def plot_drive(res, path, title: str = '') -> Path:
     ax[3].set_ylabel('mode')
     ax[3].set_xlabel('time [s]')
     ax[3].legend(loc='upper right', fontsize=8)
-    fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, title, path, 100)

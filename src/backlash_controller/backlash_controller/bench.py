@@ -38,6 +38,7 @@ from powertrain_sim.vehicle import default_vehicle
 from .closed_loop import finish_loop, prepare_loop, run_drive
 from .config import load_law_params
 from .laws import CONTROLLERS
+from .report import fmt
 
 __all__ = ['bench_control', 'bench_drives', 'ACTIVE', 'DRIVE_SEEDS', 'CHATTER_LIMIT']
 
@@ -92,7 +93,7 @@ def bench_drives(vehicle, law_params, law: str, seeds=DRIVE_SEEDS, progress=None
 
 def format_drives(drives: list[dict]) -> str:
     """One line per (law, seed): worst contact jerk and mean rise time per kind, chatter."""
-    f = lambda v, d=3: '-' if v is None else f'{v:.{d}f}'  # noqa: E731
+    f = fmt
     head = (f'{"controller":<14} {"seed":>4} {"tip-ins":>7} {"worst jerk":>10} {"mean rise":>9} '
             f'{"tip-outs":>8} {"worst jerk":>10} {"mean rise":>9} {"chatter Nm":>10}')
     lines = [head, '-' * len(head)]
@@ -132,7 +133,7 @@ def _drive_figures(drives: list[dict], law: str) -> list:
 
 def format_grid(rows: list[dict]) -> str:
     """The 72 runs as a table (one line per controller x states x alpha x noise)."""
-    f = lambda v, d=3: '-' if v is None else f'{v:.{d}f}'  # noqa: E731
+    f = fmt
     head = (f'{"controller":<14} {"states":<9} {"alpha":>5} {"noise":>5} {"rise s":>7} {"c.jerk":>7} '
             f'{"contact s":>9} {"trav s":>7} {"impact":>7} {"settle s":>8} {"max jerk":>8}')
     lines = [head, '-' * len(head)]

@@ -369,7 +369,7 @@ def drive_metrics(truth: dict, profile: DriverProfile, i_gear: float, status: Op
                   margin: float = 0.3) -> list[dict]:
     """SPEC section 5 metrics of every manoeuvre of a drive.
 
-    Each row: 'k', 'kind', 't0', 'a_before', 'a_ref' and the metric keys;
+    Each row: 'k', 'kind', 't0', 't_end', 'a_before', 'a_ref' and the metric keys;
     with ``status`` also 'controller' (the laws active in the manoeuvre,
     joined by '+'). Manoeuvres that start less than ``margin`` s before the
     end of the data are left out.
@@ -381,7 +381,8 @@ def drive_metrics(truth: dict, profile: DriverProfile, i_gear: float, status: Op
         if man.t0 >= t_last - margin:
             break
         m = manoeuvre_metrics(truth, man.t0, man.a_after, min(man.t_end, t_last), alpha=alpha, i_gear=i_gear)
-        row = {'k': k, 'kind': man.kind, 't0': man.t0, 'a_before': man.a_before, 'a_ref': man.a_after}
+        row = {'k': k, 'kind': man.kind, 't0': man.t0, 't_end': man.t_end, 'a_before': man.a_before,
+               'a_ref': man.a_after}
         row.update(m)
         if status is not None:
             t = np.asarray(status['t'])

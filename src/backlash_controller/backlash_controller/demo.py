@@ -38,6 +38,7 @@ import numpy as np  # noqa: E402
 from powertrain_sim.scenarios import make_profile  # noqa: E402
 
 from .laws import CONTROLLERS  # noqa: E402
+from .report import fmt  # noqa: E402
 
 __all__ = ['main', 'manoeuvre_table']
 
@@ -103,8 +104,7 @@ def manoeuvre_table(truth: dict, profile, status: list, size: list, state: list,
     for m in drive_metrics(truth, profile, i_gear, st):
         row = {c: m.get(c) for c in COLUMNS if c in m}
         row['a_before'] = m['a_before']
-        man_end = next(x.t_end for x in profile.manoeuvres if x.t0 == m['t0'])
-        a_hat = size_a[size_t <= man_end][-1] if np.any(size_t <= man_end) else None
+        a_hat = size_a[size_t <= m['t_end']][-1] if np.any(size_t <= m['t_end']) else None
         row['alpha_hat'] = None if a_hat is None else float(a_hat)
         row['alpha_error'] = None if a_hat is None else abs(float(a_hat) - alpha) / alpha
         tc = m.get('t_contact')
@@ -117,25 +117,17 @@ def manoeuvre_table(truth: dict, profile, status: list, size: list, state: list,
     return rows
 
 
-def _fmt(v, d=3):
-    if v is None:
-        return '-'
-    if isinstance(v, str):
-        return v
-    return f'{v:.{d}f}'
-
-
 def format_table(rows: list[dict]) -> str:
     head = (f'{"#":>2} {"kind":<8} {"t0 s":>6} {"a_ref":>6} {"rise s":>7} {"contact s":>9} {"trav s":>7} '
             f'{"impact":>7} {"c.jerk":>7} {"alpha^":>8} {"a.err":>6} {"ct.err ms":>9}  law')
     lines = [head, '-' * len(head)]
     for r in rows:
         cte = None if r['contact_time_error'] is None else 1e3 * r['contact_time_error']
-        lines.append(f'{r["k"]:>2} {r["kind"]:<8} {r["t0"]:>6.2f} {r["a_ref"]:>6.2f} {_fmt(r["rise_time"]):>7} '
-                     f'{_fmt(r["time_to_contact"]):>9} {_fmt(r["traverse_time"]):>7} '
-                     f'{_fmt(r["impact_speed"], 2):>7} {_fmt(r["contact_jerk"], 1):>7} '
-                     f'{_fmt(r["alpha_hat"], 4):>8} {_fmt(r["alpha_error"] and 100 * r["alpha_error"], 1):>5}% '
-                     f'{_fmt(cte, 2):>9}  {r["controller"]}')
+        lines.append(f'{r["k"]:>2} {r["kind"]:<8} {r["t0"]:>6.2f} {r["a_ref"]:>6.2f} {fmt(r["rise_time"]):>7} '
+                     f'{fmt(r["time_to_contact"]):>9} {fmt(r["traverse_time"]):>7} '
+                     f'{fmt(r["impact_speed"], 2):>7} {fmt(r["contact_jerk"], 1):>7} '
+                     f'{fmt(r["alpha_hat"], 4):>8} {fmt(r["alpha_error"] and 100 * r["alpha_error"], 1):>5}% '
+                     f'{fmt(cte, 2):>9}  {r["controller"]}')
     return '\n'.join(lines)
 
 
@@ -208,8 +200,8 @@ def _plots(out: Path, truth, rec, rows, law: str) -> list[Path]:
         ax[2].set_ylabel('angle [rad]')
         ax[2].set_xlabel(f'time after the {kind.replace("_", "-")} [s] (t0 = {r["t0"]:.2f} s)')
         ax[2].legend(fontsize=8)
-        fig.suptitle(f'{kind.replace("_", "-")} #{r["k"]} with {r["controller"]}: rise {_fmt(r["rise_time"])} s, '
-                     f'contact jerk {_fmt(r["contact_jerk"], 1)} m/s$^3$ (cf. thesis Fig. 5.2)')
+        fig.suptitle(f'{kind.replace("_", "-")} #{r["k"]} with {r["controller"]}: rise {fmt(r["rise_time"])} s, '
+                     f'contact jerk {fmt(r["contact_jerk"], 1)} m/s$^3$ (cf. thesis Fig. 5.2)')
         fig.tight_layout()
         p = out / f'manoeuvre_{r["k"]}_{kind}.png'
         fig.savefig(p, dpi=100)
@@ -279,12 +271,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     print('\nPer manoeuvre (control: SPEC section 5 from the truth; estimation: alpha_hat at the end of '
           'the manoeuvre, contact-time error of the state estimator):')
     print(format_table(rows))
-    f = lambda v, d=1: '-' if v is None else f'{v:.{d}f}'  # noqa: E731
     ti, to = totals['tip_in'], totals['tip_out']
     print(f'\n  {args.controller} ran {ti["manoeuvres"]} tip-ins and {to["manoeuvres"]} tip-outs alone: worst contact '
-          f'jerk {f(ti["contact_jerk_max"])} / {f(to["contact_jerk_max"])} m/s^3, mean rise time '
-          f'{f(ti["rise_time_mean"], 3)} / {f(to["rise_time_mean"], 3)} s; request chatter in steady driving '
-          f'{f(totals.get("request_chatter"), 2)} Nm per period')
+          f'jerk {fmt(ti["contact_jerk_max"], 1)} / {fmt(to["contact_jerk_max"], 1)} m/s^3, mean rise time '
+          f'{fmt(ti["rise_time_mean"])} / {fmt(to["rise_time_mean"])} s; request chatter in steady driving '
+          f'{fmt(totals.get("request_chatter"), 2)} Nm per period')
     print(f'  {len(rec.status)} control periods, {fallback_periods} on the fallback; torque request '
           f'within [{u.min():.1f}, {u.max():.1f}] Nm (limits [{v.u_min:.0f}, {v.T_m_max:.0f}]); '
           f'{wall:.1f} s wall for {args.seconds:.0f} s simulated')

@@ -24,6 +24,7 @@ whole drive.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 import time
@@ -36,6 +37,7 @@ from powertrain_sim.vehicle import load_vehicle, reference_vehicle_path
 from .closed_loop import SCENARIO_NAMES, run_closed_loop, run_drive
 from .config import load_law_params
 from .laws import CONTROLLERS
+from .report import fmt
 
 __all__ = ['evaluate', 'evaluate_drive', 'main']
 
@@ -82,7 +84,6 @@ def _write(path, summary: dict) -> Path:
 
 
 def _print_drive(summary: dict, out: Path) -> None:
-    fmt = lambda v, d=3: '-' if v is None else f'{v:.{d}f}'  # noqa: E731
     print(f'{"#":>2} {"kind":<8} {"t0 s":>6} {"a from":>6} {"a_ref":>6} {"rise s":>7} {"c.jerk":>7} '
           f'{"impact":>7}  law')
     for r in summary['manoeuvres']:
@@ -135,9 +136,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         from .plots import plot_loop
         plot_loop(res, args.plot, f'{args.controller} ({"estimated" if args.estimated else "true"} states)')
     m = summary['metrics']
-    fmt = lambda v: 'None' if v is None else f'{v:.3f}'  # noqa: E731
-    print(f'{args.controller}: rise_time {fmt(m["rise_time"])} s, contact_jerk {fmt(m["contact_jerk"])} m/s^3, '
-          f'time_to_contact {fmt(m["time_to_contact"])} s, traverse {fmt(m["traverse_time"])} s; wrote {out}')
+    f = functools.partial(fmt, missing='None')
+    print(f'{args.controller}: rise_time {f(m["rise_time"])} s, contact_jerk {f(m["contact_jerk"])} m/s^3, '
+          f'time_to_contact {f(m["time_to_contact"])} s, traverse {f(m["traverse_time"])} s; wrote {out}')
     return 0
 
 

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import math
 import sys
 import time
@@ -53,6 +54,7 @@ from powertrain_sim.vehicle import load_vehicle, reference_vehicle_path
 from .closed_loop import finish_loop, prepare_loop, run_closed_loop, run_drive
 from .config import default_params_dir, load_law_params, write_law_params
 from .laws import CONTROLLERS
+from .report import fmt
 
 __all__ = ['TUNED_KEYS', 'CHECKS', 'Tuner', 'main']
 
@@ -329,7 +331,7 @@ def tune(vehicle, name: str, base: dict, iterations: int = 250, restarts: int = 
 def _summary(ms: Optional[dict]) -> str:
     if not ms:
         return 'no feasible run yet'
-    f = lambda v, d: 'None' if v is None else f'{v:.{d}f}'  # noqa: E731
+    f = functools.partial(fmt, missing='None')
     met = ms.get('limits_met')
     runs = {k: m for k, m in ms.items() if isinstance(m, dict) and m.get('kind') != 'drive'}
     text = '; '.join(f"{sc}: rise {f(m.get('rise_time'), 3)} s, contact jerk {f(m.get('contact_jerk'), 1)}, "

@@ -173,7 +173,6 @@ class LQ(Controller):
         self._quiet = 0.0       # s in contact with an unchanged a_ref
         self._a_ref = math.nan
         self._x = np.zeros(len(self._kx))
-        self._u = 0.0
         self._applied = 0.0
 
     def _use(self, k: np.ndarray) -> None:
@@ -208,9 +207,8 @@ class LQ(Controller):
             self._quiet = 0.0
             self._set_steady(0.0)
             offset = p.landing_offset if side > 0 else p.landing_offset_out
-            self._u = backlash_mod_law(self.vehicle, inp, side, p.k5, p.k6, p.k7, offset)
             self._resume = demand        # contact mode starts from the demand (slew-bounded)
-            return self._u
+            return backlash_mod_law(self.vehicle, inp, side, p.k5, p.k6, p.k7, offset)
         self.mode = CONTACT
         if self.K_steady is not None:
             same = abs(a_ref - self._a_ref) <= 1e-6 and self.z is not None
@@ -226,8 +224,7 @@ class LQ(Controller):
         else:
             self.z += (inp.accel - a_ref) * self.dt
         self._x = x
-        self._u = -kx - self.K[3] * self.z
-        return self._u
+        return -kx - self.K[3] * self.z
 
     def track(self, u_applied: float) -> None:
         self._applied = float(u_applied)

@@ -91,7 +91,7 @@ build_inputs_hash() {
         # Everything else only by name: thanks to --symlink-install an edit
         # to a .py, launch or config file is live at once, but a new module,
         # package or data file needs colcon to (re)create links. config/ is
-        # listed because powertrain_sim installs it via data_files globs.
+        # listed because backlash_common installs it via data_files globs.
         local dirs=(src)
         [[ -d config ]] && dirs+=(config)
         find "${dirs[@]}" \( -name '.*' -o -name __pycache__ -o -name '*.egg-info' \) \

@@ -15,17 +15,17 @@ for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
     os.environ.setdefault(_var, '1')
 
 try:
-    import powertrain_sim.vehicle  # noqa: F401
+    import backlash_common.vehicle  # noqa: F401
 except ImportError:
     _SRC = Path(__file__).resolve().parent.parent / 'src' / 'powertrain_sim'
     sys.path.insert(0, str(_SRC))
     for _name in [m for m in sys.modules if m == 'powertrain_sim' or m.startswith('powertrain_sim.')]:
         del sys.modules[_name]
-    import powertrain_sim.vehicle  # noqa: F401,E402
+    import backlash_common.vehicle  # noqa: F401,E402
 
 import pytest  # noqa: E402
 
-from powertrain_sim.vehicle import default_vehicle  # noqa: E402
+from backlash_common.vehicle import default_vehicle  # noqa: E402
 
 
 @pytest.fixture(scope='session')
@@ -37,5 +37,5 @@ def ref_vehicle():
 @pytest.fixture(scope='session')
 def ref_yaml_text():
     """Text of the reference vehicle file."""
-    from powertrain_sim.vehicle import reference_vehicle_path
+    from backlash_common.vehicle import reference_vehicle_path
     return reference_vehicle_path().read_text()

@@ -7,7 +7,7 @@ import pytest
 
 from backlash_controller.arbiter import Arbiter, ArbiterParams
 from backlash_controller.signals import ControlInput
-from powertrain_sim.vehicle import default_vehicle
+from backlash_common.vehicle import default_vehicle
 
 V = default_vehicle()
 

@@ -16,7 +16,7 @@ from backlash_controller.closed_loop import (drive_summary, finish_loop, prepare
                                              run_closed_loop, run_drive, scenario_profile)
 from powertrain_sim.scenarios import DriverProfile
 from backlash_controller.config import load_law_params, write_law_params
-from powertrain_sim.vehicle import default_vehicle
+from backlash_common.vehicle import default_vehicle
 
 V = default_vehicle()
 LAWS = load_law_params()
@@ -201,7 +201,7 @@ def test_evaluate_cli_writes_spec_metrics(tmp_path):
 
 
 def test_evaluate_cli_bad_input(tmp_path, capsys):
-    from powertrain_sim.cli import run_main
+    from backlash_common.cli import run_main
     assert run_main(evaluate_mod.main, ['--controller', 'pid', '--out', str(tmp_path / 'x.json'),
                                         '--alpha-scale', '-1']) == 2
     assert 'alpha_scale' in capsys.readouterr().err
@@ -258,6 +258,6 @@ def test_tune_cli_checks_the_drive_and_writes_a_file_the_loop_reads(tmp_path, ca
 
 def test_tune_cli_bad_check_named(capsys):
     from backlash_controller import tune as tune_mod
-    from powertrain_sim.cli import run_main
+    from backlash_common.cli import run_main
     assert run_main(tune_mod.main, ['--controller', 'pid', '--check', 'tip_out,hill']) == 2
     assert "'hill'" in capsys.readouterr().err

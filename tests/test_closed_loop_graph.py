@@ -25,12 +25,12 @@ from backlash_msgs.msg import ControllerStatus, EngineTorque, PlantTruth, Torque
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 
 from powertrain_sim.graph import load_graph  # noqa: E402
-from powertrain_sim.nodes.common import COMMAND_QOS, DIAG_QOS, SENSOR_QOS, drain, time_to_ns  # noqa: E402
+from backlash_common.ros import COMMAND_QOS, DIAG_QOS, SENSOR_QOS, drain, time_to_ns  # noqa: E402
 from powertrain_sim.run_graph import GraphRunner  # noqa: E402
 
 from graph_util import domain_fixture, log_tails  # noqa: E402
 from powertrain_sim.scenarios import make_profile  # noqa: E402
-from powertrain_sim.vehicle import default_vehicle  # noqa: E402
+from backlash_common.vehicle import default_vehicle  # noqa: E402
 
 SECONDS = 8.0
 

@@ -12,7 +12,7 @@ from backlash_controller.laws.lq import LQ, LQParams, lq_gain, lq_model
 from backlash_controller.laws.pid import PID, PIDComp, PIDCompParams, PIDParams
 from backlash_controller.laws.switching import Switching, SwitchingMod, SwitchingModParams, SwitchingParams
 from backlash_controller.signals import ControlInput, from_estimate
-from powertrain_sim.vehicle import default_vehicle
+from backlash_common.vehicle import default_vehicle
 
 V = default_vehicle()
 DT = 0.01

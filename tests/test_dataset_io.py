@@ -11,7 +11,7 @@ import pytest
 from backlash_estimator.dataset_io import (DatasetError, load_dataset, read_table,
                                            validate_dataset)
 from powertrain_sim.generate import main as generate
-from powertrain_sim.vehicle import reference_vehicle_path
+from backlash_common.vehicle import reference_vehicle_path
 
 EXTERNAL = Path('/work/shared/data/external_drive_a')
 TRUTH_HEADER = 't,theta_m,omega_m,theta_l,omega_l,T_m,theta_b,theta_d,alpha'

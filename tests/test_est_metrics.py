@@ -11,7 +11,7 @@ from backlash_estimator.est_metrics import (SUMMARY_KEYS, alpha_errors, contact_
                                             gap_episodes, theta_b_rms_error, traverses,
                                             traverses_to_converge)
 from powertrain_sim import metrics as sim_metrics
-from powertrain_sim.road import RoadParams
+from backlash_common.road import RoadParams
 from powertrain_sim.scenarios import OpenLoopTorque, estimation_drive
 from powertrain_sim.simulate import simulate
 

@@ -19,7 +19,7 @@ from backlash_msgs.msg import BacklashSize, PlantTruth, PowertrainState  # noqa:
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 
 from powertrain_sim.graph import load_graph  # noqa: E402
-from powertrain_sim.nodes.common import DIAG_QOS, SENSOR_QOS, drain, time_to_ns  # noqa: E402
+from backlash_common.ros import DIAG_QOS, SENSOR_QOS, drain, time_to_ns  # noqa: E402
 from powertrain_sim.run_graph import GraphRunner  # noqa: E402
 
 from graph_util import domain_fixture, log_tails  # noqa: E402

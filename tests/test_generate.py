@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 import yaml
 
-from powertrain_sim.cli import run_main
+from backlash_common.cli import run_main
 from powertrain_sim.dataset import write_dataset
 from powertrain_sim.generate import main
 from powertrain_sim.plant import steady_state
-from powertrain_sim.road import RoadLoad, RoadParams
-from powertrain_sim.vehicle import load_vehicle
+from backlash_common.road import RoadLoad, RoadParams
+from backlash_common.vehicle import load_vehicle
 
 SPEC_FILES = ('engine_pulses.csv', 'wheel_pulses.csv', 'ecs.csv', 'vehicle.yaml', 'truth.csv')
 TRUTH_COLS = ['t', 'theta_m', 'omega_m', 'theta_l', 'omega_l', 'T_m', 'theta_b', 'theta_d', 'alpha']

@@ -21,9 +21,9 @@ from backlash_msgs.msg import EngineTorque, PlantTruth, PulseEvents, TorqueReque
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 
 from powertrain_sim.graph import GraphSpec, NodeSpec, load_graph  # noqa: E402
-from powertrain_sim.nodes.common import COMMAND_QOS, DIAG_QOS, SENSOR_QOS, drain, time_to_ns  # noqa: E402
+from backlash_common.ros import COMMAND_QOS, DIAG_QOS, SENSOR_QOS, drain, time_to_ns  # noqa: E402
 from powertrain_sim.run_graph import GraphRunner, graph_env  # noqa: E402
-from powertrain_sim.vehicle import default_vehicle  # noqa: E402
+from backlash_common.vehicle import default_vehicle  # noqa: E402
 
 _DOMAIN = [60 + os.getpid() % 40]
 

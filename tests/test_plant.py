@@ -15,7 +15,7 @@ import pytest
 
 from powertrain_sim.model import EngineMode, Mech, mode_matrices
 from powertrain_sim.plant import Plant, PlantConfig, steady_state
-from powertrain_sim.road import GRAVITY, RoadLoad, RoadParams
+from backlash_common.road import GRAVITY, RoadLoad, RoadParams
 from powertrain_sim.scenarios import DriverProfile, OpenLoopTorque, tip_in, tip_out
 from powertrain_sim.simulate import Simulator, simulate
 

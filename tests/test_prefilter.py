@@ -15,7 +15,7 @@ from backlash_estimator.prefilter import (DEFAULTS, EventPrefilter, QuantizedAng
                                           make_prefilter, triple_integrator, van_loan)
 from backlash_estimator.pulses import PulseDecoder, quantised_angle
 from powertrain_sim.plant import steady_state
-from powertrain_sim.road import RoadLoad, RoadParams
+from backlash_common.road import RoadLoad, RoadParams
 from powertrain_sim.scenarios import OpenLoopTorque, tip_in
 from powertrain_sim.sensors import ToothWheelConfig
 from powertrain_sim.simulate import simulate

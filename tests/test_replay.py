@@ -19,7 +19,7 @@ import pytest
 from backlash_estimator import replay as replay_mod
 from backlash_estimator.dataset_io import load_dataset
 from powertrain_sim import generate
-from powertrain_sim.cli import run_main
+from backlash_common.cli import run_main
 
 COLUMNS = ['t', 'alpha_hat', 'alpha_hat_filtered', 'theta_o_pos', 'theta_o_neg', 'size_mode',
            'theta_b_hat', 'theta_d_hat', 'omega_m_hat', 'omega_l_hat', 'state_mode']

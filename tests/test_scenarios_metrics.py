@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from powertrain_sim.metrics import gap_episodes, jerk, manoeuvre_metrics
-from powertrain_sim.road import RoadLoad, RoadParams
+from backlash_common.road import RoadLoad, RoadParams
 from powertrain_sim.scenarios import (DriverProfile, OpenLoopTorque, estimation_drive,
                                       feedforward_torque, make_profile, tip_in, tip_out)
 from powertrain_sim.simulate import simulate
@@ -117,7 +117,7 @@ def test_every_request_of_the_estimation_drive_is_on_the_pedal_map(seed):
     beyond the map's released-pedal acceleration would be clamped (measured: the
     drive's -0.9 m/s^2 became -0.5 with the earlier map, and its tip-outs never
     reached their a_ref)."""
-    from powertrain_sim.pedal import PedalMap
+    from backlash_common.pedal import PedalMap
     pm = PedalMap()
     p = estimation_drive(60.0, seed=seed)
     for a in p.accels:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from powertrain_sim.plant import Segment, steady_state
-from powertrain_sim.road import RoadLoad, RoadParams
+from backlash_common.road import RoadLoad, RoadParams
 from powertrain_sim.scenarios import OpenLoopTorque, tip_in
 from powertrain_sim.sensors import ToothWheel, ToothWheelConfig, abs_wheel, engine_wheel
 from powertrain_sim.simulate import simulate

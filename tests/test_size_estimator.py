@@ -21,8 +21,8 @@ from backlash_estimator.replay import default_params_path
 from backlash_estimator.size_estimator import MODES, SizeEstimator, SizeParams
 from backlash_estimator.state_estimator import StateParams
 from powertrain_sim import generate
-from powertrain_sim.model import backlash_free_matrices
-from powertrain_sim.road import RoadParams
+from backlash_common.design import backlash_free_matrices
+from backlash_common.road import RoadParams
 from powertrain_sim.scenarios import DriverProfile, OpenLoopTorque
 from powertrain_sim.simulate import simulate
 

@@ -15,8 +15,8 @@ import pytest
 from scipy.linalg import expm
 
 from backlash_estimator.state_estimator import BACKLASH, CONTACT, StateEstimator, StateParams
-from powertrain_sim.model import switched_matrices
-from powertrain_sim.road import RoadParams
+from backlash_common.design import switched_matrices
+from backlash_common.road import RoadParams
 from powertrain_sim.scenarios import DriverProfile, OpenLoopTorque, tip_in
 from powertrain_sim.simulate import simulate
 

@@ -176,7 +176,7 @@ def test_config_split_and_validation():
 
 def test_chain_refuses_unknown_prefilter_key():
     from backlash_estimator.chain import EstimatorChain
-    from powertrain_sim.vehicle import default_vehicle
+    from backlash_common.vehicle import default_vehicle
     with pytest.raises(ValueError, match=r"prefilter\.wheel: unknown parameter 'q_jerkk'"):
         EstimatorChain(default_vehicle(), prefilter_params={'wheel': {'q_jerkk': 1.0}})
     with pytest.raises(ValueError, match="'q_jerk' must be a number"):

@@ -6,7 +6,7 @@ import math
 import pytest
 import yaml
 
-from powertrain_sim.vehicle import (Vehicle, VehicleError, default_vehicle, load_vehicle,
+from backlash_common.vehicle import (Vehicle, VehicleError, default_vehicle, load_vehicle,
                                     reference_vehicle_path, vehicle_from_mapping)
 
 # SPEC section 1, typed in by hand (thesis Table A.1 + the project's choices).

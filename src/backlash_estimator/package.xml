@@ -12,7 +12,7 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>backlash_msgs</exec_depend>
-  <exec_depend>powertrain_sim</exec_depend>
+  <exec_depend>backlash_common</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
@@ -21,6 +21,9 @@
   <exec_depend>launch_ros</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <!-- The nodes run without the simulator; the simulation tools (bench)
+       import powertrain_sim and need it installed beside. -->
+  <test_depend>powertrain_sim</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

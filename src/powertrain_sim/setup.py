@@ -13,13 +13,6 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
         ('share/' + PACKAGE + '/launch', glob('launch/*.launch.py')),
-        # config is a link to the workspace-level config/ folder, the single
-        # source of the parameter files; installed so that `ros2 launch`
-        # finds them in share/.
-        ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
-        ('share/' + PACKAGE + '/config/vehicles', glob('config/vehicles/*.yaml')),
-        ('share/' + PACKAGE + '/config/graphs', glob('config/graphs/*.yaml')),
-        ('share/' + PACKAGE + '/config/controllers', glob('config/controllers/*.yaml')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

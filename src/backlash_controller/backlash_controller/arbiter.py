@@ -4,7 +4,7 @@ Once per control period (:meth:`Arbiter.step`):
 
 1. **Pedal.** A position in [0, 1] (``driver/pedal``); outside it is
    clamped, non-finite is rejected (the last valid pedal is held); both
-   counted. The documented linear pedal map (:class:`powertrain_sim.pedal.PedalMap`)
+   counted. The documented linear pedal map (:class:`backlash_common.pedal.PedalMap`)
    gives a_ref = a_released + pedal (a_full - a_released), default -1.0 ..
    3.0 m/s^2. A message may instead carry an acceleration request directly.
 2. **Demand.** The driver's feed-forward torque for a_ref at the present
@@ -66,9 +66,9 @@ import math
 from typing import Optional
 
 from backlash_estimator.params import ParamSpec, ValidatedParams
-from powertrain_sim.pedal import PedalMap
-from powertrain_sim.road import RoadLoad, RoadParams
-from powertrain_sim.scenarios import feedforward_torque
+from backlash_common.pedal import PedalMap
+from backlash_common.road import RoadLoad, RoadParams
+from backlash_common.feedforward import feedforward_torque
 
 from .base import BACKLASH, CONTACT
 from .laws import CONTROLLERS, make_controller

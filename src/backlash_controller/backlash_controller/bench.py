@@ -33,7 +33,7 @@ from __future__ import annotations
 import time
 
 from powertrain_sim.bench import Figure, machine_info
-from powertrain_sim.vehicle import default_vehicle
+from backlash_common.vehicle import default_vehicle
 
 from .closed_loop import finish_loop, prepare_loop, run_drive
 from .config import load_law_params

@@ -42,12 +42,12 @@ from backlash_estimator.replay import default_params_path
 from backlash_estimator.size_estimator import SizeParams
 from backlash_estimator.state_estimator import StateParams
 from powertrain_sim.metrics import manoeuvre_metrics
-from powertrain_sim.pedal import PedalMap
+from backlash_common.pedal import PedalMap
 from powertrain_sim.plant import NS, PlantConfig
 from powertrain_sim.scenarios import DriverProfile
 from powertrain_sim.sensors import EcsConfig, ToothWheelConfig
 from powertrain_sim.simulate import Simulator
-from powertrain_sim.vehicle import Vehicle
+from backlash_common.vehicle import Vehicle
 
 from .arbiter import Arbiter, ArbiterParams
 from .laws import CONTROLLERS, make_controller

@@ -16,8 +16,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Iterable, Optional, Union
 
-from powertrain_sim.vehicle import config_dir
-from powertrain_sim.yamlio import safe_load
+from backlash_common.vehicle import config_dir
+from backlash_common.yamlio import safe_load
 
 from .laws import CONTROLLERS
 

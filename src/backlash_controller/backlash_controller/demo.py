@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 from typing import Optional, Sequence
 
-from powertrain_sim.cli import run_main, single_threaded_blas
+from backlash_common.cli import run_main, single_threaded_blas
 
 single_threaded_blas()
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -50,7 +50,7 @@ def _recorder():
     """The Step 1 recorder plus control/status and the estimators' topics."""
     from backlash_msgs.msg import BacklashSize, ControllerStatus, PowertrainState
 
-    from powertrain_sim.nodes.common import COMMAND_QOS, SENSOR_QOS, time_to_ns
+    from backlash_common.ros import COMMAND_QOS, SENSOR_QOS, time_to_ns
     from powertrain_sim.nodes.recorder import Recorder
 
     class ClosedLoopRecorder(Recorder):
@@ -248,7 +248,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return 1
     rec.out_dir = str(out)
     rec.save()
-    from powertrain_sim.vehicle import default_vehicle
+    from backlash_common.vehicle import default_vehicle
     v = default_vehicle()
     profile = make_profile('estimation_drive', args.seconds, seed=args.seed)
     rows = manoeuvre_table(truth, profile, rec.status, rec.size, rec.state, v.i)

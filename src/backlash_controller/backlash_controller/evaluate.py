@@ -31,8 +31,8 @@ import time
 from pathlib import Path
 from typing import Optional, Sequence
 
-from powertrain_sim.cli import run_main, single_threaded_blas
-from powertrain_sim.vehicle import load_vehicle, reference_vehicle_path
+from backlash_common.cli import run_main, single_threaded_blas
+from backlash_common.vehicle import load_vehicle, reference_vehicle_path
 
 from .closed_loop import SCENARIO_NAMES, run_closed_loop, run_drive
 from .config import load_law_params

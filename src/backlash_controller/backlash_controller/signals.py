@@ -17,7 +17,7 @@ import dataclasses
 import math
 from typing import Optional, Sequence
 
-from powertrain_sim.vehicle import Vehicle
+from backlash_common.vehicle import Vehicle
 
 __all__ = ['ControlInput', 'from_truth', 'from_estimate']
 

@@ -48,8 +48,8 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from powertrain_sim.cli import run_main, single_threaded_blas
-from powertrain_sim.vehicle import load_vehicle, reference_vehicle_path
+from backlash_common.cli import run_main, single_threaded_blas
+from backlash_common.vehicle import load_vehicle, reference_vehicle_path
 
 from .closed_loop import finish_loop, prepare_loop, run_closed_loop, run_drive
 from .config import default_params_dir, load_law_params, write_law_params

@@ -19,7 +19,7 @@ import numpy as np
 
 from powertrain_sim.bench import Figure, machine_info
 from powertrain_sim.generate import main as generate
-from powertrain_sim.vehicle import default_vehicle
+from backlash_common.vehicle import default_vehicle
 
 from .chain import EstimatorChain
 from .dataset_io import load_dataset

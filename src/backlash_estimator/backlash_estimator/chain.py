@@ -19,7 +19,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from powertrain_sim.vehicle import Vehicle
+from backlash_common.vehicle import Vehicle
 
 from .prefilter import make_prefilter
 from .pulses import PulseDecoder

@@ -48,8 +48,8 @@ from typing import Dict, Iterator, Optional, Sequence, Tuple
 
 import numpy as np
 
-from powertrain_sim.dataset import ECS_COLUMNS, TRUTH_COLUMNS
-from powertrain_sim.vehicle import Vehicle, VehicleError, load_vehicle
+from backlash_common.dataset_format import ECS_COLUMNS, TRUTH_COLUMNS
+from backlash_common.vehicle import Vehicle, VehicleError, load_vehicle
 
 __all__ = ['Dataset', 'DatasetError', 'DatasetInfo', 'load_dataset', 'validate_dataset',
            'read_table', 'EDGE_FILES', 'ECS_FILE', 'TRUTH_FILE', 'VEHICLE_FILE',

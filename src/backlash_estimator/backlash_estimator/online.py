@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from typing import Iterable, Optional
 
-from powertrain_sim.vehicle import Vehicle
+from backlash_common.vehicle import Vehicle
 
 from .chain import EstimatorChain
 from .size_estimator import SizeParams

@@ -78,7 +78,7 @@ def load_estimator_config(path) -> dict:
     """
     from pathlib import Path
 
-    from powertrain_sim.yamlio import safe_load
+    from backlash_common.yamlio import safe_load
     path = Path(path)
     try:
         data = safe_load(path.read_text())

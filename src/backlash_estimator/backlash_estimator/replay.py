@@ -32,13 +32,13 @@ import time
 from pathlib import Path
 from typing import Optional, Sequence
 
-from powertrain_sim.cli import Progress, run_main, single_threaded_blas
+from backlash_common.cli import Progress, run_main, single_threaded_blas
 
 single_threaded_blas()
 
 import numpy as np  # noqa: E402
 
-from powertrain_sim.vehicle import config_dir, load_vehicle  # noqa: E402
+from backlash_common.vehicle import config_dir, load_vehicle  # noqa: E402
 
 from .chain import OUTPUT_COLUMNS, EstimatorChain  # noqa: E402
 from .dataset_io import load_dataset  # noqa: E402

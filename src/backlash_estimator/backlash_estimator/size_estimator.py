@@ -43,8 +43,8 @@ from typing import Optional
 
 import numpy as np
 
-from powertrain_sim.model import backlash_free_matrices
-from powertrain_sim.vehicle import Vehicle
+from backlash_common.design import backlash_free_matrices
+from backlash_common.vehicle import Vehicle
 
 from .delay import DelayLine
 from .kalman import discretize, stationary_gain

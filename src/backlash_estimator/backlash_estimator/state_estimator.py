@@ -30,8 +30,8 @@ from typing import Optional
 
 import numpy as np
 
-from powertrain_sim.model import switched_matrices
-from powertrain_sim.vehicle import Vehicle
+from backlash_common.design import switched_matrices
+from backlash_common.vehicle import Vehicle
 
 from .delay import DelayLine
 from .kalman import discretize, stationary_gain

@@ -5,7 +5,7 @@
 Reads the same file as the pip-only runner (python -m
 powertrain_sim.run_graph --config FILE), so both start the same nodes with
 the same parameter files, inline parameters and remappings. The graph file
-and the parameter files are looked up in share/powertrain_sim/config.
+and the parameter files are looked up in share/backlash_common/config.
 """
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
@@ -33,7 +33,7 @@ def _nodes(context, *args, **kwargs):
 def generate_launch_description():
     return LaunchDescription([
         DeclareLaunchArgument('graph', default_value='sim_open_loop.yaml',
-                              description='graph file in share/powertrain_sim/config/graphs'),
+                              description='graph file in share/backlash_common/config/graphs'),
         DeclareLaunchArgument('namespace', default_value='',
                               description='namespace for every node (overrides the file)'),
         OpaqueFunction(function=_nodes),

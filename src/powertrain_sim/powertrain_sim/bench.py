@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 from typing import Callable, Optional, Sequence
 
-from .cli import run_main, single_threaded_blas
+from backlash_common.cli import run_main, single_threaded_blas
 
 single_threaded_blas()
 
@@ -32,7 +32,7 @@ from .plant import PlantConfig  # noqa: E402
 from .scenarios import OpenLoopTorque, estimation_drive  # noqa: E402
 from .sensors import ToothWheelConfig  # noqa: E402
 from .simulate import simulate  # noqa: E402
-from .vehicle import default_vehicle  # noqa: E402
+from backlash_common.vehicle import default_vehicle  # noqa: E402
 
 __all__ = ['machine_info', 'bench_plant', 'Figure', 'main']
 

@@ -17,13 +17,11 @@ from typing import Mapping
 import numpy as np
 import yaml
 
-from .vehicle import Vehicle
+from backlash_common.dataset_format import ECS_COLUMNS, TRUTH_COLUMNS
+from backlash_common.vehicle import Vehicle
 
 __all__ = ['write_dataset', 'TRUTH_COLUMNS', 'ECS_COLUMNS']
 
-TRUTH_COLUMNS = ('t', 'theta_m', 'omega_m', 'theta_l', 'omega_l', 'T_m', 'theta_b',
-                 'theta_d', 'alpha')
-ECS_COLUMNS = ('t', 'torque_request', 'engine_torque', 'engine_speed')
 
 
 def _atomic_write(path: Path, text: str) -> None:

@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 from typing import Optional, Sequence
 
-from .cli import run_main, single_threaded_blas
+from backlash_common.cli import run_main, single_threaded_blas
 
 single_threaded_blas()
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -36,7 +36,7 @@ from .plots import plot_manoeuvre  # noqa: E402
 from .run_graph import GraphRunner  # noqa: E402
 from .scenarios import OpenLoopTorque, tip_in  # noqa: E402
 from .simulate import simulate  # noqa: E402
-from .vehicle import default_vehicle  # noqa: E402
+from backlash_common.vehicle import default_vehicle  # noqa: E402
 
 UNITS = {'t0': 's', 't_enter': 's', 't_contact': 's', 'traverse_time': 's', 'time_to_contact': 's',
          'impact_speed': 'rad/s', 'contact_jerk': 'm/s^3', 'rise_time': 's', 'settling_time': 's',
@@ -60,7 +60,7 @@ def record_graph(config: str, overrides: dict, timeout: float, log_dir: Path,
     """
     import rclpy
 
-    from .nodes.common import drain
+    from backlash_common.ros import drain
     from .nodes.recorder import Recorder
     spec = load_graph(config, overrides)
     rclpy.init()

@@ -20,17 +20,17 @@ import sys
 from pathlib import Path
 from typing import Optional, Sequence
 
-from .cli import Progress, run_main, single_threaded_blas
+from backlash_common.cli import Progress, run_main, single_threaded_blas
 
 single_threaded_blas()
 
 from .dataset import write_dataset  # noqa: E402
 from .plant import PlantConfig  # noqa: E402
-from .road import RoadParams  # noqa: E402
+from backlash_common.road import RoadParams  # noqa: E402
 from .scenarios import SCENARIOS, OpenLoopTorque, make_profile  # noqa: E402
 from .sensors import EcsConfig, ToothWheelConfig  # noqa: E402
 from .simulate import simulate  # noqa: E402
-from .vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
+from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
 
 def _nonneg(name):

@@ -26,9 +26,9 @@ from typing import Any, Optional
 
 import yaml
 
-from .yamlio import safe_load
+from backlash_common.yamlio import safe_load
 
-from .vehicle import config_dir
+from backlash_common.vehicle import config_dir
 
 __all__ = ['NodeSpec', 'GraphSpec', 'load_graph', 'GraphError', 'resolve_config_path']
 

@@ -28,8 +28,8 @@ from scipy.linalg import expm
 
 from .model import (BacklashModel, EngineMode, Mech, N_STATE, mode_matrices, release_row,
                     shaft_torque_row)
-from .road import RoadLoad, RoadParams
-from .vehicle import Vehicle
+from backlash_common.road import RoadLoad, RoadParams
+from backlash_common.vehicle import Vehicle
 
 __all__ = ['Plant', 'PlantConfig', 'RequestStatus', 'Segment', 'TruthSample',
            'steady_state', 'TRUTH_FIELDS']

@@ -26,9 +26,9 @@ from typing import Optional, Sequence
 
 import yaml
 
-from .cli import run_main
+from backlash_common.cli import run_main
 from .graph import GraphSpec, NodeSpec, load_graph
-from .yamlio import safe_load
+from backlash_common.yamlio import safe_load
 
 __all__ = ['GraphRunner', 'node_command', 'main']
 

@@ -22,8 +22,9 @@ from typing import Optional
 
 import numpy as np
 
-from .road import RoadLoad, RoadParams
-from .vehicle import Vehicle
+from backlash_common.feedforward import feedforward_torque
+from backlash_common.road import RoadLoad, RoadParams
+from backlash_common.vehicle import Vehicle
 
 __all__ = ['DriverProfile', 'Manoeuvre', 'tip_in', 'tip_out', 'estimation_drive',
            'make_profile', 'SCENARIOS', 'OpenLoopTorque', 'feedforward_torque']
@@ -176,18 +177,6 @@ def make_profile(name: str, seconds: Optional[float] = None, seed: int = 0,
     if name == 'estimation_drive':
         return estimation_drive(seconds=60.0 if seconds is None else seconds, seed=seed)
     raise ValueError(f'unknown scenario {name!r} (choose from {", ".join(SCENARIOS)})')
-
-
-def feedforward_torque(vehicle: Vehicle, road: RoadLoad, a: float, v: float) -> float:
-    """Engine torque (Nm) that gives chassis acceleration ``a`` at speed ``v``.
-
-    Rigid-body balance of eqs. 2.5-2.7 in contact:
-    T_m = J_m i a/r + b_m i w_l + (J_l a/r + b_l w_l + T_l(w_l)) / i.
-    """
-    w_l = v / vehicle.r_wheel
-    dw = a / vehicle.r_wheel
-    t_s = vehicle.J_l * dw + vehicle.b_l * w_l + road.torque(w_l)
-    return vehicle.J_m * vehicle.i * dw + vehicle.b_m * vehicle.i * w_l + t_s / vehicle.i
 
 
 class OpenLoopTorque:

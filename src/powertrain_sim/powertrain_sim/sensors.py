@@ -21,7 +21,7 @@ from typing import Optional
 import numpy as np
 
 from .plant import NS, Segment
-from .vehicle import Vehicle
+from backlash_common.vehicle import Vehicle
 
 __all__ = ['ToothWheel', 'ToothWheelConfig', 'Ecs', 'EcsConfig', 'EcsSample',
            'engine_wheel', 'abs_wheel']

@@ -19,9 +19,9 @@ from typing import Callable, Optional
 import numpy as np
 
 from .plant import NS, Plant, PlantConfig, TRUTH_FIELDS, steady_state
-from .road import RoadLoad
+from backlash_common.road import RoadLoad
 from .sensors import Ecs, EcsConfig, EcsSample, ToothWheelConfig, abs_wheel, engine_wheel
-from .vehicle import Vehicle
+from backlash_common.vehicle import Vehicle
 
 __all__ = ['Simulator', 'SimRecord', 'simulate']
 

@@ -38,7 +38,7 @@ import math
 import time
 from collections import deque
 
-from powertrain_sim.cli import single_threaded_blas
+from backlash_common.cli import single_threaded_blas
 
 single_threaded_blas()
 
@@ -48,9 +48,9 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.clock import Clock, ClockType  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
-from powertrain_sim.nodes.common import (COMMAND_QOS, DIAG_QOS, SENSOR_QOS, declare, diag_array,  # noqa: E402
+from backlash_common.ros import (COMMAND_QOS, DIAG_QOS, SENSOR_QOS, declare, diag_array,  # noqa: E402
                                          diag_status, ns_to_time, run_node, time_to_ns)
-from powertrain_sim.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
+from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
 from ..arbiter import Arbiter, ArbiterParams  # noqa: E402
 from ..config import load_law_params  # noqa: E402

@@ -6,7 +6,7 @@ import dataclasses
 import math
 import time
 
-from powertrain_sim.nodes.common import declare, time_to_ns
+from backlash_common.ros import declare, time_to_ns
 
 __all__ = ['declare_dataclass', 'AnglePairs', 'EstimatorInputs']
 
@@ -78,7 +78,7 @@ class EstimatorInputs:
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.clock import Clock, ClockType
 
-        from powertrain_sim.nodes.common import COMMAND_QOS, DIAG_QOS, SENSOR_QOS
+        from backlash_common.ros import COMMAND_QOS, DIAG_QOS, SENSOR_QOS
         self.est = est
         self.stale_after = stale_after
         self.pairs = AnglePairs()
@@ -112,7 +112,7 @@ class EstimatorInputs:
         self._on_pairs(self.pairs.add(which, msg))
 
     def _diag(self) -> None:
-        from powertrain_sim.nodes.common import diag_array, diag_status
+        from backlash_common.ros import diag_array, diag_status
         age = time.monotonic() - self.last_input
         stale = age > self.stale_after or self.stale_inputs > self._stale_seen
         self._stale_seen = self.stale_inputs

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import time
 
-from powertrain_sim.cli import single_threaded_blas
+from backlash_common.cli import single_threaded_blas
 
 single_threaded_blas()
 
@@ -36,9 +36,9 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.clock import Clock, ClockType  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
-from powertrain_sim.nodes.common import (DIAG_QOS, SENSOR_QOS, declare, diag_array,  # noqa: E402
+from backlash_common.ros import (DIAG_QOS, SENSOR_QOS, declare, diag_array,  # noqa: E402
                                          diag_status, ns_to_time, run_node, time_to_ns)
-from powertrain_sim.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
+from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
 from ..prefilter import DEFAULTS, make_prefilter  # noqa: E402
 from ..pulses import PulseDecoder, count_delta  # noqa: E402

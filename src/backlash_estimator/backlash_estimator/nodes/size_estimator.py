@@ -14,15 +14,15 @@ status reports the stale input.
 """
 from __future__ import annotations
 
-from powertrain_sim.cli import single_threaded_blas
+from backlash_common.cli import single_threaded_blas
 
 single_threaded_blas()
 
 from backlash_msgs.msg import BacklashSize  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
-from powertrain_sim.nodes.common import SENSOR_QOS, declare, ns_to_time, run_node  # noqa: E402
-from powertrain_sim.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
+from backlash_common.ros import SENSOR_QOS, declare, ns_to_time, run_node  # noqa: E402
+from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
 from ..size_estimator import SizeEstimator, SizeParams  # noqa: E402
 from .common import EstimatorInputs, declare_dataclass  # noqa: E402

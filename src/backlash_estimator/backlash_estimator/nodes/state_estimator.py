@@ -18,7 +18,7 @@ from __future__ import annotations
 import collections
 import math
 
-from powertrain_sim.cli import single_threaded_blas
+from backlash_common.cli import single_threaded_blas
 
 single_threaded_blas()
 
@@ -26,8 +26,8 @@ from backlash_msgs.msg import BacklashSize, PowertrainState  # noqa: E402
 from rclpy.clock import Clock, ClockType  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
-from powertrain_sim.nodes.common import SENSOR_QOS, declare, ns_to_time, run_node, time_to_ns  # noqa: E402
-from powertrain_sim.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
+from backlash_common.ros import SENSOR_QOS, declare, ns_to_time, run_node, time_to_ns  # noqa: E402
+from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
 from ..state_estimator import CONTACT, StateEstimator, StateParams  # noqa: E402
 from .common import EstimatorInputs, declare_dataclass  # noqa: E402

@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 import time
 
-from ..cli import single_threaded_blas
+from backlash_common.cli import single_threaded_blas
 
 single_threaded_blas()
 
@@ -43,11 +43,11 @@ from rclpy.task import Future  # noqa: E402
 from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: E402
 
 from ..plant import NS, PlantConfig  # noqa: E402
-from ..road import RoadParams  # noqa: E402
+from backlash_common.road import RoadParams  # noqa: E402
 from ..sensors import EcsConfig, ToothWheelConfig  # noqa: E402
 from ..simulate import Simulator  # noqa: E402
-from ..vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
-from .common import (CLOCK_QOS, COMMAND_QOS, DIAG_QOS, SENSOR_QOS, declare, diag_array,  # noqa: E402
+from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
+from backlash_common.ros import (CLOCK_QOS, COMMAND_QOS, DIAG_QOS, SENSOR_QOS, declare, diag_array,  # noqa: E402
                      diag_status, ns_to_time, run_node)
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 

@@ -14,7 +14,7 @@ import numpy as np
 from backlash_msgs.msg import EngineTorque, PlantTruth, TorqueRequest
 from rclpy.node import Node
 
-from .common import COMMAND_QOS, SENSOR_QOS, declare, run_node, time_to_ns
+from backlash_common.ros import COMMAND_QOS, SENSOR_QOS, declare, run_node, time_to_ns
 
 TRUTH_KEYS = ('t', 'theta_m', 'omega_m', 'theta_l', 'omega_l', 't_m', 't_l', 't_s', 'theta_b',
               'theta_d', 'accel', 'u_delayed')

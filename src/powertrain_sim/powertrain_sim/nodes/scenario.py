@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 
-from ..cli import single_threaded_blas
+from backlash_common.cli import single_threaded_blas
 
 single_threaded_blas()
 
@@ -25,11 +25,11 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.clock import Clock, ClockType  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
-from ..pedal import PedalMap  # noqa: E402
-from ..road import RoadParams  # noqa: E402
+from backlash_common.pedal import PedalMap  # noqa: E402
+from backlash_common.road import RoadParams  # noqa: E402
 from ..scenarios import SCENARIOS, OpenLoopTorque, make_profile  # noqa: E402
-from ..vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
-from .common import (COMMAND_QOS, DIAG_QOS, SENSOR_QOS, declare, diag_array, diag_status,  # noqa: E402
+from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
+from backlash_common.ros import (COMMAND_QOS, DIAG_QOS, SENSOR_QOS, declare, diag_array, diag_status,  # noqa: E402
                      run_node, time_to_ns)
 
 

@@ -238,7 +238,8 @@ def config_dir() -> Path:
     """Folder holding the project's parameter files.
 
     The workspace ``config/`` folder when running from a source checkout,
-    otherwise the ``share/powertrain_sim/config`` folder of an installed package.
+    otherwise the ``share/backlash_common/config`` folder of an installed package
+    (``backlash_common`` installs the workspace's ``config/``).
     """
     env = os.environ.get('BACKLASH_CONFIG_DIR')
     if env:
@@ -248,12 +249,12 @@ def config_dir() -> Path:
         candidate = parent / 'config' / 'vehicles' / 'reference_car.yaml'
         if candidate.is_file():
             return candidate.parent.parent
-        candidate = parent / 'share' / 'powertrain_sim' / 'config'
+        candidate = parent / 'share' / 'backlash_common' / 'config'
         if (candidate / 'vehicles' / 'reference_car.yaml').is_file():
             return candidate
     try:  # installed package on a real ROS system
         from ament_index_python.packages import get_package_share_directory
-        return Path(get_package_share_directory('powertrain_sim')) / 'config'
+        return Path(get_package_share_directory('backlash_common')) / 'config'
     except Exception:  # noqa: BLE001 - ament index absent or package not installed
         pass
     raise FileNotFoundError('cannot find the config/ folder; set BACKLASH_CONFIG_DIR')

@@ -5,6 +5,7 @@
     vehicle_file: ""            # empty: config/vehicles/reference_car.yaml
     mode: lockstep              # lockstep | realtime
     realtime_factor: 1.0        # realtime mode only
+    stamps: auto                # sim | wall | auto (wall in real time at factor 1)
     lockstep_timeout: 2.0       # wall s to wait for a period's command
     start_timeout: 30.0         # wall s to wait for subscribers / controller
     wait_topics: ["powertrain/engine/torque"]   # 'topic:N' waits for N subscribers
@@ -12,7 +13,10 @@
     duration: 0.0               # simulated s, then exit; 0 = forever
     step: 0.001                 # s
     control_period: 0.01        # s (ECS period)
-    pulse_batch_period: 0.001   # s
+    pulse_batch_period: 0.01    # s (one batch per sensor and control period)
+    wheel_stamp_offset: 0.0     # s, wheel batch stamps vs the engine's (two ECU timers)
+    pulse_stamp_jitter: 0.0     # s, half-width of the uniform batch stamp jitter
+    pulse_drop_rate: 0.0        # probability of a lost pulse batch message
     backlash_model: physical    # physical | deadzone | deadzone_damped
     true_alpha: -1.0            # rad; < 0: vehicle file's alpha
     initial_speed: 5.0          # m/s
@@ -32,3 +36,4 @@
     publish_clock: true
     exit_linger: 1.0            # wall s after the duration before the process exits
     diagnostics_period: 1.0     # wall s
+    timing_log: ""              # folder for plant_timing.npz; empty: none

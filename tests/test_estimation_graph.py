@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
-from backlash_msgs.msg import BacklashSize, PlantTruth, PowertrainState  # noqa: E402
+from backlash_msgs.msg import BacklashSize, PlantTruth, PowertrainStates  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 
 from powertrain_sim.graph import load_graph  # noqa: E402
@@ -35,7 +35,7 @@ def test_alpha_on_the_topic_converges(domain, tmp_path):
     node = rclpy.create_node('test_estimation_collector')
     size, state, truth, diag = [], [], [], []
     node.create_subscription(BacklashSize, 'estimation/backlash/size', size.append, SENSOR_QOS)
-    node.create_subscription(PowertrainState, 'estimation/powertrain/state', state.append, SENSOR_QOS)
+    node.create_subscription(PowertrainStates, 'estimation/powertrain/state', state.append, SENSOR_QOS)
     node.create_subscription(PlantTruth, 'sim/truth', truth.append, SENSOR_QOS)
     node.create_subscription(DiagnosticArray, '/diagnostics', diag.append, DIAG_QOS)
     spec = load_graph('sim_estimation.yaml', {
@@ -75,17 +75,22 @@ def test_alpha_on_the_topic_converges(domain, tmp_path):
     # the state estimate tracks the true shaft displacement at 1 kHz
     tt = np.concatenate([m.t for m in truth])
     td = np.concatenate([m.theta_d for m in truth])
-    st_t = np.array([time_to_ns(m.header.stamp) * 1e-9 for m in state])
-    st_td = np.array([m.theta_d for m in state])
-    assert len(state) >= 0.85 * SECONDS * 1000
+    st_t = np.concatenate([np.asarray(m.stamps_ns) for m in state]) * 1e-9
+    st_td = np.concatenate([np.asarray(m.theta_d) for m in state])
+    assert len(st_t) >= 0.85 * SECONDS * 1000
+    assert np.all(np.diff(st_t) > 0), 'samples in time order across the batches'
+    assert np.allclose(np.diff(st_t)[np.diff(st_t) < 0.0015], 1e-3), 'on the 1 kHz grid'
+    seqs = [m.seq for m in state]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), 'no state message lost'
+    assert all(time_to_ns(m.header.stamp) == m.stamps_ns[-1] for m in state)
     # compare where there is truth: after the plant stops, the prefilters publish
     # stale predictions for as long as the shutdown takes (wall-clock dependent)
     late = (st_t > SECONDS / 2) & (st_t <= tt[-1])
     err = st_td[late] - np.interp(st_t[late], tt, td)
     assert np.sqrt(np.mean(err ** 2)) < 0.1 * ALPHA
-    modes = {m.mode for m in state}
-    assert modes == {PowertrainState.MODE_CONTACT, PowertrainState.MODE_BACKLASH}
-    assert all(abs(m.x[6]) <= m.alpha + 1e-12 for m in state)
+    modes = {int(v) for m in state for v in m.mode}
+    assert modes == {PowertrainStates.MODE_CONTACT, PowertrainStates.MODE_BACKLASH}
+    assert all(abs(m.x[7 * j + 6]) <= m.alpha[j] + 1e-12 for m in state for j in range(len(m.stamps_ns)))
     # diagnostics of the estimator nodes arrived
     names = {st.name.split('/')[-1] for arr in diag for st in arr.status}
     assert {'engine_prefilter', 'wheel_prefilter', 'size_estimator', 'state_estimator'} <= names

@@ -77,6 +77,18 @@ def _sim_graph(duration, extra_plant=None):
     return load_graph('sim_open_loop.yaml', {'plant': plant, 'scenario': {'seconds': duration}})
 
 
+def _run_plant_alone(col, duration, lockstep_timeout):
+    """The plant as the only process, driven by this test's node, until it ends."""
+    spec = GraphSpec('plant_only', '', [NodeSpec(
+        'plant', 'powertrain_sim', 'plant', load_graph('sim_open_loop.yaml').nodes[0].params,
+        {'duration': duration, 'diagnostics_period': 0.1, 'lockstep_timeout': lockstep_timeout,
+         'start_delay': 2.0, 'wait_topics': ['powertrain/engine/torque', 'sim/truth']})], None)
+    with GraphRunner(spec, echo=False) as runner:
+        exited = col.spin_until(runner, 60)
+        runner.stop()
+        assert exited == 'plant' and runner.exit_code() == 0
+
+
 def test_plant_and_scenario_processes_publish_consistent_data(domain):
     """Plant + scenario (two processes, lockstep): check every topic."""
     node = rclpy.create_node('test_collector')
@@ -97,16 +109,18 @@ def test_plant_and_scenario_processes_publish_consistent_data(domain):
     counters = [m.counter for m in col.ecs]
     assert counters == list(range(len(counters))) and len(counters) >= 200
     assert all(time_to_ns(m.header.stamp) == 10_000_000 * m.counter for m in col.ecs)
-    # engine pulses: batches every 1 ms, edges inside their batch window,
-    # cumulative count consistent, 58 edges per revolution of the 60-2 wheel
+    # engine pulses: batches every 10 ms (one per control period), edges inside
+    # their batch window, message counter and cumulative edge count consistent,
+    # 58 edges per revolution of the 60-2 wheel
     stamps = [time_to_ns(m.header.stamp) for m in col.engine]
-    assert stamps == [1_000_000 * (k + 1) for k in range(2000)]
+    assert stamps == [10_000_000 * (k + 1) for k in range(200)]
+    assert [m.seq for m in col.engine] == list(range(200))
     edges = []
     prev_count = 0
     for m in col.engine:
         s = list(m.edge_stamps_ns)
         end = time_to_ns(m.header.stamp)
-        assert all(end - 1_000_000 <= x <= end for x in s)
+        assert all(end - 10_000_000 < x <= end for x in s)
         assert m.edge_count == prev_count + len(s)
         assert all(x % 2000 == 0 for x in s), 'stamps quantised to the 2 us timer'
         prev_count = m.edge_count
@@ -128,39 +142,56 @@ def test_plant_and_scenario_processes_publish_consistent_data(domain):
 
 
 def test_bad_torque_requests_are_held_saturated_and_counted(domain):
-    """NaN held (last valid value), out-of-range saturated, both on /diagnostics."""
+    """Out-of-range saturated; NaN and inf rejected without losing the period's real reply; on /diagnostics."""
     node = rclpy.create_node('test_controller')
     col = Collector(node)
     pub = node.create_publisher(TorqueRequest, 'powertrain/torque_request', COMMAND_QOS)
-    requests = {5: 1e9, 6: float('nan'), 7: float('inf')}
+    # per counter: the requests sent, in order (a corrupted one, then the real reply)
+    requests = {5: [1e9], 6: [float('nan'), 30.0], 7: [float('inf'), 40.0]}
     answered = set()
 
     def on_tick(msg):
         if msg.counter in answered:
             return
         answered.add(msg.counter)
-        pub.publish(TorqueRequest(torque=requests.get(msg.counter, 20.0), counter=msg.counter))
+        for u in requests.get(msg.counter, [20.0]):
+            pub.publish(TorqueRequest(torque=u, counter=msg.counter))
 
     node.create_subscription(EngineTorque, 'powertrain/engine/torque', on_tick, SENSOR_QOS)
-    spec = GraphSpec('plant_only', '', [NodeSpec(
-        'plant', 'powertrain_sim', 'plant', load_graph('sim_open_loop.yaml').nodes[0].params,
-        {'duration': 0.2, 'diagnostics_period': 0.1, 'lockstep_timeout': 5.0, 'start_delay': 2.0,
-         'wait_topics': ['powertrain/engine/torque', 'sim/truth']})], None)
-    with GraphRunner(spec, echo=False) as runner:
-        exited = col.spin_until(runner, 60)
-        runner.stop()
-        assert exited == 'plant' and runner.exit_code() == 0
+    _run_plant_alone(col, duration=0.2, lockstep_timeout=5.0)
     v = default_vehicle()
-    # ECS torque_request reports the request in force: 20, then T_m_max, then held
+    # ECS torque_request reports the request in force: 20, then T_m_max, then the real replies
     by_counter = {m.counter: m.torque_request for m in col.ecs}
     assert by_counter[6] == pytest.approx(v.T_m_max), 'saturated to T_m_max'
-    assert by_counter[7] == pytest.approx(v.T_m_max), 'NaN ignored, last valid held'
-    assert by_counter[8] == pytest.approx(v.T_m_max), 'inf ignored, last valid held'
+    assert by_counter[7] == pytest.approx(30.0), 'NaN rejected, the real reply of the period used'
+    assert by_counter[8] == pytest.approx(40.0), 'inf rejected, the real reply of the period used'
     assert by_counter[9] == pytest.approx(20.0)
     diag = col.plant_diag()
     assert diag['requests_rejected_nonfinite'] == '2'
     assert diag['requests_saturated'] == '1'
-    assert diag['lockstep_timeouts'] == '0'
+    assert diag['lockstep_timeouts'] == '0', 'the plant did not wait for a reply that had come'
+    # WARN, naming what happened
+    st = [st for arr in col.diag for st in arr.status if st.name.endswith('plant')][-1]
+    assert st.level == b'\x01'
+    assert 'requests rejected nonfinite: 2' in st.message and 'requests saturated: 1' in st.message
+    node.destroy_node()
+
+
+def test_plant_reports_lockstep_timeouts_as_warn(domain):
+    """No reply for one period: the plant holds the last request after lockstep_timeout, WARN names it."""
+    node = rclpy.create_node('test_controller')
+    col = Collector(node)
+    pub = node.create_publisher(TorqueRequest, 'powertrain/torque_request', COMMAND_QOS)
+
+    def on_tick(msg):
+        if msg.counter != 3:
+            pub.publish(TorqueRequest(torque=20.0, counter=msg.counter))
+
+    node.create_subscription(EngineTorque, 'powertrain/engine/torque', on_tick, SENSOR_QOS)
+    _run_plant_alone(col, duration=0.1, lockstep_timeout=0.5)
+    assert col.plant_diag()['lockstep_timeouts'] == '1'
+    st = [st for arr in col.diag for st in arr.status if st.name.endswith('plant')][-1]
+    assert st.level == b'\x01' and 'lockstep timeouts: 1' in st.message
     node.destroy_node()
 
 

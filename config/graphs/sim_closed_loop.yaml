@@ -1,6 +1,7 @@
 # The closed loop of thesis Fig. 5.1: plant -> prefilters -> size and state
 # estimators -> arbiter -> plant, the scenario node as the driver's pedal.
 # Every node is its own process; the plant runs in lockstep with the arbiter.
+# The same loop in real time: sim_closed_loop_realtime.yaml.
 graph: sim_closed_loop
 nodes:
   - name: plant
@@ -44,3 +45,5 @@ nodes:
     package: backlash_controller
     executable: arbiter
     params: [arbiter.yaml]
+    # lockstep: simulated time, and each tick waits for its inputs (reproducible)
+    parameters: {use_sim_time: true, input_timeout: 1.0}

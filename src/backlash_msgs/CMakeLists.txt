@@ -10,9 +10,9 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/EngineTorque.msg"
   "msg/TorqueRequest.msg"
   "msg/DriverDemand.msg"
-  "msg/AngleEstimate.msg"
+  "msg/AngleEstimates.msg"
   "msg/BacklashSize.msg"
-  "msg/PowertrainState.msg"
+  "msg/PowertrainStates.msg"
   "msg/ControllerStatus.msg"
   "msg/PlantTruth.msg"
   DEPENDENCIES std_msgs

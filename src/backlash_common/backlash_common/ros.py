@@ -2,7 +2,7 @@
 
 QoS choices (documented in the README):
 
-- ``SENSOR_QOS`` -- pulses, ECS torque, truth, estimates: RELIABLE,
+- ``SENSOR_QOS`` -- pulses, ECS torque, truth, estimates, control status: RELIABLE,
   KEEP_LAST 10000, VOLATILE. In lockstep the plant runs as fast as the loop
   allows, which can outpace a consumer outside the loop (the estimators, a
   recorder): the deep reliable queue lets it fall up to 10 s of 1 kHz data
@@ -11,7 +11,8 @@ QoS choices (documented in the README):
   publisher and with it the whole graph. A consumer further behind loses the
   oldest samples, which the pulse edge counter and the stamp checks of the
   estimators then report. A late joiner does not get history.
-- ``COMMAND_QOS`` -- torque requests, driver demand: RELIABLE, KEEP_LAST 50.
+- ``COMMAND_QOS`` -- torque requests, driver demand: RELIABLE, KEEP_LAST 1000
+  (10 s at 100 Hz: a recorder that falls behind loses nothing).
 - ``CLOCK_QOS`` -- /clock: RELIABLE, KEEP_LAST 1 (rclpy's time source
   subscribes BEST_EFFORT depth 1, which matches).
 - ``DIAG_QOS`` -- /diagnostics: RELIABLE, KEEP_LAST 10.
@@ -31,11 +32,12 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 __all__ = ['SENSOR_QOS', 'COMMAND_QOS', 'CLOCK_QOS', 'DIAG_QOS', 'ParameterError',
-           'declare', 'ns_to_time', 'time_to_ns', 'diag_status', 'run_node', 'finite', 'drain']
+           'declare', 'ns_to_time', 'time_to_ns', 'diag_status', 'diag_array', 'run_node', 'finite',
+           'drain', 'make_executor', 'declare_executor', 'spin_nodes', 'close_node', 'EXECUTORS', 'now_ns']
 
 SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                        reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
@@ -108,6 +110,11 @@ def time_to_ns(stamp: Time) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
+def now_ns(node: Node) -> int:
+    """The node clock (ns): simulated time with ``use_sim_time``, else the system clock."""
+    return node.get_clock().now().nanoseconds
+
+
 def diag_status(name: str, values: dict, level: int = 0, message: str = 'ok',
                 hardware_id: str = '') -> DiagnosticStatus:
     """A DiagnosticStatus with key/value pairs (values formatted as text)."""
@@ -126,25 +133,85 @@ def diag_array(stamp: Time, statuses: Sequence[DiagnosticStatus]) -> DiagnosticA
     return msg
 
 
+#: executors a node can spin on (parameter ``executor`` of every node)
+EXECUTORS = ('events', 'single_threaded')
+
+
+def make_executor(kind: str = 'events', context=None):
+    """An executor: ``'events'`` (rclpy.experimental.EventsExecutor) or ``'single_threaded'``.
+
+    Measured on the project machine: a subscriber of a 1 kHz topic costs
+    75 us per message on the events executor and 282 us on the
+    single-threaded one; message handling dominates the nodes' CPU, so the
+    events executor is the default of every node.
+    """
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    if kind == 'single_threaded':
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor(context=context)
+    raise ParameterError(f"parameter 'executor': must be one of {', '.join(EXECUTORS)}, got {kind!r}")
+
+
+def declare_executor(node: Node) -> str:
+    """Declare the node's ``executor`` parameter; its value."""
+    return declare(node, 'executor', 'events',
+                   "executor the node spins on: 'events' (rclpy.experimental.EventsExecutor, about 4x "
+                   "cheaper per message) or 'single_threaded'", lambda v: v in EXECUTORS,
+                   f'one of {", ".join(EXECUTORS)}')
+
+
+def spin_nodes(nodes: Sequence[Node], kind: str, done=None) -> int:
+    """Spin ``nodes`` on one executor of ``kind`` until shutdown (or ``done`` completes).
+
+    Returns ``done``'s result as an exit code (0 without one).
+    """
+    executor = make_executor(kind)
+    try:
+        for node in nodes:
+            executor.add_node(node)
+        # spin_once in a loop: in the pinned rclpy 7.1.6 the events executor's
+        # spin() does not return on SIGINT and its spin_until_future_complete()
+        # never returns (both measured); rclpy.ok() turns False on SIGINT
+        while rclpy.ok() and (done is None or not done.done()):
+            executor.spin_once(timeout_sec=0.1)
+        return int(done.result() or 0) if done is not None and done.done() else 0
+    finally:
+        try:
+            executor.shutdown()
+        except Exception:  # noqa: BLE001 - the context may be gone already
+            pass
+
+
+def close_node(node: Node) -> None:
+    """``node.close()`` (if it has one: save logs) and ``destroy_node()``, quietly after shutdown."""
+    close = getattr(node, 'close', None)
+    if close is not None:
+        close()
+    try:
+        node.destroy_node()
+    except Exception:  # noqa: BLE001 - handles already gone with the context
+        if rclpy.ok():
+            raise
+
+
 def run_node(factory: Callable[[], Node], args=None) -> int:
     """Spin a node the ros2/demos way; returns the process exit code.
 
-    The node may expose a ``done`` future (the plant at the end of its
-    duration); spinning stops when it completes. A :class:`ParameterError`
-    (or ValueError/FileNotFoundError from loading a vehicle file) is logged
-    as one line naming the parameter or file and gives exit code 2.
+    The node spins on the executor its ``executor`` parameter names
+    (default the events executor). It may expose a ``done`` future (the
+    plant at the end of its duration); spinning stops when it completes. A
+    :class:`ParameterError` (or ValueError/FileNotFoundError from loading a
+    vehicle file) is logged as one line naming the parameter or file and
+    gives exit code 2.
     """
     rclpy.init(args=args)
     node = None
     code = 0
     try:
         node = factory()
-        done = getattr(node, 'done', None)
-        if done is not None:
-            rclpy.spin_until_future_complete(node, done)
-            code = int(done.result() or 0) if done.done() else 0
-        else:
-            rclpy.spin(node)
+        code = spin_nodes([node], declare_executor(node), getattr(node, 'done', None))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ParameterError, ValueError, FileNotFoundError) as exc:
@@ -161,30 +228,28 @@ def run_node(factory: Callable[[], Node], args=None) -> int:
             raise
     finally:
         if node is not None:
-            close = getattr(node, 'close', None)
-            if close is not None:
-                close()
-            try:
-                node.destroy_node()
-            except Exception:  # noqa: BLE001 - handles already gone with the context
-                if rclpy.ok():
-                    raise
+            close_node(node)
         rclpy.try_shutdown()
     return code
 
 
-def drain(node: Node, count: Callable[[], int], quiet: float = 0.5, limit: float = 30.0) -> None:
+def drain(node: Node, count: Callable[[], int], quiet: float = 0.5, limit: float = 30.0,
+          executor=None) -> None:
     """Spin ``node`` until ``count()`` (messages handled) is unchanged for ``quiet`` s.
 
     For recorders after the graph stopped: the messages still queued for
     them are processed, however far behind they are, up to ``limit`` s.
+    ``executor``: the executor the node is on (default: rclpy's global one).
     """
     import time
     end = time.monotonic() + limit
     last = time.monotonic()
     seen = count()
     while time.monotonic() - last < quiet and time.monotonic() < end:
-        rclpy.spin_once(node, timeout_sec=0.05)
+        if executor is None:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        else:
+            executor.spin_once(timeout_sec=0.05)
         now = count()
         if now != seen:
             seen = now

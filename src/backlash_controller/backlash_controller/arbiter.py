@@ -16,7 +16,8 @@ Once per control period (:meth:`Arbiter.step`):
    estimates). Older than ``stale_after`` s, missing, or invalid (not
    finite, alpha <= 0), or -- for a switching law on estimates -- alpha_hat
    not yet learnt (fewer than ``min_traverses`` traverses seen by the size
-   estimator: Paper I found a wrong alpha makes these laws unusable): the
+   estimator: Paper I found a wrong alpha makes these laws unusable), or an
+   input the node reports gone (``gone``: the size estimate stopped): the
    arbiter falls back to ``industrial`` in this
    very period (which needs only the pedal and a speed) and reports it.
    It returns to the configured law after ``recover_time`` s of good inputs,
@@ -63,7 +64,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Optional
+from typing import Optional, Sequence
 
 from backlash_estimator.params import ParamSpec, ValidatedParams
 from backlash_common.pedal import PedalMap
@@ -179,7 +180,8 @@ class Arbiter:
         self._slew_dir = 0             # sign of (law - request) when the slew began
         self.counters = {'pedal_clamped': 0, 'pedal_rejected': 0, 'stale_inputs': 0,
                          'invalid_inputs': 0, 'fallbacks': 0, 'law_failures': 0, 'mode_switches': 0,
-                         'tip_ins': 0, 'tip_outs': 0, 'limited': 0, 'gap_timeouts': 0}
+                         'tip_ins': 0, 'tip_outs': 0, 'limited': 0, 'gap_timeouts': 0,
+                         'inputs_gone': 0}
         self._mode_note = ''
         self._last_speed = 0.0
         #: run ``industrial`` before this time whatever the inputs (warm-up, commissioning) (s)
@@ -224,7 +226,10 @@ class Arbiter:
             (a_ref - self.params.a_released) / (self.params.a_full - self.params.a_released))
 
     # ---------------------------------------------------------------- one period
-    def _inputs_ok(self, t: float, inp: Optional[ControlInput]) -> tuple[bool, str]:
+    def _inputs_ok(self, t: float, inp: Optional[ControlInput], gone: Sequence[str]) -> tuple[bool, str]:
+        if gone:
+            self.counters['inputs_gone'] += 1
+            return False, 'input gone: ' + ', '.join(gone)
         if inp is None:
             return False, 'no inputs'
         if not inp.valid:
@@ -299,8 +304,13 @@ class Arbiter:
                 self._gap_from_tip = False  # the gap is open now: a return is a bounce
         return False
 
-    def step(self, t: float, inp: Optional[ControlInput]) -> ArbiterOutput:
-        """Decide the torque request for the period starting at t (s)."""
+    def step(self, t: float, inp: Optional[ControlInput], gone: Sequence[str] = ()) -> ArbiterOutput:
+        """Decide the torque request for the period starting at t (s).
+
+        ``gone`` names inputs the caller found missing (for example the size
+        estimate, whose age the node checks): the fallback runs, and the
+        decision names them, until they are back for ``recover_time``.
+        """
         p, v = self.params, self.vehicle
         notes = []
         a_ref = self.pedal_map.accel(self.pedal)
@@ -315,7 +325,7 @@ class Arbiter:
             self.armed = True
             self._attempts = 0
             notes.append(kind)
-        ok, why = self._inputs_ok(t, inp)
+        ok, why = self._inputs_ok(t, inp, gone)
         # ---- which law
         want = self.primary
         if t < self.force_industrial_until:

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import time
 
-from powertrain_sim.bench import Figure, machine_info
+from backlash_common.bench import Figure, machine_info
 from backlash_common.vehicle import default_vehicle
 
 from .closed_loop import finish_loop, prepare_loop, run_drive

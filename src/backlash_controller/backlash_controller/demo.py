@@ -48,29 +48,33 @@ COLUMNS = ('k', 'kind', 't0', 'a_ref', 'rise_time', 'time_to_contact', 'traverse
 
 def _recorder():
     """The Step 1 recorder plus control/status and the estimators' topics."""
-    from backlash_msgs.msg import BacklashSize, ControllerStatus, PowertrainState
+    from backlash_msgs.msg import BacklashSize, ControllerStatus, PowertrainStates
 
-    from backlash_common.ros import COMMAND_QOS, SENSOR_QOS, time_to_ns
+    from backlash_common.ros import SENSOR_QOS, time_to_ns
     from powertrain_sim.nodes.recorder import Recorder
 
     class ClosedLoopRecorder(Recorder):
+        TIMED = Recorder.TIMED + ('status', 'size', 'state')
+
         def __init__(self):
             super().__init__('demo_recorder')
             self.status, self.size, self.state = [], [], []
-            self.create_subscription(ControllerStatus, 'control/status', self._on_status, COMMAND_QOS)
+            self.create_subscription(ControllerStatus, 'control/status', self._on_status, SENSOR_QOS)
             self.create_subscription(BacklashSize, 'estimation/backlash/size', self._on_size, SENSOR_QOS)
-            self.create_subscription(PowertrainState, 'estimation/powertrain/state', self._on_state,
+            self.create_subscription(PowertrainStates, 'estimation/powertrain/state', self._on_state,
                                      SENSOR_QOS)
 
         def _on_status(self, m):
-            self.status.append((time_to_ns(m.header.stamp) * 1e-9, m.controller, m.mode, m.a_ref,
+            self.status.append((time_to_ns(m.header.stamp), m.controller, m.mode, m.a_ref,
                                 m.torque_request, m.fallback, m.decision))
 
         def _on_size(self, m):
-            self.size.append((time_to_ns(m.header.stamp) * 1e-9, m.alpha_hat, m.alpha_hat_filtered))
+            self.size.append((time_to_ns(m.header.stamp), m.alpha_hat, m.alpha_hat_filtered))
 
         def _on_state(self, m):
-            self.state.append((time_to_ns(m.header.stamp) * 1e-9, m.theta_d, m.x[6], m.mode, m.alpha))
+            x = m.x
+            for j, t in enumerate(m.stamps_ns):
+                self.state.append((int(t), m.theta_d[j], x[7 * j + 6], m.mode[j], m.alpha[j]))
 
         def count(self):
             return self.truth_msgs + len(self.requests) + len(self.status) + len(self.state)

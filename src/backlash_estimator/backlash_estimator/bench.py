@@ -17,7 +17,7 @@ from typing import Optional
 
 import numpy as np
 
-from powertrain_sim.bench import Figure, machine_info
+from backlash_common.bench import Figure, machine_info
 from powertrain_sim.generate import main as generate
 from backlash_common.vehicle import default_vehicle
 

@@ -8,6 +8,9 @@ uint8 MODE_EST_NEG = 3
 
 std_msgs/Header header
 
+# Message counter (-): +1 per message, wraps at 2^32.
+uint32 seq
+
 # Half the backlash gap, raw estimate (theta_o+ - theta_o-)/2 (rad, load side).
 float64 alpha_hat
 # alpha_hat through the low-pass 1/(T s + 1) used by the state estimator (rad).

@@ -3,6 +3,9 @@
 
 std_msgs/Header header
 
+# Message counter (-): +1 per message, wraps at 2^32 (0 if the source has none).
+uint32 seq
+
 # Accelerator pedal position (-), 0 released .. 1 fully pressed.
 float64 pedal
 

@@ -2,10 +2,19 @@
 # per plant control period holding every truth sample of that period
 # (default 1 kHz sampling). Topic: sim/truth.
 
-# header.stamp: time of the last sample (s, ns).
+# header.stamp: node-clock time of the last sample (s, ns).
 std_msgs/Header header
 
-# Sample times (s, on the node clock).
+# Message counter (-): +1 per message, wraps at 2^32.
+uint32 seq
+
+# Node-clock time (ns) of simulated time 0: 0 when the plant's stamps are
+# simulated time (lockstep), the wall-clock start when it stamps in real time
+# (stamp = epoch_ns + t).
+int64 epoch_ns
+
+# Sample times (s, simulated time since the start; the stamp of a sample is
+# epoch_ns + t).
 float64[] t
 # Engine angle (rad) and speed (rad/s).
 float64[] theta_m

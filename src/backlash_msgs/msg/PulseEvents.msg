@@ -6,6 +6,10 @@
 # header.frame_id: sensor name, "engine" or "wheel".
 std_msgs/Header header
 
+# Message counter (-): +1 per message (empty batches included), wraps at 2^32;
+# a gap is a lost message (its edges show in edge_count).
+uint32 seq
+
 # Cumulative number of edges detected since the sensor started, including the
 # edges of this message (-). Wraps at 2^32 like a hardware counter; consumers
 # handle the wrap. The missing teeth of a 60-2 wheel produce no edges and are

@@ -10,14 +10,15 @@ per wall second of the ROS-free core on the reference car with both pulse
 sensors (per-tooth errors on), the estimation drive, the ECS and the truth
 recorded -- the work the ``plant`` node does minus the message publishing.
 Target >= 20 on the project's 2-core machine.
+
+Graph benchmark (``graph.json``, :mod:`backlash_controller.graph_bench`):
+the closed loop in real time, ``--graph-seconds`` (300) of it.
 """
 from __future__ import annotations
 
 import argparse
 import importlib
 import json
-import os
-import platform
 import statistics
 import sys
 import time
@@ -28,39 +29,23 @@ from backlash_common.cli import run_main, single_threaded_blas
 
 single_threaded_blas()
 
+from backlash_common.bench import Figure, machine_info, print_table  # noqa: E402
+
 from .plant import PlantConfig  # noqa: E402
 from .scenarios import OpenLoopTorque, estimation_drive  # noqa: E402
 from .sensors import ToothWheelConfig  # noqa: E402
 from .simulate import simulate  # noqa: E402
 from backlash_common.vehicle import default_vehicle  # noqa: E402
 
-__all__ = ['machine_info', 'bench_plant', 'Figure', 'main']
+__all__ = ['bench_plant', 'main']
 
 #: (name, "module:function") of every benchmark; missing modules are skipped
 BENCHMARKS = (
     ('plant', 'powertrain_sim.bench:bench_plant'),
     ('estimation', 'backlash_estimator.bench:bench_estimation'),
     ('control', 'backlash_controller.bench:bench_control'),
+    ('graph', 'backlash_controller.graph_bench:bench_graph'),
 )
-
-
-def machine_info() -> dict:
-    """Where the figures were measured."""
-    cpu = platform.processor() or ''
-    try:
-        for line in Path('/proc/cpuinfo').read_text().splitlines():
-            if line.startswith('model name'):
-                cpu = line.split(':', 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {'cpu': cpu, 'cores': os.cpu_count(), 'python': platform.python_version(),
-            'platform': platform.platform(), 'date': time.strftime('%Y-%m-%d %H:%M:%S %Z')}
-
-
-def Figure(name: str, value: float, target: Optional[str], ok: Optional[bool], unit: str = '') -> dict:
-    """One row of the benchmark table."""
-    return {'figure': name, 'value': value, 'unit': unit, 'target': target, 'ok': ok}
 
 
 def bench_plant(repeats: int = 3, seconds: float = 60.0) -> dict:
@@ -101,31 +86,17 @@ def _load(target: str) -> Optional[Callable[[], dict]]:
     return getattr(mod, func, None)
 
 
-def print_table(results: Sequence[dict], stream=sys.stdout) -> None:
-    """Print every figure of every benchmark."""
-    rows = [('benchmark', 'figure', 'value', 'target', 'ok')]
-    for res in results:
-        for f in res.get('figures', []):
-            value = f['value']
-            text = 'n/a' if value is None else (f'{value:.4g}' if isinstance(value, float) else str(value))
-            if f.get('unit'):
-                text += ' ' + f['unit']
-            ok = '' if f['ok'] is None else ('PASS' if f['ok'] else 'MISS')
-            rows.append((res['benchmark'], f['figure'], text, f['target'] or '', ok))
-    widths = [max(len(str(r[k])) for r in rows) for k in range(5)]
-    for n, r in enumerate(rows):
-        stream.write('  '.join(str(c).ljust(w) for c, w in zip(r, widths)).rstrip() + '\n')
-        if n == 0:
-            stream.write('  '.join('-' * w for w in widths) + '\n')
-
-
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point; returns 1 if a target is missed."""
     p = argparse.ArgumentParser(prog='python -m powertrain_sim.bench', description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument('--out', type=Path, default=Path('results/bench'))
     p.add_argument('--only', action='append', default=[], help='run only these benchmarks')
+    p.add_argument('--graph-seconds', type=float, default=300.0,
+                   help='length of the real-time graph run of the graph benchmark (s, >= 30)')
     args = p.parse_args(argv)
+    if not args.graph_seconds >= 30:
+        raise ValueError(f'--graph-seconds must be >= 30, got {args.graph_seconds}')
     args.out.mkdir(parents=True, exist_ok=True)
     results = []
     for name, target in BENCHMARKS:
@@ -137,7 +108,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             continue
         print(f'bench: running {name} ...', flush=True)
         t = time.perf_counter()
-        res = fn()
+        res = fn(seconds=args.graph_seconds) if name == 'graph' else fn()
         res['wall_seconds'] = time.perf_counter() - t
         (args.out / f'{name}.json').write_text(json.dumps(res, indent=2) + '\n')
         results.append(res)

@@ -44,7 +44,8 @@ UNITS = {'t0': 's', 't_enter': 's', 't_contact': 's', 'traverse_time': 's', 'tim
 
 
 def record_graph(config: str, overrides: dict, timeout: float, log_dir: Path,
-                 echo: bool = True, recorder_factory=None, progress_every: float = 0.0):
+                 echo: bool = True, recorder_factory=None, progress_every: float = 0.0,
+                 on_sample=None, composed: bool = False, extra_nodes=()):
     """Run a graph until the plant finishes, recording in this process.
 
     Parameters
@@ -55,38 +56,67 @@ def record_graph(config: str, overrides: dict, timeout: float, log_dir: Path,
         if it has one, tells how many messages it holds (for the final drain).
     progress_every : float
         Wall seconds between "simulated N s" lines on stderr (0: none).
+    on_sample : callable, optional
+        ``on_sample(runner, recorder)`` about every 0.5 wall s while the graph
+        runs (e.g. a CPU meter reading the processes).
+    composed : bool
+        Run the in-vehicle nodes in one process (see :class:`~.run_graph.GraphRunner`).
+    extra_nodes : sequence of callables
+        Factories of more nodes to spin beside the recorder (an observer;
+        the caller keeps what its factory made).
 
-    Returns the recorder (already shut down) and the runner's exit code.
+    Returns the recorder (already shut down, its stamps on simulated time) and
+    the runner's exit code.
     """
     import rclpy
 
-    from backlash_common.ros import drain
+    from backlash_common.ros import drain, make_executor
     from .nodes.recorder import Recorder
     spec = load_graph(config, overrides)
     rclpy.init()
     rec = recorder_factory() if recorder_factory else Recorder('demo_recorder')
     count = getattr(rec, 'count', lambda: rec.truth_msgs + len(rec.requests) + len(rec.ecs))
+    executor = make_executor('events')
+    extra = [f() for f in extra_nodes]
+    for node in [rec] + extra:
+        executor.add_node(node)
     try:
-        with GraphRunner(spec, log_dir=log_dir, echo=echo) as runner:
+        with GraphRunner(spec, log_dir=log_dir, echo=echo, composed=composed) as runner:
             end = time.monotonic() + timeout
             first = None
-            last = time.monotonic()
+            last = sampled = time.monotonic()
             while first is None and time.monotonic() < end:
-                rclpy.spin_once(rec, timeout_sec=0.05)
+                executor.spin_once(timeout_sec=0.05)
                 first = runner.poll()
-                if progress_every and time.monotonic() - last > progress_every and rec.truth['t']:
-                    last = time.monotonic()
-                    print(f'demo: simulated {rec.truth["t"][-1]:.1f} s', file=sys.stderr, flush=True)
-            # messages still queued for us (KEEP_ALL: none is lost)
-            drain(rec, count)
+                now = time.monotonic()
+                if on_sample is not None and now - sampled >= 0.5:
+                    sampled = now
+                    on_sample(runner, rec)
+                sim_t = _sim_time(rec)
+                if progress_every and now - last > progress_every and sim_t:
+                    last = now
+                    print(f'demo: simulated {sim_t:.1f} s', file=sys.stderr, flush=True)
+            # messages still queued for us
+            drain(rec, count, executor=executor)
+            getattr(rec, 'finish', lambda: None)()
             if first is None:
                 print(f'demo: the graph did not finish within {timeout} s', file=sys.stderr)
             runner.stop()
             code = runner.exit_code(timed_out=first is None)
     finally:
-        rec.destroy_node()
+        executor.shutdown()
+        for node in [rec] + extra:
+            node.destroy_node()
         rclpy.try_shutdown()
     return rec, code
+
+
+def _sim_time(rec) -> float:
+    """Simulated time a recorder has seen (s), 0 before any."""
+    truth = getattr(rec, 'truth', None)
+    if truth is not None:
+        return truth['t'][-1] if truth['t'] else 0.0
+    return float(getattr(rec, 'sim_t', 0.0))
 
 
 def format_metrics(m: dict) -> str:

@@ -14,6 +14,7 @@ caller set it, so DDS traffic stays on this machine.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import signal
 import subprocess
@@ -30,12 +31,17 @@ from backlash_common.cli import run_main
 from .graph import GraphSpec, NodeSpec, load_graph
 from backlash_common.yamlio import safe_load
 
-__all__ = ['GraphRunner', 'node_command', 'main']
+__all__ = ['GraphRunner', 'node_command', 'node_ros_args', 'main']
 
 
 def node_command(node: NodeSpec, namespace: str, inline_file: Optional[Path]) -> list:
     """Command line that starts one node."""
-    cmd = [sys.executable, '-m', node.module, '--ros-args', '-r', f'__node:={node.name}']
+    return [sys.executable, '-m', node.module] + node_ros_args(node, namespace, inline_file)
+
+
+def node_ros_args(node: NodeSpec, namespace: str, inline_file: Optional[Path]) -> list:
+    """``--ros-args ...`` of one node: name, namespace, parameter files, remappings."""
+    cmd = ['--ros-args', '-r', f'__node:={node.name}']
     if namespace:
         cmd += ['-r', f'__ns:=/{namespace.strip("/")}']
     for f in node.params:
@@ -71,10 +77,16 @@ class GraphRunner:
         Forward the node logs to stdout with a ``[name]`` prefix.
     env : dict, optional
         Extra environment variables (for example ``ROS_DOMAIN_ID``).
+    composed : bool
+        Run every node that is not the simulator's (package other than
+        ``powertrain_sim``: the in-vehicle nodes) in one process named
+        ``vehicle``, all on one executor, as a ROS 2 component container
+        would (:mod:`backlash_common.container`); the simulator's nodes keep
+        a process each.
     """
 
     def __init__(self, spec: GraphSpec, log_dir: Optional[Path] = None, echo: bool = True,
-                 env: Optional[dict] = None):
+                 env: Optional[dict] = None, composed: bool = False):
         self.spec = spec
         self.log_dir = Path(log_dir) if log_dir else None
         self.echo = echo
@@ -85,25 +97,37 @@ class GraphRunner:
         self._threads: list = []
         self._tmp = tempfile.TemporaryDirectory(prefix='backlash_graph_')
         self._lock = threading.Lock()
-        self.width = max(len(n.name) for n in spec.nodes)
+        self.composed = composed
+        self.width = max([len(n.name) for n in spec.nodes] + [len('vehicle')])
 
     def start(self) -> 'GraphRunner':
         """Start every node."""
         if self.log_dir:
             self.log_dir.mkdir(parents=True, exist_ok=True)
+        composed = []
         for node in self.spec.nodes:
             inline = None
             if node.parameters:
                 inline = Path(self._tmp.name) / f'{node.name}.yaml'
                 inline.write_text(yaml.safe_dump({'/**': {'ros__parameters': node.parameters}}))
-            cmd = node_command(node, self.spec.namespace, inline)
-            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                    stdin=subprocess.DEVNULL, env=self.env, start_new_session=True)
-            self.procs[node.name] = proc
-            th = threading.Thread(target=self._pump, args=(node.name, proc), daemon=True)
-            th.start()
-            self._threads.append(th)
+            if self.composed and node.package != 'powertrain_sim':
+                composed.append({'name': node.name, 'module': node.module,
+                                 'ros_args': node_ros_args(node, self.spec.namespace, inline)})
+                continue
+            self._spawn(node.name, node_command(node, self.spec.namespace, inline))
+        if composed:
+            spec_file = Path(self._tmp.name) / 'vehicle.json'
+            spec_file.write_text(json.dumps({'nodes': composed}))
+            self._spawn('vehicle', [sys.executable, '-m', 'backlash_common.container', str(spec_file)])
         return self
+
+    def _spawn(self, name: str, cmd: list) -> None:
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, env=self.env, start_new_session=True)
+        self.procs[name] = proc
+        th = threading.Thread(target=self._pump, args=(name, proc), daemon=True)
+        th.start()
+        self._threads.append(th)
 
     def _pump(self, name: str, proc: subprocess.Popen) -> None:
         log = open(self.log_dir / f'{name}.log', 'w') if self.log_dir else None
@@ -204,10 +228,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument('--log-dir', type=Path, default=None, help='write one log file per node here')
     p.add_argument('--timeout', type=float, default=None, help='stop the graph after this many wall s')
     p.add_argument('--quiet', action='store_true', help='do not echo the node logs')
+    p.add_argument('--composed', action='store_true',
+                   help='run the in-vehicle nodes (every node not of powertrain_sim) in one process '
+                        '(one executor, as a component container)')
     args = p.parse_args(argv)
     spec = load_graph(args.config, _parse_set(args.set))
     print(f'run_graph: starting {spec.name!r}: ' + ', '.join(n.name for n in spec.nodes), flush=True)
-    runner = GraphRunner(spec, args.log_dir, echo=not args.quiet)
+    runner = GraphRunner(spec, args.log_dir, echo=not args.quiet, composed=args.composed)
     with runner:
         try:
             return runner.wait(args.timeout)

@@ -5,8 +5,9 @@ Subscribes
 - ``driver/pedal`` (backlash_msgs/DriverDemand): the pedal (or, with
   ``pedal_input: acceleration``, the acceleration request);
 - ``powertrain/engine/torque`` (backlash_msgs/EngineTorque): the ECS sample,
-  whose counter ticks the control period (lockstep with the plant);
-- with ``inputs: estimated`` (default) ``estimation/powertrain/state`` and
+  whose counter ticks the control period;
+- with ``inputs: estimated`` (default) ``estimation/powertrain/state``
+  (backlash_msgs/PowertrainStates, the newest sample is used) and
   ``estimation/backlash/size``; with ``inputs: truth`` ``sim/truth`` (the
   plant's truth, as in Paper I);
 
@@ -14,17 +15,29 @@ and publishes ``powertrain/torque_request`` (backlash_msgs/TorqueRequest,
 answering the ECS counter), ``control/status`` (backlash_msgs/ControllerStatus)
 and ``/diagnostics``.
 
-Per ECS tick k at stamp t_k the node waits (at most ``input_timeout`` wall
-seconds) until the pedal stamped t_k and an input no older than
-``max_input_lag`` have arrived (inputs only once the first one has come:
-the estimators start after the first request), then runs the ROS-free
-:class:`~backlash_controller.arbiter.Arbiter` once: pedal map, tip-in/out
-detection, law and mode choice with hysteresis, bumpless transfer, limits,
-and the fallback to ``industrial`` in the same period when the inputs are
-stale or invalid. Bad input (non-finite pedal, a pedal outside [0, 1],
-non-finite estimates, stamps going backwards) is dropped or clamped and
-counted on ``/diagnostics``. The torque request always lies in
-[u_min, T_m_max].
+Timing. Per ECS tick k at stamp t_k the node runs the ROS-free
+:class:`~backlash_controller.arbiter.Arbiter` as soon as every input is
+fresh -- the pedal stamped t_k, a state estimate no older than
+``max_input_lag``, a size estimate no older than ``size_timeout`` -- (on
+their arrival events, no polling), and at the latest ``input_timeout`` wall seconds
+after the tick came: then with what it has. In lockstep ``input_timeout``
+is long (1 s: the run is reproducible, nothing is missed); in real time it
+is a deadline of half a period, so one stalled estimator never delays the
+request by more than that.
+
+Inputs that stop. A state estimate older than ``stale_after`` or a size
+estimate older than ``size_timeout`` at the tick (stamps, not wall time)
+is *gone*: the arbiter falls back to ``industrial`` in that period, stays
+there until the input is back for ``recover_time``, and ``/diagnostics``
+names the input and its age. A pedal older than ``pedal_timeout`` is
+taken as released (the driver's request cannot be held stuck), counted and
+named.
+
+Bad input: stamps going backwards or further than ``stamp_tolerance`` ahead
+of the node's clock (a single far-future pedal must not make every later
+one look old), non-finite values, lost messages (``seq``) -- dropped or
+counted on ``/diagnostics``; a pedal outside [0, 1] is clamped. The torque
+request always lies in [u_min, T_m_max].
 
 Parameters: ``controller``, ``rate`` (must match the ECS period; 100 Hz
 default, 1 kHz with a 1 ms ECS period), the other
@@ -43,32 +56,38 @@ from backlash_common.cli import single_threaded_blas
 single_threaded_blas()
 
 from backlash_msgs.msg import (BacklashSize, ControllerStatus, DriverDemand, EngineTorque,  # noqa: E402
-                               PlantTruth, PowertrainState, TorqueRequest)
+                               PlantTruth, PowertrainStates, TorqueRequest)
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.clock import Clock, ClockType  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
+from backlash_common.inputs import SeqCounter, StampGate  # noqa: E402
 from backlash_common.ros import (COMMAND_QOS, DIAG_QOS, SENSOR_QOS, declare, diag_array,  # noqa: E402
-                                         diag_status, ns_to_time, run_node, time_to_ns)
+                                 diag_status, now_ns, ns_to_time, run_node, time_to_ns)
+from backlash_common.timing import TimingLog  # noqa: E402
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
 from ..arbiter import Arbiter, ArbiterParams  # noqa: E402
 from ..config import load_law_params  # noqa: E402
 from ..signals import ControlInput, from_estimate  # noqa: E402
 
+_PARAMS = ('controller', 'rate', 'a_released', 'a_full', 'tip_hysteresis', 'mode_hysteresis', 'min_dwell',
+           'stale_after', 'recover_time', 'min_traverses', 'max_gap_time', 'max_gap_attempts',
+           'switch_rate', 'bumpless_time')
+_NONNEG = (lambda v: v >= 0, 'must be >= 0')
+_POS = (lambda v: v > 0, 'must be > 0')
+
 
 class ArbiterNode(Node):
     """See the module docstring."""
 
-    def __init__(self):
-        super().__init__('arbiter')
+    def __init__(self, **node_kwargs):
+        super().__init__('arbiter', **node_kwargs)
         d = lambda *a, **k: declare(self, *a, **k)  # noqa: E731
         spec = ArbiterParams.SPEC
         defaults = ArbiterParams()
         values = {}
-        for key in ('controller', 'rate', 'a_released', 'a_full', 'tip_hysteresis', 'mode_hysteresis',
-                    'min_dwell', 'stale_after', 'recover_time', 'min_traverses', 'max_gap_time',
-                    'max_gap_attempts', 'switch_rate', 'bumpless_time'):
+        for key in _PARAMS:
             s = spec[key]
             values[key] = d(key, getattr(defaults, key), s.description, s.check, f'must be {s.must}')
         self.inputs = d('inputs', 'estimated', "'estimated' (state and size estimators) or 'truth' "
@@ -79,129 +98,183 @@ class ArbiterNode(Node):
         vehicle_file = d('vehicle_file', '', "the controllers' vehicle file; empty: reference car")
         params_file = d('params_file', '', 'tuned law parameters (file or folder); empty: shipped')
         self.max_lag = d('max_input_lag', 0.002, 'inputs this much older than the tick are waited for (s)',
-                         lambda v: v >= 0, 'must be >= 0')
-        self.input_timeout = d('input_timeout', 1.0, 'wall s to wait for the inputs of a tick',
-                               lambda v: v > 0, 'must be > 0')
+                         *_NONNEG)
+        self.input_timeout = d('input_timeout', 1.0, 'wall s after a tick arrived at which it runs with '
+                               'the inputs it has (real time: a deadline of half a period)', *_POS)
+        self.size_timeout = d('size_timeout', 0.015, 'a size estimate older than this at the tick is gone '
+                              '(s): the fallback runs', *_POS)
+        self.pedal_timeout = d('pedal_timeout', 0.1, 'a pedal older than this at the tick is taken as '
+                               'released (s)', *_POS)
+        tolerance = d('stamp_tolerance', 0.5, "how far (s) an input stamp may lie ahead of the node's "
+                      'clock before it is rejected', *_NONNEG)
+        timing_dir = d('timing_log', '', 'folder for arbiter_timing.npz (tick arrival and request '
+                       'publish wall times); empty: none')
         self.vehicle = load_vehicle(vehicle_file or reference_vehicle_path())
         law_params = load_law_params(params_file or None)
         self.params = ArbiterParams.from_mapping(values)
         self.arbiter = Arbiter(self.vehicle, self.params, law_params)
-        self.counters = {'ticks': 0, 'pedal_msgs': 0, 'state_msgs': 0, 'bad_state': 0, 'stamp_backwards': 0,
-                         'input_timeouts': 0, 'rate_mismatch': 0}
-        self.pedal_stamp = -1
+        self.counters = {'ticks': 0, 'pedal_msgs': 0, 'state_msgs': 0, 'bad_state': 0, 'bad_size': 0,
+                         'input_timeouts': 0, 'rate_mismatch': 0, 'pedal_timeouts': 0}
+        self.gates = {k: StampGate(k, tolerance) for k in ('pedal', 'state', 'size', 'tick')}
+        self.seqs = {k: SeqCounter(f'{k}_msgs') for k in ('pedal', 'state', 'size')}
+        self.timing = TimingLog(timing_dir, 'arbiter')
         self.input = None          # newest ControlInput
         self.input_stamp = -1
         self.size_alpha = math.nan
         self.size_traverses = -1
-        self.ticks = deque()       # pending (counter, stamp_ns, wall)
+        self.size_stamp = -1
+        self.pedal_stamp = -1
+        self.gone: list = []       # inputs missing at the last tick
+        self.ticks = deque()       # pending (counter, stamp_ns, wall arrival)
         self.last_tick_ns = None
         self.last_out = None
+        self.has_pedal = False     # a driver/pedal publisher exists (refreshed once a second)
         self.create_subscription(DriverDemand, 'driver/pedal', self._on_pedal, COMMAND_QOS)
         self.create_subscription(EngineTorque, 'powertrain/engine/torque', self._on_tick, SENSOR_QOS)
         if self.inputs == 'estimated':
-            self.create_subscription(PowertrainState, 'estimation/powertrain/state', self._on_state, SENSOR_QOS)
+            self.create_subscription(PowertrainStates, 'estimation/powertrain/state', self._on_state,
+                                     SENSOR_QOS)
             self.create_subscription(BacklashSize, 'estimation/backlash/size', self._on_size, SENSOR_QOS)
         else:
             self.create_subscription(PlantTruth, 'sim/truth', self._on_truth, SENSOR_QOS)
         self.pub = self.create_publisher(TorqueRequest, 'powertrain/torque_request', COMMAND_QOS)
-        self.pub_status = self.create_publisher(ControllerStatus, 'control/status', COMMAND_QOS)
+        self.pub_status = self.create_publisher(ControllerStatus, 'control/status', SENSOR_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', DIAG_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(0.001, self._serve, clock=steady)
+        self.deadline = self.create_timer(self.input_timeout, self._on_deadline, clock=steady,
+                                          autostart=False)
         self.create_timer(1.0, self._diag, clock=steady)
+        self._refresh_publishers()
         self.get_logger().info(f'arbiter: controller {self.params.controller} at {self.params.rate} Hz, '
-                               f'inputs {self.inputs}, laws tuned from '
-                               f'{params_file or "config/controllers"}')
+                               f'inputs {self.inputs}, deadline {self.input_timeout * 1e3:g} ms, laws tuned '
+                               f'from {params_file or "config/controllers"}')
 
     # ---------------------------------------------------------------- inputs
     def _on_pedal(self, msg: DriverDemand) -> None:
         self.counters['pedal_msgs'] += 1
         stamp = time_to_ns(msg.header.stamp)
-        if stamp < self.pedal_stamp:
-            self.counters['stamp_backwards'] += 1
+        if not self.gates['pedal'].accept(stamp, now_ns(self)):
             return
-        self.pedal_stamp = stamp
-        if self.pedal_input == 'pedal':
-            self.arbiter.set_pedal(msg.pedal)
-        else:
-            self.arbiter.set_accel_request(msg.acceleration_request)
+        self.seqs['pedal'].push(msg.seq)
+        ok = (self.arbiter.set_pedal(msg.pedal) if self.pedal_input == 'pedal'
+              else self.arbiter.set_accel_request(msg.acceleration_request))
+        if ok:
+            self.pedal_stamp = stamp
+        self._serve()
 
     def _on_size(self, msg: BacklashSize) -> None:
-        if math.isfinite(msg.alpha_hat_filtered) and msg.alpha_hat_filtered > 0:
-            self.size_alpha = msg.alpha_hat_filtered
-        self.size_traverses = int(msg.traverses)
-
-    def _on_state(self, msg: PowertrainState) -> None:
-        self.counters['state_msgs'] += 1
         stamp = time_to_ns(msg.header.stamp)
-        if stamp < self.input_stamp:
-            self.counters['stamp_backwards'] += 1
+        if not self.gates['size'].accept(stamp, now_ns(self)):
             return
-        alpha = msg.alpha if math.isfinite(msg.alpha) and msg.alpha > 0 else self.size_alpha
-        inp = from_estimate(stamp * 1e-9, list(msg.x), msg.mode == PowertrainState.MODE_CONTACT, alpha,
-                            self.vehicle, traverses=self.size_traverses)
+        self.seqs['size'].push(msg.seq)
+        if not (math.isfinite(msg.alpha_hat_filtered) and 0 < msg.alpha_hat_filtered < 0.5):
+            self.counters['bad_size'] += 1
+            return
+        self.size_alpha = msg.alpha_hat_filtered
+        self.size_traverses = int(msg.traverses)
+        self.size_stamp = stamp
+        if self.ticks:
+            self._serve()
+
+    def _on_state(self, msg: PowertrainStates) -> None:
+        self.counters['state_msgs'] += 1
+        n = len(msg.stamps_ns)
+        if n == 0 or len(msg.x) != 7 * n or len(msg.mode) != n or len(msg.alpha) != n:
+            self.counters['bad_state'] += 1
+            return
+        stamp = int(msg.stamps_ns[-1])
+        if not self.gates['state'].accept(stamp, now_ns(self)):
+            return
+        self.seqs['state'].push(msg.seq)
+        a = msg.alpha[-1]
+        alpha = a if math.isfinite(a) and a > 0 else self.size_alpha
+        inp = from_estimate(stamp * 1e-9, msg.x[7 * n - 7:], msg.mode[-1] == PowertrainStates.MODE_CONTACT,
+                            alpha, self.vehicle, traverses=self.size_traverses)
         if not inp.valid:
             self.counters['bad_state'] += 1   # kept: the arbiter sees it invalid and falls back
         self.input, self.input_stamp = inp, stamp
+        self._serve()
 
     def _on_truth(self, msg: PlantTruth) -> None:
         if not len(msg.t):
             return
         k = len(msg.t) - 1
-        stamp = int(round(msg.t[k] * 1e9))
-        if stamp < self.input_stamp:
-            self.counters['stamp_backwards'] += 1
+        stamp = int(msg.epoch_ns) + int(round(msg.t[k] * 1e9))
+        if not self.gates['state'].accept(stamp, now_ns(self)):
             return
         self.counters['state_msgs'] += 1
+        vals = (msg.theta_m[k], msg.omega_m[k], msg.theta_l[k], msg.omega_l[k], msg.accel[k], msg.t_m[k],
+                msg.theta_d[k])
         self.input = ControlInput(
-            t=msg.t[k], theta_m=msg.theta_m[k], omega_m=msg.omega_m[k], theta_l=msg.theta_l[k],
+            t=stamp * 1e-9, theta_m=msg.theta_m[k], omega_m=msg.omega_m[k], theta_l=msg.theta_l[k],
             omega_l=msg.omega_l[k], accel=msg.accel[k], t_m=msg.t_m[k], t_l=msg.t_l[k],
-            theta_d=msg.theta_d[k], alpha=msg.alpha, source='truth',
-            valid=all(math.isfinite(v) for v in (msg.theta_m[k], msg.omega_m[k], msg.theta_l[k],
-                                                 msg.omega_l[k], msg.accel[k], msg.t_m[k], msg.theta_d[k])))
+            theta_d=msg.theta_d[k], alpha=msg.alpha, source='truth', valid=all(math.isfinite(v) for v in vals))
         self.input_stamp = stamp
+        self._serve()
 
     def _on_tick(self, msg: EngineTorque) -> None:
         stamp = time_to_ns(msg.header.stamp)
-        if self.last_tick_ns is not None:
-            if stamp <= self.last_tick_ns:
-                self.counters['stamp_backwards'] += 1
-                return
-            if abs((stamp - self.last_tick_ns) * 1e-9 * self.params.rate - 1.0) > 0.01:
-                self.counters['rate_mismatch'] += 1
+        if not self.gates['tick'].accept(stamp, now_ns(self)):
+            return
+        if self.last_tick_ns is not None and abs(
+                (stamp - self.last_tick_ns) * 1e-9 * self.params.rate - 1.0) > 0.01:
+            self.counters['rate_mismatch'] += 1
         self.last_tick_ns = stamp
         self.ticks.append((msg.counter, stamp, time.monotonic()))
         self._serve()
 
     # ---------------------------------------------------------------- control
-    def _ready(self, stamp: int, since: float) -> bool:
-        pedal_ok = self.pedal_stamp >= stamp or self.count_publishers('driver/pedal') == 0
-        lag_ns = int(self.max_lag * 1e9)
+    def _ready(self, stamp: int) -> bool:
+        """Every input fresh for the tick at ``stamp`` (those never seen are not waited for)."""
+        pedal_ok = self.pedal_stamp >= stamp or not self.has_pedal
         # before the first input nothing is waited for (the estimators start only
         # after the first request): the arbiter runs the fallback meanwhile
-        input_ok = self.input_stamp < 0 or self.input_stamp >= stamp - lag_ns
-        if pedal_ok and input_ok:
-            return True
-        if time.monotonic() - since > self.input_timeout:
-            self.counters['input_timeouts'] += 1
-            return True
-        return False
+        input_ok = self.input_stamp < 0 or self.input_stamp >= stamp - int(self.max_lag * 1e9)
+        size_ok = self.size_stamp < 0 or self.size_stamp >= stamp - int(self.size_timeout * 1e9)
+        return pedal_ok and input_ok and size_ok
 
-    def _serve(self) -> None:
+    def _serve(self, deadline: bool = False) -> None:
         while self.ticks:
             counter, stamp, since = self.ticks[0]
-            if not self._ready(stamp, since):
-                return
+            if not self._ready(stamp):
+                if time.monotonic() - since < self.input_timeout - 1e-4:
+                    if deadline or self.deadline.is_canceled():
+                        self.deadline.reset()    # wake up at the deadline of this tick at the latest
+                    return
+                self.counters['input_timeouts'] += 1
             self.ticks.popleft()
-            self._control(counter, stamp)
+            self._control(counter, stamp, since)
+        self.deadline.cancel()
 
-    def _control(self, counter: int, stamp: int) -> None:
+    def _on_deadline(self) -> None:
+        self._serve(deadline=True)
+
+    def _gone(self, stamp: int) -> list:
+        """Inputs that have stopped, with their age at the tick."""
+        gone = []
+        if self.inputs == 'estimated':
+            if self.input_stamp >= 0 and stamp - self.input_stamp > self.params.stale_after * 1e9:
+                gone.append(f'estimation/powertrain/state ({(stamp - self.input_stamp) * 1e-6:.0f} ms old)')
+            if self.size_stamp >= 0 and stamp - self.size_stamp > self.size_timeout * 1e9:
+                gone.append(f'estimation/backlash/size ({(stamp - self.size_stamp) * 1e-6:.0f} ms old)')
+        return gone
+
+    def _control(self, counter: int, stamp: int, arrival: float) -> None:
         self.counters['ticks'] += 1
-        out = self.arbiter.step(stamp * 1e-9, self.input)
+        if self.pedal_stamp >= 0 and stamp - self.pedal_stamp > self.pedal_timeout * 1e9:
+            if self.arbiter.pedal != 0.0:
+                self.counters['pedal_timeouts'] += 1
+                self.get_logger().warn(f'driver/pedal: nothing for {(stamp - self.pedal_stamp) * 1e-9:.2f} s: '
+                                       'pedal released assumed', throttle_duration_sec=5.0)
+            self.arbiter.set_pedal(0.0)
+        self.gone = self._gone(stamp)
+        out = self.arbiter.step(stamp * 1e-9, self.input, self.gone)
         self.last_out = out
         req = TorqueRequest(torque=float(out.u), counter=counter)
         req.header.stamp = ns_to_time(stamp)
         self.pub.publish(req)
+        # tick stamp, request publish (system clock) and the time the tick waited in this node
+        self.timing.record('tick', counter, stamp, time.time_ns(), int((time.monotonic() - arrival) * 1e9))
         st = ControllerStatus(controller=out.controller, mode=str(out.mode), a_ref=float(out.a_ref),
                               torque_request=float(out.u), torque_unlimited=float(out.u_unlimited)
                               if math.isfinite(out.u_unlimited) else math.nan,
@@ -211,21 +284,50 @@ class ArbiterNode(Node):
         if out.decision:
             self.get_logger().info(f't={stamp * 1e-9:.3f} s: {out.decision}')
 
+    def _refresh_publishers(self) -> None:
+        # the graph query stays off the per-tick path
+        self.has_pedal = self.count_publishers('driver/pedal') > 0
+
     def _diag(self) -> None:
+        self._refresh_publishers()
         values = dict(self.counters)
+        for g in self.gates.values():
+            values.update(g.counters)
+        for s in self.seqs.values():
+            values.update(s.counters)
         values.update({f'arbiter_{k}': v for k, v in self.arbiter.counters.items()})
         out = self.last_out
+        tick = self.last_tick_ns
+        if tick is not None:
+            for key, st in (('state', self.input_stamp), ('size', self.size_stamp), ('pedal', self.pedal_stamp)):
+                values[f'{key}_age_ms'] = (tick - st) * 1e-6 if st >= 0 else math.nan
+        values['inputs_gone'] = '; '.join(self.gone) if self.gone else 'none'
         if out is not None:
             values.update({'controller': out.controller, 'mode': out.mode, 'fallback': out.fallback,
                            'torque_request': out.u, 'a_ref': out.a_ref})
-        bad = (self.arbiter.counters['pedal_rejected'] or self.counters['bad_state']
-               or self.counters['stamp_backwards'] or self.counters['input_timeouts'])
+        rejected = sum(g.rejected for g in self.gates.values())
+        bad = [k for k, n in (('pedal rejected', self.arbiter.counters['pedal_rejected']),
+                              ('bad state estimates', self.counters['bad_state']),
+                              ('stamps rejected', rejected), ('input deadlines missed', self.counters['input_timeouts']),
+                              ('pedal timeouts', self.counters['pedal_timeouts'])) if n]
         fallback = out is not None and out.fallback
         level = 1 if (bad or fallback) else 0
-        msg = ('fallback to industrial: inputs stale or invalid' if fallback else
-               'inputs dropped or repaired (see values)' if bad else 'ok')
+        if self.gone:
+            msg = 'fallback to industrial: input gone: ' + '; '.join(self.gone)
+        elif fallback:
+            msg = 'fallback to industrial: inputs stale, invalid or alpha not learnt yet'
+        else:
+            msg = 'inputs dropped or repaired: ' + ', '.join(bad) if bad else 'ok'
         self.pub_diag.publish(diag_array(self.get_clock().now().to_msg(),
                                          [diag_status(self.get_fully_qualified_name(), values, level, msg)]))
+
+    def close(self) -> None:
+        """Called on shutdown: write the timing log (if asked for)."""
+        self.timing.save()
+
+
+#: the node class (for the composed mode, backlash_common.container)
+NODE_CLASS = ArbiterNode
 
 
 def main(args=None):

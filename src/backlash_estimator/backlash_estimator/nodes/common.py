@@ -1,14 +1,37 @@
-"""Helpers of the estimator nodes: parameter dataclasses as ROS parameters,
-time-synchronising the two angle streams."""
+"""Helpers of the estimator nodes: parameter dataclasses as ROS parameters, input handling.
+
+:class:`EstimatorInputs` (a mixin of the size and state estimator nodes)
+takes the two angle streams and the torque requests:
+
+- angle batches (backlash_msgs/AngleEstimates) go through a stamp check
+  (not backwards, at most ``stamp_tolerance`` ahead of the node's clock),
+  a message-loss count (``seq``) and a value check; samples flagged stale
+  are left out (a prediction without edges is not a measurement); the rest
+  is paired by time on the estimator's grid
+  (:class:`~backlash_estimator.align.StreamAligner`);
+- torque requests (backlash_msgs/TorqueRequest) are checked the same way
+  and against the vehicle's range (:func:`backlash_common.inputs.check_torque`):
+  non-finite or further than ``request_margin`` outside [u_min, T_m_max] is
+  rejected and counted, never fed to the model; slightly outside is clamped
+  (the engine would saturate it).
+
+Times enter the estimators' cores in seconds from a local origin (the
+first stamp seen, to the whole second): stamps on the system clock
+(1.7e9 s) would leave a float64 only 0.2 us of resolution.
+"""
 from __future__ import annotations
 
 import dataclasses
 import math
 import time
 
-from backlash_common.ros import declare, time_to_ns
+from backlash_common.inputs import SeqCounter, StampGate, check_torque
+from backlash_common.ros import declare, now_ns, time_to_ns
+from backlash_common.timing import TimingLog
 
-__all__ = ['declare_dataclass', 'AnglePairs', 'EstimatorInputs']
+from ..align import StreamAligner
+
+__all__ = ['declare_dataclass', 'EstimatorInputs']
 
 
 def declare_dataclass(node, cls, prefix: str):
@@ -24,107 +47,140 @@ def declare_dataclass(node, cls, prefix: str):
     return cls.from_mapping(values, source=f'parameters {prefix}.*')
 
 
-class AnglePairs:
-    """Pairs engine and wheel AngleEstimate messages with equal stamps.
-
-    Messages of one stream are kept until the other stream reaches the same
-    stamp; a stamp that one stream skips is dropped (counted) when the
-    other has moved past it.
-    """
-
-    def __init__(self, limit: int = 60000):
-        self.engine: dict = {}
-        self.wheel: dict = {}
-        self.limit = limit
-        self.unpaired = 0
-        self.last_ns = -1
-
-    def add(self, which: str, msg) -> list:
-        """Add a message; returns the completed (t_ns, engine, wheel) pairs in time order."""
-        t = time_to_ns(msg.header.stamp)
-        if t <= self.last_ns:
-            self.unpaired += 1
-            return []
-        (self.engine if which == 'engine' else self.wheel)[t] = msg
-        out = []
-        for t_ns in sorted(set(self.engine) & set(self.wheel)):
-            out.append((t_ns, self.engine.pop(t_ns), self.wheel.pop(t_ns)))
-            self.last_ns = t_ns
-        if out:
-            for store in (self.engine, self.wheel):
-                for old in [k for k in store if k <= self.last_ns]:
-                    del store[old]
-                    self.unpaired += 1
-        for store in (self.engine, self.wheel):
-            while len(store) > self.limit:
-                del store[min(store)]
-                self.unpaired += 1
-        return out
-
-
 class EstimatorInputs:
     """Input handling shared by the size and state estimator nodes (a mixin).
 
-    Subscribes the two angle topics (paired by stamp) and
-    ``powertrain/torque_request`` (into ``est.delay``), counts rejected and
-    stale inputs, and publishes ``/diagnostics`` once a second with the
-    node's own values plus the input health. The node implements
-    ``_on_pairs(pairs)`` and ``_diag_values()``.
+    The node calls :meth:`declare_inputs` (parameters) and then
+    :meth:`setup_inputs`, and implements ``_on_pairs(pairs)`` (pairs of
+    :meth:`StreamAligner.pairs`) and ``_diag_values()``; ``/diagnostics``
+    goes out once a second with the node's values and the input health.
     """
 
-    def setup_inputs(self, est, stale_after: float) -> None:
-        """Create the subscriptions, counters and the diagnostics timer."""
-        from backlash_msgs.msg import AngleEstimate, TorqueRequest
+    def declare_inputs(self) -> None:
+        """Declare the input parameters (``stale_after``, tolerances, ``timing_log``)."""
+        self.stale_after = declare(self, 'stale_after', 0.5, 'input age (wall s) reported as stale',
+                                   lambda v: v > 0, 'must be > 0')
+        self.stamp_tolerance = declare(self, 'stamp_tolerance', 0.5, 'how far (s) an input stamp may '
+                                       "lie ahead of the node's clock before it is rejected",
+                                       lambda v: v >= 0, 'must be >= 0')
+        self.request_margin = declare(self, 'request_margin', 50.0, 'torque requests up to this far '
+                                      'outside [u_min, T_m_max] (Nm) are clamped, further ones rejected',
+                                      lambda v: v >= 0, 'must be >= 0')
+        self.max_gap = declare(self, 'max_gap', 0.05, 'longest gap in an angle stream bridged by '
+                               'interpolation (s)', lambda v: v > 0, 'must be > 0')
+        self.timing_dir = declare(self, 'timing_log', '', 'folder for <node>_timing.npz (publish '
+                                  'times, for the graph benchmark); empty: none')
+
+    def setup_inputs(self, est, vehicle, period: float, phased: bool = False) -> None:
+        """Create the subscriptions, checks, counters and the diagnostics timer.
+
+        ``phased``: the estimator's grid goes through the first torque
+        request's stamp (the ECS sample instants), not through 0.
+        """
+        from backlash_msgs.msg import AngleEstimates, TorqueRequest
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.clock import Clock, ClockType
 
         from backlash_common.ros import COMMAND_QOS, DIAG_QOS, SENSOR_QOS
         self.est = est
-        self.stale_after = stale_after
-        self.pairs = AnglePairs()
-        self.rejected = 0
-        self.stale_inputs = 0
-        self._stale_seen = 0
+        self.vehicle = vehicle
+        self.aligner = StreamAligner(period, self.max_gap, phased=phased)
+        tol = self.stamp_tolerance
+        self.gates = {'engine': StampGate('engine_angle', tol), 'wheel': StampGate('wheel_angle', tol),
+                      'request': StampGate('request', tol, allow_equal=True)}
+        self.seqs = {'engine': SeqCounter('engine_angle_msgs'), 'wheel': SeqCounter('wheel_angle_msgs')}
+        self.input_counters = {'requests_rejected_nonfinite': 0, 'requests_rejected_out_of_range': 0,
+                               'requests_clamped': 0, 'requests_out_of_order': 0,
+                               'angles_rejected_nonfinite': 0, 'stale_angle_samples': 0}
+        self.origin_ns = None
         self.steps = 0
+        self.timing = TimingLog(self.timing_dir, self.get_name())
         self.last_input = time.monotonic()
         self.wall0 = time.monotonic()
-        self.create_subscription(AngleEstimate, 'estimation/engine/angle',
+        self.create_subscription(AngleEstimates, 'estimation/engine/angle',
                                  lambda m: self._on_angle('engine', m), SENSOR_QOS)
-        self.create_subscription(AngleEstimate, 'estimation/wheel/angle',
+        self.create_subscription(AngleEstimates, 'estimation/wheel/angle',
                                  lambda m: self._on_angle('wheel', m), SENSOR_QOS)
         self.create_subscription(TorqueRequest, 'powertrain/torque_request', self._on_request, COMMAND_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', DIAG_QOS)
         self.create_timer(1.0, self._diag, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
+    def seconds(self, t_ns: int) -> float:
+        """A stamp (ns) as the cores' time (s from the local origin)."""
+        if self.origin_ns is None:
+            self.origin_ns = t_ns // 1_000_000_000 * 1_000_000_000
+        return (t_ns - self.origin_ns) * 1e-9
+
     def _on_request(self, msg) -> None:
-        t = time_to_ns(msg.header.stamp) * 1e-9
-        if not math.isfinite(msg.torque) or not self.est.delay.push(t, msg.torque):
-            self.rejected += 1
+        c = self.input_counters
+        stamp = time_to_ns(msg.header.stamp)
+        if not self.gates['request'].accept(stamp, now_ns(self)):
+            return
+        v = self.vehicle
+        chk = check_torque(msg.torque, v.u_min, v.T_m_max, self.request_margin)
+        if chk.value is None:
+            c['requests_rejected_' + chk.reason] += 1
+            return
+        if chk.reason:
+            c['requests_clamped'] += 1
+        self.aligner.set_phase(stamp)
+        if not self.est.delay.push(self.seconds(stamp), chk.value):
+            c['requests_out_of_order'] += 1
 
     def _on_angle(self, which: str, msg) -> None:
-        if not (math.isfinite(msg.theta) and math.isfinite(msg.omega)):
-            self.rejected += 1
+        stamp = time_to_ns(msg.header.stamp)
+        if not self.gates[which].accept(stamp, now_ns(self)):
             return
-        if msg.stale:  # a prediction without edges: hold (predict only), report
-            self.stale_inputs += 1
+        self.seqs[which].push(msg.seq)
+        stamps, theta, omega, stale = msg.stamps_ns, msg.theta, msg.omega, msg.stale
+        n = len(stamps)
+        if not (len(theta) == n and len(omega) == n and len(stale) == n):
+            self.input_counters['angles_rejected_nonfinite'] += 1
             return
+        if any(stale) or not all(math.isfinite(a) and math.isfinite(w) for a, w in zip(theta, omega)):
+            keep = [j for j in range(n) if not stale[j] and math.isfinite(theta[j]) and math.isfinite(omega[j])]
+            self.input_counters['stale_angle_samples'] += sum(1 for s in stale if s)
+            self.input_counters['angles_rejected_nonfinite'] += n - len(keep) - sum(1 for s in stale if s)
+            stamps = [stamps[j] for j in keep]
+            theta = [theta[j] for j in keep]
+            omega = [omega[j] for j in keep]
+            if not keep:
+                return
         self.last_input = time.monotonic()
-        self._on_pairs(self.pairs.add(which, msg))
+        self.aligner.add(0 if which == 'engine' else 1, stamps, theta, omega)
+        self._on_pairs(self.aligner.pairs())
+
+    def input_health(self) -> tuple[dict, list]:
+        """Input counters for /diagnostics and the names of the problems seen."""
+        values = dict(self.input_counters)
+        for g in self.gates.values():
+            values.update(g.counters)
+        for s in self.seqs.values():
+            values.update(s.counters)
+        values.update({f'pairs_{k}': v for k, v in self.aligner.counters.items()})
+        problems = [k for k, v in values.items() if v and (
+            k.startswith('requests_rejected') or k.endswith(('_future', '_backwards', '_lost'))
+            or k == 'angles_rejected_nonfinite')]
+        return values, problems
 
     def _diag(self) -> None:
         from backlash_common.ros import diag_array, diag_status
         age = time.monotonic() - self.last_input
-        stale = age > self.stale_after or self.stale_inputs > self._stale_seen
-        self._stale_seen = self.stale_inputs
+        stale = age > self.stale_after
         innov = [math.sqrt(v) for v in self.est.innovation_sq]
         values = {'steps': self.steps,
                   'update_rate_hz': self.steps / max(time.monotonic() - self.wall0, 1e-9)}
         values.update(self._diag_values())
+        health, problems = self.input_health()
+        values.update(health)
         values.update({'innovation_rms_theta_m': innov[0], 'innovation_rms_theta_l': innov[1],
-                       'rejected_inputs': self.rejected, 'unpaired_angles': self.pairs.unpaired,
-                       'stale_angle_inputs': self.stale_inputs, 'input_age_s': age, 'stale': stale})
-        level = 1 if stale or self.rejected else 0
+                       'input_age_s': age, 'stale': stale})
+        level = 1 if stale or problems else 0
         msg = 'inputs stale: holding the estimate' if stale else (
-            'inputs rejected (see values)' if self.rejected else 'ok')
+            'inputs rejected: ' + ', '.join(problems) if problems else 'ok')
         self.pub_diag.publish(diag_array(self.get_clock().now().to_msg(),
                                          [diag_status(self.get_fully_qualified_name(), values, level, msg)]))
+
+    def close(self) -> None:
+        """Called on shutdown: write the timing log (if asked for)."""
+        self.timing.save()

@@ -1,31 +1,44 @@
 """``plant`` node: the simulated powertrain with its sensors.
 
-Publishes (relative names, QoS in :mod:`.common`):
+Publishes (relative names, QoS in :mod:`backlash_common.ros`):
 
 - ``powertrain/engine/pulses``, ``powertrain/wheel/pulses``
-  (backlash_msgs/PulseEvents): edges batched per ``pulse_batch_period``;
-  a batch with no edge is published too, so a consumer knows that no edge
-  happened up to its stamp.
+  (backlash_msgs/PulseEvents): edges batched per ``pulse_batch_period``
+  (10 ms); a batch with no edge is published too, so a consumer knows that
+  no edge happened up to its stamp. ``wheel_stamp_offset``,
+  ``pulse_stamp_jitter`` and ``pulse_drop_rate`` make the two streams look
+  like two sensor ECUs' (:mod:`powertrain_sim.streams`).
 - ``powertrain/engine/torque`` (backlash_msgs/EngineTorque): the ECS sample
   at every control-period boundary; its ``counter`` ticks the loop.
 - ``sim/truth`` (backlash_msgs/PlantTruth): every truth sample of a period.
-- ``/clock`` (rosgraph_msgs/Clock) at every pulse batch, and ``/diagnostics``.
+- ``/clock`` (rosgraph_msgs/Clock) once per period (``publish_clock``), and
+  ``/diagnostics``.
 
 Subscribes ``powertrain/torque_request`` (backlash_msgs/TorqueRequest).
 
 Modes (parameter ``mode``):
 
 - ``lockstep``: after publishing the ECS sample with counter k, the plant
-  waits until a request with ``counter == k`` arrives (or ``lockstep_timeout``
-  wall seconds pass: the last request is held and the timeout counted), then
-  simulates period k. Runs as fast as the slowest node; runs across
-  processes are reproducible.
-- ``realtime``: a wall-clock timer advances one period every
-  ``control_period / realtime_factor`` seconds with the latest request.
+  waits until a valid request with ``counter == k`` arrives (or
+  ``lockstep_timeout`` wall seconds pass: the last request is held and the
+  timeout counted), then simulates period k. Runs as fast as the slowest
+  node; runs across processes are reproducible. Stamps are simulated time.
+- ``realtime``: the wall clock paces the simulation: at wall time
+  ``start + t_k`` the plant simulates the period ending at t_k (catching up
+  if its timer fired late) and publishes its pulses and the ECS sample k.
+  Period k applies the request answering sample k if it has arrived by then
+  (else the last one is held, counted as late). With ``stamps: wall`` (the
+  default in real time at factor 1) every stamp is ``epoch + t`` on the
+  system clock, so nodes without ``use_sim_time`` check the stamps against
+  their own clock, as they would on the car.
 
-Bad input: a non-finite request is ignored (the last valid one is held) and
-counted; a request outside [u_min, T_m_max] is saturated and counted;
-requests answering another counter are counted as late/unexpected.
+Bad input: a non-finite request is ignored and counted (in lockstep the
+plant keeps waiting for a valid reply of the period); a request outside
+[u_min, T_m_max] is saturated and counted; requests answering another
+counter are counted as late. ``/diagnostics`` is WARN while any of those,
+or lockstep timeouts, have happened, and names them; in real time it also
+reports the lag of the simulation behind the wall clock and the latency
+from each ECS sample to its reply (p50, p99, max).
 """
 from __future__ import annotations
 
@@ -37,35 +50,44 @@ from backlash_common.cli import single_threaded_blas
 single_threaded_blas()
 
 from backlash_msgs.msg import EngineTorque, PlantTruth, PulseEvents, TorqueRequest  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.clock import Clock, ClockType  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.task import Future  # noqa: E402
 from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: E402
 
-from ..plant import NS, PlantConfig  # noqa: E402
 from backlash_common.road import RoadParams  # noqa: E402
+from backlash_common.ros import (CLOCK_QOS, COMMAND_QOS, DIAG_QOS, SENSOR_QOS, declare,  # noqa: E402
+                                 diag_array, diag_status, ns_to_time, run_node)
+from backlash_common.timing import Stats, TimingLog  # noqa: E402
+from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
+
+from ..plant import NS, PlantConfig  # noqa: E402
 from ..sensors import EcsConfig, ToothWheelConfig  # noqa: E402
 from ..simulate import Simulator  # noqa: E402
-from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
-from backlash_common.ros import (CLOCK_QOS, COMMAND_QOS, DIAG_QOS, SENSOR_QOS, declare, diag_array,  # noqa: E402
-                     diag_status, ns_to_time, run_node)
-from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from ..streams import PulseBatcher, StreamConfig, stream_lead_ns  # noqa: E402
+from .plant_io import ReplyTimes, pulse_message, truth_message  # noqa: E402
 
 _POS = (lambda v: v > 0, 'must be > 0')
 _NONNEG = (lambda v: v >= 0, 'must be >= 0')
+#: most periods one realtime timer callback simulates to catch up with the wall clock
+MAX_CATCH_UP = 20
 
 
 class PlantNode(Node):
     """Simulated powertrain node (see the module docstring)."""
 
-    def __init__(self):
-        super().__init__('plant')
+    def __init__(self, **node_kwargs):
+        super().__init__('plant', **node_kwargs)
         d = lambda *a, **k: declare(self, *a, **k)  # noqa: E731
         vehicle_file = d('vehicle_file', '', 'vehicle parameter file (SPEC section 2); empty: reference car')
         self.mode = d('mode', 'lockstep', "'lockstep' (wait for each period's command) or 'realtime'",
                       lambda v: v in ('lockstep', 'realtime'), "must be 'lockstep' or 'realtime'")
         self.rt_factor = d('realtime_factor', 1.0, 'realtime mode: simulated seconds per wall second',
                            *_POS)
+        stamps = d('stamps', 'auto', "'sim' (simulated time), 'wall' (system clock: epoch + t; real time "
+                   "at factor 1 only) or 'auto' (wall in real time at factor 1, else sim)",
+                   lambda v: v in ('auto', 'sim', 'wall'), "must be 'auto', 'sim' or 'wall'")
         self.timeout = d('lockstep_timeout', 2.0,
                          'lockstep: wall seconds to wait for a command before holding the last one', *_POS)
         self.start_timeout = d('start_timeout', 30.0,
@@ -78,8 +100,15 @@ class PlantNode(Node):
         self.duration = d('duration', 0.0, 'simulated seconds to run, then exit; 0 runs forever', *_NONNEG)
         step = d('step', 0.001, 'integration and truth sampling step (s)', *_POS)
         period = d('control_period', 0.01, 'ECS sample and control period (s), a multiple of step', *_POS)
-        self.batch = d('pulse_batch_period', 0.001,
+        self.batch = d('pulse_batch_period', 0.01,
                        'pulse batch period (s), a multiple of step dividing control_period', *_POS)
+        offset = d('wheel_stamp_offset', 0.0, "wheel sensor's batch stamps relative to the engine "
+                   "sensor's (s): two ECUs' timers", lambda v: abs(v) < self.batch,
+                   'smaller than pulse_batch_period')
+        jitter = d('pulse_stamp_jitter', 0.0, 'half-width of the uniform jitter of each pulse batch '
+                   'stamp (s)', lambda v: 0 <= v < 0.5 * self.batch, 'in [0, pulse_batch_period / 2)')
+        drop = d('pulse_drop_rate', 0.0, 'probability that a pulse batch message is lost (-)',
+                 lambda v: 0 <= v < 1, 'in [0, 1)')
         model = d('backlash_model', 'physical', "'physical' (eqs. 2.3-2.4), 'deadzone' (2.1) or "
                   "'deadzone_damped' (2.2)")
         true_alpha = d('true_alpha', -1.0, 'true half backlash gap (rad); < 0: the vehicle file\'s')
@@ -89,10 +118,10 @@ class PlantNode(Node):
                   *_NONNEG)
         w_err = d('wheel_tooth_error', 0.0, 'std of the per-tooth position error, ABS wheel (rad)',
                   *_NONNEG)
-        jitter = d('edge_jitter', 0.0, 'std of the edge time jitter (s)', *_NONNEG)
-        seed = d('seed', 0, 'seed of the sensor errors, ECS noise and road random walk')
+        jitter_e = d('edge_jitter', 0.0, 'std of the edge time jitter (s)', *_NONNEG)
+        seed = d('seed', 0, 'seed of the sensor errors, ECS noise, road random walk and batch stamps')
         gain = d('ecs_torque_gain', 1.0, 'gain error of the ECS calculated torque (-)')
-        offset = d('ecs_torque_offset', 0.0, 'offset of the ECS calculated torque (Nm)')
+        ecs_offset = d('ecs_torque_offset', 0.0, 'offset of the ECS calculated torque (Nm)')
         noise = d('ecs_torque_noise', 0.0, 'noise std of the ECS calculated torque (Nm)', *_NONNEG)
         road = RoadParams(
             mass=d('road_mass', 0.0, 'vehicle mass for the road load (kg); 0: J_l / r_wheel^2', *_NONNEG),
@@ -101,30 +130,38 @@ class PlantNode(Node):
             grade=d('road_grade', 0.0, 'road grade (rad, uphill positive)'),
             random_walk_intensity=d('road_random_walk', 0.0,
                                     'intensity of the random-walk road torque (Nm^2/s)', *_NONNEG))
-        self.publish_clock = d('publish_clock', True, 'publish /clock (simulated time)')
+        self.publish_clock = d('publish_clock', True, 'publish /clock (simulated time) once per period')
         self.exit_linger = d('exit_linger', 1.0, 'wall s to keep running after the duration so that '
                              'reliable messages in flight are delivered before the process exits',
                              *_NONNEG)
         self.diag_period = d('diagnostics_period', 1.0, 'wall seconds between /diagnostics messages', *_POS)
+        timing_dir = d('timing_log', '', 'folder for plant_timing.npz (ECS sample, request and pulse '
+                       'batch wall times, for the graph benchmark); empty: none')
 
+        if stamps == 'wall' and (self.mode != 'realtime' or self.rt_factor != 1.0):
+            raise ValueError("parameter 'stamps': 'wall' needs mode 'realtime' at realtime_factor 1")
+        self.wall_stamps = stamps == 'wall' or (stamps == 'auto' and self.mode == 'realtime'
+                                               and self.rt_factor == 1.0)
         vehicle = load_vehicle(vehicle_file or reference_vehicle_path())
         if true_alpha >= 0:
             vehicle = vehicle.replace(alpha=true_alpha)
         self.vehicle = vehicle
-        step_ns = int(round(step * NS))
-        period_ns = int(round(period * NS))
-        batch_ns = int(round(self.batch * NS))
+        step_ns, period_ns, batch_ns = (int(round(x * NS)) for x in (step, period, self.batch))
         if period_ns % step_ns or batch_ns % step_ns or period_ns % batch_ns:
             raise ValueError("parameters 'control_period', 'pulse_batch_period' and 'step': the period "
                              'must be a multiple of the batch, and the batch of the step')
+        self.period_ns = period_ns
         self.sim = Simulator(
             vehicle, PlantConfig(step=step, backlash_model=model, road=road),
-            engine_sensor=ToothWheelConfig(e_err, jitter, seed * 7 + 1),
-            wheel_sensor=ToothWheelConfig(w_err, jitter, seed * 7 + 2),
-            ecs=EcsConfig(period=period, torque_gain=gain, torque_offset=offset,
+            engine_sensor=ToothWheelConfig(e_err, jitter_e, seed * 7 + 1),
+            wheel_sensor=ToothWheelConfig(w_err, jitter_e, seed * 7 + 2),
+            ecs=EcsConfig(period=period, torque_gain=gain, torque_offset=ecs_offset,
                           torque_noise_std=noise, seed=seed * 7 + 3),
             v0=v0, a0=a0, seed=seed * 7 + 4, record=False)
-        self.steps_per_batch = batch_ns // step_ns
+        streams = (StreamConfig(self.batch, 0.0, jitter, drop, seed * 7 + 5),
+                   StreamConfig(self.batch, offset, jitter, drop, seed * 7 + 6))
+        lead = stream_lead_ns(streams)
+        self.batchers = (PulseBatcher(streams[0], lead), PulseBatcher(streams[1], lead))
 
         self.pub_engine = self.create_publisher(PulseEvents, 'powertrain/engine/pulses', SENSOR_QOS)
         self.pub_wheel = self.create_publisher(PulseEvents, 'powertrain/wheel/pulses', SENSOR_QOS)
@@ -136,15 +173,16 @@ class PlantNode(Node):
                                             self._on_request, COMMAND_QOS)
         self.done = Future()
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
-        # counters for /diagnostics
-        self.periods = 0
-        self.timeouts = 0
-        self.late = 0
-        self.rejected = 0
-        self.saturated = 0
-        self.awaiting = None  # ECS counter whose command we wait for
-        self.pending_u = None  # latest valid request
-        self.wall_start = None
+        self.timing = TimingLog(timing_dir, 'plant')
+        self.replies = ReplyTimes(self.timing)
+        self.lag = Stats()
+        self.counters = {'periods': 0, 'lockstep_timeouts': 0, 'late_requests': 0,
+                         'requests_rejected_nonfinite': 0, 'requests_saturated': 0}
+        self.awaiting = None   # ECS counter of the period to simulate next
+        self.pending = None    # (u, counter) of the latest valid request
+        self.truth_seq = 0
+        self.epoch_ns = 0      # node-clock time of simulated t = 0
+        self.mono0 = None      # monotonic ns at simulated t = 0 (real time pacing)
         self.wait_since = None
         self.started = False
         self.finished = False
@@ -155,7 +193,8 @@ class PlantNode(Node):
         self.diag_timer = self.create_timer(self.diag_period, self._publish_diag, clock=self.steady)
         self.get_logger().info(
             f'plant ready: {vehicle.name or "vehicle"} alpha={vehicle.alpha} rad, mode={self.mode}, '
-            f'period={period} s, duration={self.duration or "inf"} s')
+            f'period={period} s, batches {self.batch} s, stamps {"wall" if self.wall_stamps else "sim"}, '
+            f'duration={self.duration or "inf"} s')
 
     # ----------------------------------------------------------------- start
     def _ready(self) -> bool:
@@ -173,23 +212,30 @@ class PlantNode(Node):
 
     def _start(self) -> None:
         self.started = True
-        self.wall_start = time.monotonic()
+        self.mono0 = time.monotonic_ns()
+        if self.wall_stamps:
+            self.epoch_ns = time.time_ns() // 1_000_000 * 1_000_000   # a whole ms: stamps on a ms grid
         self.get_logger().info('starting the simulation')
+        if self.mode == 'realtime':
+            # a timer anchored at the start: it fires at every period of the wall clock
+            self.destroy_timer(self.timer)
+            self.timer = self.create_timer(self.period_ns * 1e-9 / self.rt_factor, self._on_timer,
+                                           clock=self.steady)
         self._publish_ecs()
 
     # ----------------------------------------------------------------- loop
     def _on_request(self, msg: TorqueRequest) -> None:
         if self.finished:
             return
+        c = self.counters
         if self.mode == 'lockstep' and self.awaiting is not None and msg.counter != self.awaiting:
-            self.late += 1
+            c['late_requests'] += 1
             return
         if not math.isfinite(msg.torque):
-            self.rejected += 1
-            if self.mode == 'lockstep':
-                self._advance(None)
+            c['requests_rejected_nonfinite'] += 1   # the valid reply of the period may still come
             return
-        self.pending_u = msg.torque
+        self.replies.on_reply(msg.counter)
+        self.pending = (msg.torque, msg.counter)
         if self.mode == 'lockstep' and self.awaiting is not None:
             self._advance(msg.torque)
 
@@ -206,9 +252,18 @@ class PlantNode(Node):
                 self._start()
             return
         if self.mode == 'realtime':
-            self._advance(self.pending_u)
+            wall = (time.monotonic_ns() - self.mono0) * self.rt_factor
+            for _ in range(MAX_CATCH_UP):
+                if self.finished or self.sim.plant.t_ns + self.period_ns > wall:
+                    break
+                u = None
+                if self.pending is not None:
+                    u, counter = self.pending
+                    if counter != self.awaiting:
+                        self.counters['late_requests'] += 1   # its reply is not here: hold the last
+                self._advance(u)
         elif self.wait_since is not None and time.monotonic() - self.wait_since > self.timeout:
-            self.timeouts += 1
+            self.counters['lockstep_timeouts'] += 1
             self.get_logger().warn(f'no command for ECS counter {self.awaiting} within '
                                    f'{self.timeout} s: holding the last request', throttle_duration_sec=5.0)
             self._advance(None)
@@ -218,9 +273,9 @@ class PlantNode(Node):
         before = sim.plant.requests_saturated
         if u is not None:
             sim.plant.request_torque(u)
-        self.saturated += sim.plant.requests_saturated - before
+        self.counters['requests_saturated'] += sim.plant.requests_saturated - before
         steps = [sim.step() for _ in range(sim.steps_per_period)]
-        self.periods += 1
+        self.counters['periods'] += 1
         self._publish_period(steps)
         if self.duration > 0 and sim.t >= self.duration - 1e-12:
             self._publish_diag()
@@ -242,59 +297,61 @@ class PlantNode(Node):
         s = self.sim.sample_ecs()
         msg = EngineTorque(counter=s.counter, torque_request=float(s.torque_request),
                            engine_torque=float(s.engine_torque), engine_speed=float(s.engine_speed))
-        msg.header.stamp = ns_to_time(self.sim.plant.t_ns)
+        stamp = self.epoch_ns + self.sim.plant.t_ns
+        msg.header.stamp = ns_to_time(stamp)
         msg.header.frame_id = 'ecs'
         self.awaiting = s.counter
         self.wait_since = time.monotonic()
+        if self.mode == 'realtime':
+            self.lag.add((time.monotonic_ns() - self.mono0) * self.rt_factor - self.sim.plant.t_ns)
         self.pub_ecs.publish(msg)
+        self.replies.on_publish(s.counter, stamp)
 
     def _publish_period(self, steps) -> None:
-        v = self.vehicle
-        k = self.steps_per_batch
-        for start in range(0, len(steps), k):
-            chunk = steps[start:start + k]
-            t_ns = int(round(chunk[-1][0].t * NS))
-            stamp = ns_to_time(t_ns)
-            for pub, sensor, idx, name in ((self.pub_engine, self.sim.engine, 1, 'engine'),
-                                           (self.pub_wheel, self.sim.wheel, 2, 'wheel')):
-                msg = PulseEvents(edge_count=sensor.edge_count & 0xFFFFFFFF, teeth=sensor.teeth,
-                                  missing_teeth=sensor.missing, timer_resolution=sensor.timer_resolution)
-                msg.header.stamp = stamp
-                msg.header.frame_id = name
-                edges = []
-                for item in chunk:
-                    edges.extend(item[idx])
-                # edge_count must be the count at the end of this batch
-                later = sum(len(item[idx]) for item in steps[start + k:])
-                msg.edge_count = (sensor.edge_count - later) & 0xFFFFFFFF
-                msg.edge_stamps_ns = edges
-                pub.publish(msg)
-            if self.publish_clock:
-                self.pub_clock.publish(ClockMsg(clock=stamp))
-        truth = PlantTruth(alpha=float(v.alpha))
-        truth.header.stamp = ns_to_time(int(round(steps[-1][0].t * NS)))
-        cols = list(zip(*[s[0] for s in steps]))
-        (truth.t, truth.theta_m, truth.omega_m, truth.theta_l, truth.omega_l, truth.t_m, truth.t_l,
-         truth.t_s, truth.theta_b, truth.theta_d, truth.accel, truth.u_delayed) = [list(c) for c in cols]
-        self.pub_truth.publish(truth)
+        t_ns = self.sim.plant.t_ns
+        for k, (pub, sensor, name) in enumerate(((self.pub_engine, self.sim.engine, 'engine'),
+                                                 (self.pub_wheel, self.sim.wheel, 'wheel'))):
+            edges = [e for s in steps for e in s[k + 1]]
+            for batch in self.batchers[k].cut(t_ns, edges):
+                if not batch.dropped:
+                    pub.publish(pulse_message(batch, sensor, name, self.epoch_ns))
+                    self.timing.record(name, batch.stamp_ns + self.epoch_ns, time.time_ns())
+        stamp = ns_to_time(self.epoch_ns + t_ns)
+        if self.publish_clock:
+            self.pub_clock.publish(ClockMsg(clock=stamp))
+        self.pub_truth.publish(truth_message(steps, self.vehicle.alpha, self.truth_seq, self.epoch_ns, t_ns))
+        self.truth_seq = (self.truth_seq + 1) & 0xFFFFFFFF
 
     def _publish_diag(self) -> None:
         sim = self.sim
-        wall = time.monotonic() - self.wall_start if self.wall_start else 0.0
-        values = {
-            'sim_time': sim.t, 'periods': self.periods, 'mode': self.mode,
+        c = self.counters
+        wall = (time.monotonic_ns() - self.mono0) * 1e-9 if self.mono0 else 0.0
+        values = dict(c)
+        values.update({
+            'sim_time': sim.t, 'mode': self.mode, 'stamps': 'wall' if self.wall_stamps else 'sim',
             'realtime_factor': sim.t / wall if wall > 0 else 0.0,
-            'lockstep_timeouts': self.timeouts, 'late_requests': self.late,
-            'requests_rejected_nonfinite': self.rejected, 'requests_saturated': self.saturated,
             'torque_request': sim.plant.u_request, 'engine_edges': sim.engine.edge_count,
             'wheel_edges': sim.wheel.edge_count, 'started': self.started,
-        }
-        bad = self.timeouts or self.rejected or self.saturated
+            'pulse_batches_dropped': sum(b.dropped for b in self.batchers)})
+        values.update(self.replies.latency.summary('request_latency_ms', 1e3))
+        if self.mode == 'realtime':
+            values.update(self.lag.summary('lag_ms', 1e-6))
+        bad = [f'{k.replace("_", " ")}: {c[k]}' for k in ('lockstep_timeouts', 'requests_rejected_nonfinite',
+                                                         'requests_saturated', 'late_requests') if c[k]]
         level = 1 if bad else 0
-        message = 'ok' if not bad else 'inputs held, rejected or saturated (see values)'
-        self.pub_diag.publish(diag_array(ns_to_time(sim.plant.t_ns),
+        message = 'ok' if not bad else 'commands held, rejected or saturated: ' + ', '.join(bad)
+        self.pub_diag.publish(diag_array(ns_to_time(self.epoch_ns + sim.plant.t_ns),
                                          [diag_status(self.get_fully_qualified_name(), values, level,
                                                       message, 'powertrain_sim')]))
+
+    def close(self) -> None:
+        """Called on shutdown: write the timing log (if asked for)."""
+        self.timing.save()
+
+
+
+#: the node class (for the composed mode, backlash_common.container)
+NODE_CLASS = PlantNode
 
 
 def main(args=None):

@@ -1,8 +1,9 @@
 """``recorder`` node: collect the plant truth and the torque signals.
 
 Subscribes ``sim/truth``, ``powertrain/torque_request`` and
-``powertrain/engine/torque`` and keeps them in memory; on shutdown (or
-``save()``) writes ``truth.csv`` (SPEC section 3 columns plus shaft torque,
+``powertrain/engine/torque`` and keeps them in memory, on simulated time
+(after :meth:`Recorder.finish`: the stamps minus the plant's stamping
+epoch, see backlash_msgs/PlantTruth.epoch_ns); on shutdown (or ``save()``) writes ``truth.csv`` (SPEC section 3 columns plus shaft torque,
 road torque and acceleration) and ``torque.csv`` to ``out_dir``. The demo
 and the integration tests embed the same class in their own process.
 """
@@ -23,12 +24,13 @@ TRUTH_KEYS = ('t', 'theta_m', 'omega_m', 'theta_l', 'omega_l', 't_m', 't_l', 't_
 class Recorder(Node):
     """Keeps the truth, torque requests and ECS samples of a run."""
 
-    def __init__(self, name: str = 'recorder', out_dir: str = ''):
-        super().__init__(name)
+    def __init__(self, name: str = 'recorder', out_dir: str = '', **node_kwargs):
+        super().__init__(name, **node_kwargs)
         self.out_dir = declare(self, 'out_dir', out_dir, 'folder for truth.csv and torque.csv; '
                                'empty: keep in memory only')
         self.truth = {k: [] for k in TRUTH_KEYS}
         self.alpha = None
+        self.epoch_ns = None  # the plant's stamping epoch (from sim/truth)
         self.requests = []  # (t, counter, torque)
         self.ecs = []       # (t, counter, torque_request, engine_torque, engine_speed)
         self.truth_msgs = 0
@@ -36,17 +38,34 @@ class Recorder(Node):
         self.create_subscription(TorqueRequest, 'powertrain/torque_request', self._on_request, COMMAND_QOS)
         self.create_subscription(EngineTorque, 'powertrain/engine/torque', self._on_ecs, SENSOR_QOS)
 
+    #: lists whose rows start with a stamp (ns) that :meth:`finish` turns into simulated time (s)
+    TIMED = ('requests', 'ecs')
+
+    def finish(self) -> None:
+        """After the run: the rows' stamps (ns) become simulated time (s), the epoch subtracted.
+
+        (Rows keep the raw stamp until then: in real time a request can arrive
+        before the first truth message that tells the epoch.)
+        """
+        epoch = self.epoch_ns or 0
+        for name in self.TIMED:
+            rows = getattr(self, name)
+            for k, row in enumerate(rows):
+                if isinstance(row[0], int):
+                    rows[k] = ((row[0] - epoch) * 1e-9,) + tuple(row[1:])
+
     def _on_truth(self, msg: PlantTruth) -> None:
         self.truth_msgs += 1
+        self.epoch_ns = int(msg.epoch_ns)
         for k in TRUTH_KEYS:
             self.truth[k].extend(getattr(msg, k))
         self.alpha = msg.alpha
 
     def _on_request(self, msg: TorqueRequest) -> None:
-        self.requests.append((time_to_ns(msg.header.stamp) * 1e-9, msg.counter, msg.torque))
+        self.requests.append((time_to_ns(msg.header.stamp), msg.counter, msg.torque))
 
     def _on_ecs(self, msg: EngineTorque) -> None:
-        self.ecs.append((time_to_ns(msg.header.stamp) * 1e-9, msg.counter, msg.torque_request,
+        self.ecs.append((time_to_ns(msg.header.stamp), msg.counter, msg.torque_request,
                          msg.engine_torque, msg.engine_speed))
 
     def truth_arrays(self) -> dict:
@@ -57,6 +76,7 @@ class Recorder(Node):
 
     def save(self) -> None:
         """Write the CSV files to out_dir (if set)."""
+        self.finish()
         if not self.out_dir:
             return
         out = Path(self.out_dir)

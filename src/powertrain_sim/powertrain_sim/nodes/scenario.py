@@ -10,7 +10,9 @@ at time t_k it publishes, stamped t_k,
   a_ref(t_k), answering the ECS counter (so the plant's lockstep advances).
 
 Being tick-driven it is reproducible in lockstep and follows the plant's
-pace in real time. ``/diagnostics`` reports ticks and the current request.
+pace in real time. With a plant that stamps on the wall clock the profile's
+time is ``counter x ecs_period`` (``time_base: counter``); the messages
+carry the tick's stamp either way. ``/diagnostics`` reports ticks and the current request.
 """
 from __future__ import annotations
 
@@ -36,8 +38,8 @@ from backlash_common.ros import (COMMAND_QOS, DIAG_QOS, SENSOR_QOS, declare, dia
 class ScenarioNode(Node):
     """Driver profile node (see the module docstring)."""
 
-    def __init__(self):
-        super().__init__('scenario')
+    def __init__(self, **node_kwargs):
+        super().__init__('scenario', **node_kwargs)
         d = lambda *a, **k: declare(self, *a, **k)  # noqa: E731
         name = d('scenario', 'tip_in', f'driving scenario, one of {", ".join(SCENARIOS)}',
                  lambda v: v in SCENARIOS, f'must be one of {SCENARIOS}')
@@ -50,6 +52,11 @@ class ScenarioNode(Node):
                         "must be 'torque' or 'pedal'")
         vehicle_file = d('vehicle_file', '', "vehicle file of the driver's feed-forward model; "
                          'empty: reference car')
+        self.time_base = d('time_base', 'stamp', "time of a tick for the profile: 'stamp' (its stamp is "
+                           "simulated time) or 'counter' (counter x ecs_period: a plant stamping on the "
+                           'wall clock)', lambda v: v in ('stamp', 'counter'), "must be 'stamp' or 'counter'")
+        self.ecs_period = d('ecs_period', 0.01, 'ECS period (s), for time_base counter', lambda v: v > 0,
+                            'must be > 0')
         rate = d('torque_rate_limit', 0.0, 'open loop: largest change of the request (Nm/s); '
                  '0: steps as in thesis Fig. 3.1', lambda v: v >= 0, 'must be >= 0')
         a_rel = d('pedal_a_released', PedalMap().a_released,
@@ -73,11 +80,13 @@ class ScenarioNode(Node):
                                f'{self.profile.duration:.1f} s, output={self.output}')
 
     def _on_tick(self, msg: EngineTorque) -> None:
-        t = time_to_ns(msg.header.stamp) * 1e-9
+        t = (msg.counter * self.ecs_period if self.time_base == 'counter'
+             else time_to_ns(msg.header.stamp) * 1e-9)
         a_ref = self.profile.a_ref(t)
         self.ticks += 1
         if self.output == 'pedal':
-            out = DriverDemand(pedal=self.pedal_map.pedal(a_ref), acceleration_request=a_ref)
+            out = DriverDemand(pedal=self.pedal_map.pedal(a_ref), acceleration_request=a_ref,
+                               seq=self.ticks & 0xFFFFFFFF)
             out.header.stamp = msg.header.stamp
             self.pub_pedal.publish(out)
             self.last = (t, a_ref, out.pedal)
@@ -94,6 +103,10 @@ class ScenarioNode(Node):
                   ('pedal' if self.output == 'pedal' else 'torque_request'): value}
         self.pub_diag.publish(diag_array(self.get_clock().now().to_msg(),
                                          [diag_status(self.get_fully_qualified_name(), values)]))
+
+
+#: the node class (for the composed mode, backlash_common.container)
+NODE_CLASS = ScenarioNode
 
 
 def main(args=None):

@@ -1,0 +1,135 @@
+"""The closed loop in real time, measured: ``make bench`` graph suite and ``demo --realtime``.
+
+:func:`measure_realtime` runs ``config/graphs/sim_closed_loop_realtime.yaml``
+(plant paced by the wall clock, every node its own process, or with
+``composed`` the in-vehicle nodes in one) with the plant's, the state
+estimator's and the arbiter's timing logs on, one external
+:class:`~backlash_controller.observer.Observer` (``powertrain/engine/torque``,
+``powertrain/torque_request``, ``control/status``, ``/diagnostics``) and a
+CPU meter reading every process from the operating system, and returns the
+figures of issue 9 (keys of ``results/bench/graph.json``):
+
+``plant_lag_max_ms``, ``stale_fallback_periods``, ``cpu_cores`` (per
+node) and ``cpu_cores_vehicle`` (prefilters, estimators, arbiter),
+``request_latency_p50_ms``, ``request_latency_p99_ms``,
+``pulse_to_state_latency_p99_ms``, ``lost_messages`` (and per topic and
+node in ``lost_by_topic``).
+
+:func:`bench_graph` is the benchmark: 300 s of the graph (the issue asks
+for the figures over 120 s and for no loss over 5 minutes: one 5-minute
+run gives both), targets checked.
+"""
+from __future__ import annotations
+
+import shutil
+import tempfile
+import time
+from pathlib import Path
+from typing import Callable, Optional
+
+from backlash_common.bench import Figure, machine_info
+
+__all__ = ['measure_realtime', 'bench_graph', 'VEHICLE_NODES', 'REALTIME_GRAPH']
+
+REALTIME_GRAPH = 'sim_closed_loop_realtime.yaml'
+#: the nodes that run in the car (their CPU is the budget)
+VEHICLE_NODES = ('engine_prefilter', 'wheel_prefilter', 'size_estimator', 'state_estimator', 'arbiter')
+
+
+def measure_realtime(overrides: Optional[dict] = None, seconds: float = 120.0, log_dir: Optional[Path] = None,
+                     recorder_factory: Optional[Callable] = None, echo: bool = False, composed: bool = False,
+                     warmup: float = 5.0, law: str = 'lq', config: str = REALTIME_GRAPH) -> tuple:
+    """Run the real-time closed loop for ``seconds`` and measure it.
+
+    Returns (figures, recorder or None, observer, exit code). ``warmup``:
+    simulated seconds left out of the CPU and latency window at the start.
+    """
+    from powertrain_sim.demo import record_graph
+    from powertrain_sim.graph import load_graph
+    from powertrain_sim.procstat import CpuMeter
+
+    from .observer import TOPICS, Observer
+    from .rt_figures import fallback_after_takeover, timing_figures
+    tmp = Path(tempfile.mkdtemp(prefix='backlash_rt_'))
+    timing = tmp / 'timing'
+    ov = {k: dict(v) for k, v in (overrides or {}).items()}
+    base = load_graph(config).nodes[0].parameters.get('wait_topics', [])
+    ov.setdefault('plant', {}).update({'duration': seconds, 'timing_log': str(timing),
+                                       'wait_topics': list(base) + list(TOPICS), 'start_delay': 1.0})
+    ov.setdefault('scenario', {}).setdefault('seconds', seconds)
+    for node in ('state_estimator', 'arbiter'):
+        ov.setdefault(node, {})['timing_log'] = str(timing)
+    meter = CpuMeter()
+    made = {}
+
+    def observer():
+        made['observer'] = Observer()
+        return made['observer']
+
+    def sample(runner, rec):
+        obs = made.get('observer')
+        meter.sample({n: p.pid for n, p in runner.procs.items()}, obs.sim_t if obs else 0.0)
+
+    try:
+        if recorder_factory is None:
+            rec, code = record_graph(config, ov, seconds * 1.5 + 120, log_dir or tmp / 'logs', echo=echo,
+                                     recorder_factory=observer, on_sample=sample, composed=composed)
+            obs, rec = rec, None
+        else:
+            rec, code = record_graph(config, ov, seconds * 1.5 + 120, log_dir or tmp / 'logs', echo=echo,
+                                     recorder_factory=recorder_factory, on_sample=sample, composed=composed,
+                                     extra_nodes=[observer], progress_every=10.0)
+            obs = made['observer']
+        figures = timing_figures(timing, warmup, seconds - 0.5)
+        cores, wall = meter.cores(warmup, seconds - 0.5)
+        vehicle = [n for n in cores if n in VEHICLE_NODES or n == 'vehicle']
+        figures['cpu_cores'] = cores
+        figures['cpu_cores_vehicle'] = sum(cores[n] for n in vehicle)
+        figures['cpu_window_wall_s'] = wall
+        status = obs.status_rows()
+        periods, takeover, reasons = fallback_after_takeover(status, law)
+        figures['stale_fallback_periods'] = periods
+        figures['takeover_s'] = takeover
+        figures['fallback_decisions_after_takeover'] = reasons[:50]
+        figures['control_periods'] = len(status)
+        losses = obs.losses()
+        figures['lost_by_topic'] = losses
+        figures['lost_messages'] = int(sum(losses.values()))
+        figures['diagnostics'] = {n: {'level': obs.diag_level.get(n), 'message': obs.diag_message.get(n)}
+                                  for n in sorted(obs.diag)}
+        figures['composed'] = composed
+        figures['seconds'] = seconds
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return figures, rec, obs, code
+
+
+def bench_graph(seconds: float = 300.0) -> dict:
+    """The graph benchmark (``results/bench/graph.json``)."""
+    t = time.monotonic()
+    fig, _, _, code = measure_realtime(seconds=seconds)
+    if code != 0:
+        raise RuntimeError(f'the real-time graph failed (exit code {code})')
+    res = {'benchmark': 'graph', 'graph': REALTIME_GRAPH}
+    res.update(fig)
+    f = fig
+    res['figures'] = [
+        Figure(f'plant lag behind the wall clock, max over {seconds:.0f} s', f['plant_lag_max_ms'], '<= 20',
+               f['plant_lag_max_ms'] <= 20, 'ms'),
+        Figure('control periods on the fallback once alpha_hat is learnt', f['stale_fallback_periods'], '0',
+               f['stale_fallback_periods'] == 0),
+        Figure('CPU of the in-vehicle nodes (5 processes)', f['cpu_cores_vehicle'], '<= 0.5 (goal 0.25)',
+               f['cpu_cores_vehicle'] <= 0.5, 'cores'),
+        Figure('request latency ECS sample -> request, p50', f['request_latency_p50_ms'], None, None, 'ms'),
+        Figure('request latency ECS sample -> request, p99', f['request_latency_p99_ms'], '<= 5 (goal 2)',
+               f['request_latency_p99_ms'] is not None and f['request_latency_p99_ms'] <= 5, 'ms'),
+        Figure('pulse batch -> state estimate latency, p99', f['pulse_to_state_latency_p99_ms'], None, None,
+               'ms'),
+        Figure(f'messages lost over {seconds:.0f} s (all topics, sequence counters)', f['lost_messages'], '0',
+               f['lost_messages'] == 0),
+    ]
+    for name, cores in sorted(f['cpu_cores'].items()):
+        res['figures'].append(Figure(f'CPU {name}', cores, None, None, 'cores'))
+    res['machine'] = machine_info()
+    res['run_wall_s'] = time.monotonic() - t
+    return res

@@ -1,8 +1,8 @@
-"""Shared fixtures of the ROS-free simulation-core tests.
+"""Shared fixtures of the tests.
 
-The tests run against an installed ``powertrain_sim`` (venv, colcon). Only when
-that import fails (plain source checkout without PYTHONPATH) is the source folder
-``src/powertrain_sim`` put on ``sys.path``.
+The tests run against the installed packages (venv, colcon: ``make test``).
+Only when that import fails (plain source checkout without the workspace
+sourced) are the source folders of the ROS-free packages put on ``sys.path``.
 """
 from __future__ import annotations
 
@@ -17,11 +17,9 @@ for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
 try:
     import backlash_common.vehicle  # noqa: F401
 except ImportError:
-    _SRC = Path(__file__).resolve().parent.parent / 'src' / 'powertrain_sim'
-    sys.path.insert(0, str(_SRC))
-    for _name in [m for m in sys.modules if m == 'powertrain_sim' or m.startswith('powertrain_sim.')]:
-        del sys.modules[_name]
-    import backlash_common.vehicle  # noqa: F401,E402
+    _SRC = Path(__file__).resolve().parent.parent / 'src'
+    for _pkg in ('backlash_common', 'powertrain_sim', 'backlash_estimator', 'backlash_controller'):
+        sys.path.insert(0, str(_SRC / _pkg))
 
 import pytest  # noqa: E402
 
@@ -39,3 +37,17 @@ def ref_yaml_text():
     """Text of the reference vehicle file."""
     from backlash_common.vehicle import reference_vehicle_path
     return reference_vehicle_path().read_text()
+
+
+@pytest.fixture(scope='session')
+def tip_in_sim(ref_vehicle):
+    """A 1.5 s open-loop tip-in (t0 = 0.3 s) with per-tooth errors on both sensors (seeds 11, 12)."""
+    from backlash_common.road import RoadParams
+    from powertrain_sim.scenarios import OpenLoopTorque, tip_in
+    from powertrain_sim.sensors import ToothWheelConfig
+    from powertrain_sim.simulate import simulate
+    v = ref_vehicle
+    driver = OpenLoopTorque(v, RoadParams(), tip_in(t0=0.3, duration=1.5))
+    return v, simulate(v, lambda t, s: driver(t), 1.5,
+                       engine_sensor=ToothWheelConfig(position_error_std=1e-3 / 3, seed=11),
+                       wheel_sensor=ToothWheelConfig(position_error_std=1e-3, seed=12))

@@ -46,8 +46,11 @@ def test_closed_loop_graph(domain, tmp_path):
     node.create_subscription(EngineTorque, 'powertrain/engine/torque', ticks.append, SENSOR_QOS)
     node.create_subscription(PlantTruth, 'sim/truth', truth.append, SENSOR_QOS)
     node.create_subscription(DiagnosticArray, '/diagnostics', diag.append, DIAG_QOS)
+    wait = load_graph('sim_closed_loop.yaml').nodes[0].parameters['wait_topics']
     spec = load_graph('sim_closed_loop.yaml', {
-        'plant': {'duration': SECONDS, 'start_delay': 2.0},
+        # the plant starts once this collector is subscribed too
+        'plant': {'duration': SECONDS, 'start_delay': 2.0,
+                  'wait_topics': wait + ['control/status', 'sim/truth', 'powertrain/engine/torque:3']},
         'scenario': {'seconds': SECONDS},
         'arbiter': {'controller': 'lq', 'min_traverses': 0, 'input_timeout': 10.0}})
     with GraphRunner(spec, echo=False, log_dir=tmp_path) as runner:

@@ -22,6 +22,7 @@ from powertrain_sim.graph import load_graph  # noqa: E402
 from backlash_common.ros import DIAG_QOS, SENSOR_QOS, drain, time_to_ns  # noqa: E402
 from powertrain_sim.run_graph import GraphRunner  # noqa: E402
 
+from backlash_estimator.est_metrics import theta_b_rms_error  # noqa: E402
 from graph_util import domain_fixture, log_tails  # noqa: E402
 
 ALPHA = 0.029
@@ -31,22 +32,23 @@ SECONDS = 20.0
 domain = domain_fixture(150)
 
 
-def test_alpha_on_the_topic_converges(domain, tmp_path):
+def _run_estimation(tmp_path, plant_extra=None):
+    """The estimation graph for SECONDS; the size, state, truth and diagnostics messages."""
     node = rclpy.create_node('test_estimation_collector')
     size, state, truth, diag = [], [], [], []
     node.create_subscription(BacklashSize, 'estimation/backlash/size', size.append, SENSOR_QOS)
     node.create_subscription(PowertrainStates, 'estimation/powertrain/state', state.append, SENSOR_QOS)
     node.create_subscription(PlantTruth, 'sim/truth', truth.append, SENSOR_QOS)
     node.create_subscription(DiagnosticArray, '/diagnostics', diag.append, DIAG_QOS)
+    plant = {'duration': SECONDS, 'true_alpha': ALPHA, 'start_delay': 2.0,
+             'wait_topics': ['powertrain/engine/torque', 'powertrain/engine/pulses',
+                             'powertrain/wheel/pulses', 'sim/truth',
+                             'estimation/engine/angle:2', 'estimation/wheel/angle:2',
+                             'estimation/backlash/size:2', 'estimation/powertrain/state',
+                             'powertrain/torque_request:3']}
+    plant.update(plant_extra or {})
     spec = load_graph('sim_estimation.yaml', {
-        'plant': {'duration': SECONDS, 'true_alpha': ALPHA, 'start_delay': 2.0,
-                  'wait_topics': ['powertrain/engine/torque', 'powertrain/engine/pulses',
-                                  'powertrain/wheel/pulses', 'sim/truth',
-                                  'estimation/engine/angle:2', 'estimation/wheel/angle:2',
-                                  'estimation/backlash/size:2', 'estimation/powertrain/state',
-                                  'powertrain/torque_request:3']},
-        'scenario': {'seconds': SECONDS},
-        'size_estimator': {'initial_alpha': ALPHA / 2}})
+        'plant': plant, 'scenario': {'seconds': SECONDS}, 'size_estimator': {'initial_alpha': ALPHA / 2}})
     with GraphRunner(spec, echo=False, log_dir=tmp_path) as runner:
         end = time.monotonic() + 240
         exited = None
@@ -59,6 +61,41 @@ def test_alpha_on_the_topic_converges(domain, tmp_path):
         runner.stop()
         assert runner.exit_code() == 0, log_tails(tmp_path, runner.codes)
     node.destroy_node()
+    return size, state, truth, diag
+
+
+def _figures(size, state, truth):
+    """Final alpha_hat and the theta_b RMS error / alpha over the second half's gap episodes."""
+    tt = np.concatenate([m.t for m in truth])
+    tb = np.concatenate([m.theta_b for m in truth])
+    st_t = np.concatenate([np.asarray(m.stamps_ns) for m in state]) * 1e-9
+    st_tb = np.concatenate([np.asarray(m.x)[6::7] for m in state])
+    half = tt >= SECONDS / 2
+    rms = theta_b_rms_error(tt[half], tb[half], st_t, st_tb, ALPHA)
+    return size[-1].alpha_hat, rms
+
+
+def test_independent_sensor_streams_estimate_as_well_as_aligned_ones(domain, tmp_path):
+    """Wheel batches stamped 0.37 ms off the engine's, +-0.2 ms jitter, 0.5 % lost: within 10 % of aligned."""
+    aligned = _figures(*_run_estimation(tmp_path / 'aligned')[:3])
+    size, state, truth, diag = _run_estimation(tmp_path / 'ecu', {
+        'wheel_stamp_offset': 0.00037, 'pulse_stamp_jitter': 0.0002, 'pulse_drop_rate': 0.005, 'seed': 3})
+    ecu = _figures(size, state, truth)
+    assert abs(ecu[0] - aligned[0]) <= 0.10 * aligned[0], (ecu, aligned)
+    assert abs(ecu[1] - aligned[1]) <= 0.10 * aligned[1], (ecu, aligned)
+    assert abs(ecu[0] - ALPHA) / ALPHA < 0.05
+    # the streams really were independent and lossy: the prefilters saw lost batches,
+    # the estimators interpolated (stamps off the grid) and counted what they lost
+    pf = {st.name.split('/')[-1]: {kv.key: kv.value for kv in st.values}
+          for arr in diag for st in arr.status if 'prefilter' in st.name}
+    lost = sum(int(pf[n]['batches_lost']) for n in ('engine_prefilter', 'wheel_prefilter'))
+    assert 2 <= lost <= 40, lost          # 0.5 % of 2 x 2000 batches: ~20
+    stamps = [time_to_ns(m.header.stamp) for m in size]
+    assert all(s % 10_000_000 == 0 for s in stamps), 'the size estimates keep the ECS grid'
+
+
+def test_alpha_on_the_topic_converges(domain, tmp_path):
+    size, state, truth, diag = _run_estimation(tmp_path)
     t_end_ns = int(SECONDS * 1e9)
     # the size estimates of the drive arrived at 100 Hz, in order and without
     # holes (this collector, started last, may miss the first and last few)

@@ -16,9 +16,6 @@ from backlash_estimator.prefilter import (DEFAULTS, EventPrefilter, QuantizedAng
 from backlash_estimator.pulses import PulseDecoder, quantised_angle
 from powertrain_sim.plant import steady_state
 from backlash_common.road import RoadLoad, RoadParams
-from powertrain_sim.scenarios import OpenLoopTorque, tip_in
-from powertrain_sim.sensors import ToothWheelConfig
-from powertrain_sim.simulate import simulate
 
 TWO_PI = 2 * math.pi
 RES = 2e-6
@@ -385,12 +382,8 @@ def test_make_prefilter_defaults():
 
 # ----------------------------------------------------------------- the real simulator
 @pytest.fixture(scope='module')
-def tip_in_record(ref_vehicle):
-    v = ref_vehicle
-    driver = OpenLoopTorque(v, RoadParams(), tip_in(t0=0.3, duration=1.5))
-    rec = simulate(v, lambda t, s: driver(t), 1.5,
-                   engine_sensor=ToothWheelConfig(position_error_std=1e-3 / 3, seed=11),
-                   wheel_sensor=ToothWheelConfig(position_error_std=1e-3, seed=12))
+def tip_in_record(tip_in_sim):
+    v, rec = tip_in_sim
     x0, _ = steady_state(v, RoadLoad(RoadParams(), v.r_wheel, v.J_l), 5.0, -0.5)
     return v, rec, x0
 

@@ -86,9 +86,10 @@ class StampGate:
 class SeqCounter:
     """Loss accounting of a rolling uint32 message counter.
 
-    A step of +1 is normal; +n (n < ``restart_gap``) means n - 1 messages
-    lost; a step back (or 0) a repeated or reordered message; a step of
-    ``restart_gap`` or more, either way, a restarted publisher (its counter
+    A step of +1 is normal (also across the wrap at 2^32); +n (n <
+    ``restart_gap``) means n - 1 messages lost; 0 or a small step back a
+    repeated or reordered message; a step back to 0, or a jump of
+    ``restart_gap`` or more either way, a restarted publisher (its counter
     began again): counted, not taken as loss.
 
     Attributes
@@ -115,16 +116,16 @@ class SeqCounter:
         step = (seq - last) % SEQ_MOD
         if step == 1:
             return 0
-        if seq == 0 or step >= self.restart_gap and step <= SEQ_MOD // 2:
-            # counting from 0 again, or a jump no loss explains: a new publisher
-            self.counters[self.k_restart] += 1
+        if 1 < step < self.restart_gap:
+            self.counters[self.k_lost] += step - 1
+            return step - 1
+        if step == 0 or (SEQ_MOD - step < self.restart_gap and seq != 0):
+            self.counters[self.k_rep] += 1     # repeated, or a little back: reordered
+            self.last = last                   # keep counting from the newer one
             return 0
-        if step == 0 or step > SEQ_MOD // 2:
-            self.counters[self.k_rep] += 1
-            self.last = last   # keep counting from the newer one
-            return 0
-        self.counters[self.k_lost] += step - 1
-        return step - 1
+        # counting from 0 again, or a jump (either way) no loss explains: a new publisher
+        self.counters[self.k_restart] += 1
+        return 0
 
     @property
     def lost(self) -> int:

@@ -33,7 +33,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 __all__ = ['SENSOR_QOS', 'COMMAND_QOS', 'CLOCK_QOS', 'DIAG_QOS', 'ParameterError',
            'declare', 'ns_to_time', 'time_to_ns', 'diag_status', 'diag_array', 'run_node', 'finite',
-           'drain', 'make_executor', 'declare_executor', 'spin_nodes', 'close_node', 'EXECUTORS', 'now_ns']
+           'drain', 'make_executor', 'declare_executor', 'spin_nodes', 'close_node', 'EXECUTORS', 'now_ns',
+           'stamp_reference_ns']
 
 SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
@@ -113,6 +114,22 @@ def time_to_ns(stamp: Time) -> int:
 def now_ns(node: Node) -> int:
     """The node clock (ns): simulated time with ``use_sim_time``, else the system clock."""
     return node.get_clock().now().nanoseconds
+
+
+def stamp_reference_ns(node: Node) -> Optional[int]:
+    """The clock input stamps are checked against (ns): the node's own, or None under sim time.
+
+    On the system clock (the car, the real-time graph) a stamp ahead of it
+    by more than a tolerance is wrong. Under ``use_sim_time`` (lockstep
+    simulation) the node's clock is the last ``/clock`` message it has
+    handled, which lags its inputs by however far the node is behind (0.5 s
+    of simulated time is 0.12 wall s at 4x): there only the order of the
+    stamps is checked (:class:`backlash_common.inputs.StampGate` with None).
+    """
+    clock = node.get_clock()
+    if getattr(clock, 'ros_time_is_active', False):
+        return None
+    return clock.now().nanoseconds
 
 
 def diag_status(name: str, values: dict, level: int = 0, message: str = 'ok',

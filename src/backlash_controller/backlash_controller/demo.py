@@ -15,6 +15,13 @@ section 5) and estimation figures, and writes
   (acceleration, torque, theta_d true and estimated, mode);
 - ``OUT/truth.csv``, ``OUT/ecs.csv`` and ``OUT/logs/`` (node logs).
 
+``--realtime`` runs the same drive through ``sim_closed_loop_realtime.yaml``
+(the plant paced by the wall clock, the in-vehicle nodes on their own
+clock) and prints the same table plus the real-time figures (plant lag,
+periods on the fallback, CPU per node, request and pulse-to-state latency,
+messages lost; :mod:`.graph_bench`), also in ``summary.json``
+(``realtime``). ``--composed`` runs the in-vehicle nodes in one process.
+
 The controllers see only the estimators' outputs (pulse sensors and the
 ECS), as in Fig. 5.1; the truth is recorded for the evaluation only.
 """
@@ -85,7 +92,12 @@ def _recorder():
 def run_graph(overrides: dict, timeout: float, log_dir: Path, echo: bool):
     """Run sim_closed_loop.yaml until the plant finishes; returns (recorder, exit code)."""
     from powertrain_sim.demo import record_graph
-    return record_graph('sim_closed_loop.yaml', overrides, timeout, log_dir, echo=echo,
+    from powertrain_sim.graph import load_graph
+    ov = {k: dict(v) for k, v in overrides.items()}
+    base = load_graph('sim_closed_loop.yaml').nodes[0].parameters.get('wait_topics', [])
+    # the plant starts once this recorder is subscribed too (else it misses the first seconds)
+    ov['plant']['wait_topics'] = list(base) + ['control/status', 'sim/truth']
+    return record_graph('sim_closed_loop.yaml', ov, timeout, log_dir, echo=echo,
                         recorder_factory=_recorder, progress_every=0.0 if echo else 5.0)
 
 
@@ -133,6 +145,24 @@ def format_table(rows: list[dict]) -> str:
                      f'{fmt(r["alpha_hat"], 4):>8} {fmt(r["alpha_error"] and 100 * r["alpha_error"], 1):>5}% '
                      f'{fmt(cte, 2):>9}  {r["controller"]}')
     return '\n'.join(lines)
+
+
+def format_realtime(rt: dict) -> str:
+    """The real-time figures of a run, as lines."""
+    cores = ', '.join(f'{n} {c:.3f}' for n, c in rt['cpu_cores'].items())
+    return '\n'.join([
+        '\nReal time (figures of issue 9, measured from the nodes\' timing logs and the OS):',
+        f'  plant behind the wall clock: max {fmt(rt["plant_lag_max_ms"], 2)} ms (p99 '
+        f'{fmt(rt["plant_lag_p99_ms"], 2)} ms)',
+        f'  control periods on the fallback once {"alpha_hat was learnt"}: {rt["stale_fallback_periods"]} '
+        f'(takeover at {fmt(rt["takeover_s"], 2)} s)',
+        f'  CPU, in-vehicle nodes together: {rt["cpu_cores_vehicle"]:.3f} cores; per process: {cores}',
+        f'  ECS sample -> torque request: p50 {fmt(rt["request_latency_p50_ms"], 2)} ms, p99 '
+        f'{fmt(rt["request_latency_p99_ms"], 2)} ms, max {fmt(rt["request_latency_max_ms"], 2)} ms; '
+        f'{rt["late_requests"]} late',
+        f'  pulse batch -> state estimate: p50 {fmt(rt.get("pulse_to_state_latency_p50_ms"), 2)} ms, p99 '
+        f'{fmt(rt.get("pulse_to_state_latency_p99_ms"), 2)} ms',
+        f'  messages lost: {rt["lost_messages"]}'])
 
 
 def _plots(out: Path, truth, rec, rows, law: str) -> list[Path]:
@@ -227,6 +257,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    help="the size estimator's initial guess (rad)")
     p.add_argument('--timeout', type=float, default=600.0, help='wall-time limit (s)')
     p.add_argument('--echo', action='store_true', help='echo the node logs')
+    p.add_argument('--realtime', action='store_true',
+                   help='run the graph in real time (sim_closed_loop_realtime.yaml) and measure it')
+    p.add_argument('--composed', action='store_true',
+                   help='with --realtime: the in-vehicle nodes in one process')
     args = p.parse_args(argv)
     if not (args.seconds >= 5 and args.alpha > 0 and args.initial_alpha > 0):
         raise ValueError('--seconds must be >= 5 and --alpha, --initial-alpha > 0')
@@ -238,11 +272,20 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         'size_estimator': {'initial_alpha': args.initial_alpha},
         'arbiter': {'controller': args.controller},
     }
+    procs = ('the in-vehicle nodes in one process' if args.composed and args.realtime
+             else 'arbiter as 7 processes')
     print(f'demo: closed loop ({args.controller} on estimated states) through the ROS 2 graph: plant, '
-          f'scenario, 2 prefilters, size and state estimators, arbiter as 7 processes, '
-          f'{args.seconds:.0f} s estimation drive ...', flush=True)
+          f'scenario, 2 prefilters, size and state estimators, {procs}, {args.seconds:.0f} s estimation '
+          f'drive {"in real time" if args.realtime else "in lockstep"} ...', flush=True)
     wall = time.monotonic()
-    rec, code = run_graph(overrides, args.timeout, out / 'logs', echo=args.echo)
+    rt = None
+    if args.realtime:
+        from .graph_bench import measure_realtime
+        rt, rec, _, code = measure_realtime(overrides, args.seconds, log_dir=out / 'logs',
+                                            recorder_factory=_recorder, echo=args.echo,
+                                            composed=args.composed, law=args.controller)
+    else:
+        rec, code = run_graph(overrides, args.timeout, out / 'logs', echo=args.echo)
     wall = time.monotonic() - wall
     truth = rec.truth_arrays()
     n = len(truth['t'])
@@ -270,6 +313,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         'torque_request_range': [float(u.min()), float(u.max())],
         'torque_limits': [v.u_min, v.T_m_max], 'truth_samples': n, 'wall_time_s': wall,
         'decisions': [(s[0], s[6]) for s in rec.status if s[6]][:200],
+        'mode': 'realtime' if args.realtime else 'lockstep', 'realtime': rt,
     }
     (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
     print('\nPer manoeuvre (control: SPEC section 5 from the truth; estimation: alpha_hat at the end of '
@@ -283,6 +327,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     print(f'  {len(rec.status)} control periods, {fallback_periods} on the fallback; torque request '
           f'within [{u.min():.1f}, {u.max():.1f}] Nm (limits [{v.u_min:.0f}, {v.T_m_max:.0f}]); '
           f'{wall:.1f} s wall for {args.seconds:.0f} s simulated')
+    if rt is not None:
+        print(format_realtime(rt))
     print(f'\nwrote {out / "summary.json"}, ' + ', '.join(str(p) for p in pngs))
     return 0
 

@@ -54,8 +54,10 @@ def measure_realtime(overrides: Optional[dict] = None, seconds: float = 120.0, l
     timing = tmp / 'timing'
     ov = {k: dict(v) for k, v in (overrides or {}).items()}
     base = load_graph(config).nodes[0].parameters.get('wait_topics', [])
+    # the plant starts once this process's subscriptions are matched too
+    wait = list(base) + list(TOPICS) + (['control/status:2', 'sim/truth'] if recorder_factory else [])
     ov.setdefault('plant', {}).update({'duration': seconds, 'timing_log': str(timing),
-                                       'wait_topics': list(base) + list(TOPICS), 'start_delay': 1.0})
+                                       'wait_topics': wait, 'start_delay': 1.0})
     ov.setdefault('scenario', {}).setdefault('seconds', seconds)
     for node in ('state_estimator', 'arbiter'):
         ov.setdefault(node, {})['timing_log'] = str(timing)

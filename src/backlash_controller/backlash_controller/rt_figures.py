@@ -67,6 +67,9 @@ def timing_figures(folder: Path, t_from: float = 0.0, t_to: float = np.inf, grid
     ecs_w = _window(ecs, 1, lo, hi)
     out = {'window_s': [t_from, float((ecs_w[-1, 1] - epoch) * 1e-9) if len(ecs_w) else None],
            'ecs_samples': int(len(ecs_w))}
+    if not len(ecs_w):
+        raise ValueError(f'{folder}: no ECS sample between simulated {t_from} and {t_to} s (the plant '
+                         f'ran to {(ecs[-1, 1] - epoch) * 1e-9:.2f} s)')
     lag = ecs_w[:, 2] - ecs_w[:, 1]
     out['plant_lag_max_ms'] = float(lag.max() * 1e-6)
     out['plant_lag_p99_ms'] = float(np.percentile(lag, 99) * 1e-6)

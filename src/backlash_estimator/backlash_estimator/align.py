@@ -131,38 +131,39 @@ class StreamAligner:
             t = self.next_ns
             if em[-1][0] < t - tol or wl[-1][0] < t - tol:
                 break                       # wait for both streams to reach t
-            a = self._value(em, t)
-            b = self._value(wl, t) if a is not None else None
+            a, skip_a = self._value(em, t)
+            b, skip_b = self._value(wl, t) if a is not None else (None, 0)
             if a is None or b is None:
-                # t cannot be paired: skip to the first instant both streams may cover
-                start = max(em[0][0], wl[0][0]) - tol
-                nxt = max(t + p, self._grid_at_or_after(start))
-                if self._gap:
-                    self.counters['gaps'] += (nxt - t) // p
-                else:
-                    self.counters['unpaired'] += (nxt - t) // p
+                # t cannot be paired: on to the first instant both streams may serve
+                # (one step, however long the hole: the cost does not grow with it)
+                nxt = max(t + p, self._grid_at_or_after(max(skip_a, skip_b, em[0][0], wl[0][0]) - tol))
+                self.counters['gaps' if self._gap else 'unpaired'] += (nxt - t) // p
                 self.next_ns = nxt
                 continue
+            if a[2] or b[2]:
+                self.counters['interpolated'] += 1
             out.append((t, a[0], a[1], b[0], b[1]))
             self.next_ns = t + p
         self.counters['pairs'] += len(out)
         return out
 
     def _value(self, buf: collections.deque, t: int):
-        """(theta, omega) of a stream at t, or None (sets ``_gap`` when a gap is the reason)."""
+        """((theta, omega, interpolated) or None, first instant this stream can serve).
+
+        Sets ``_gap`` when a gap longer than ``max_gap`` is the reason for None.
+        """
         tol = self.tol_ns
         self._gap = False
         while len(buf) >= 2 and buf[1][0] <= t + tol:
             buf.popleft()
         t0, th0, w0 = buf[0]
         if abs(t0 - t) <= tol:
-            return th0, w0
+            return (th0, w0, False), t
         if t0 > t:
-            return None                      # the stream begins after t
+            return None, t0                  # the stream begins after t
         t1, th1, w1 = buf[1]                 # exists: the stream reaches t (checked by the caller)
         if t1 - t0 > self.max_gap_ns:
             self._gap = True
-            return None
-        self.counters['interpolated'] += 1
+            return None, t1                  # nothing between t0 and t1 can be bridged
         u = (t - t0) / (t1 - t0)               # exact in integer ns, whatever the epoch
-        return hermite(u, (t1 - t0) * 1e-9, th0, w0, th1, w1), w0 + u * (w1 - w0)
+        return (hermite(u, (t1 - t0) * 1e-9, th0, w0, th1, w1), w0 + u * (w1 - w0), True), t

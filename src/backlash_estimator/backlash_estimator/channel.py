@@ -83,6 +83,10 @@ class SensorChannel:
         Grid spacing (s), default 1 ms (the state estimator's rate).
     min_edges : int
         Edges the prefilter must have used before samples are produced.
+    max_lost : int
+        Consecutive lost edges the decoder bridges from the timing alone
+        (-); edges lost with a whole message are bridged by the sender's
+        count instead (``lost`` of :meth:`push`), however many.
     max_samples : int
         Largest number of samples one :meth:`push` returns; when a batch
         stamp jumps further (a long pause), the older grid instants are
@@ -92,11 +96,12 @@ class SensorChannel:
 
     def __init__(self, teeth: int, missing: int, timer_resolution: float, sensor: str,
                  prefilter: Optional[dict] = None, pattern: Optional[dict] = None,
-                 output_period: float = 0.001, min_edges: int = 5, max_samples: int = 1000):
+                 output_period: float = 0.001, min_edges: int = 5, max_lost: int = 3,
+                 max_samples: int = 1000):
         if not (math.isfinite(output_period) and output_period > 0):
             raise ValueError(f'output_period must be > 0 s, got {output_period!r}')
         self.sensor = sensor
-        self.decoder = PulseDecoder(teeth, missing, sensor, timer_resolution)
+        self.decoder = PulseDecoder(teeth, missing, sensor, timer_resolution, max_lost=max_lost)
         self.pf = make_prefilter(teeth, missing, timer_resolution, sensor=sensor, **(prefilter or {}))
         self.pattern = make_pattern_learner(teeth, missing, pattern or {})
         self.period_ns = int(round(output_period * 1e9))
@@ -115,15 +120,20 @@ class SensorChannel:
         p = self.period_ns
         return (t_ns // p + 1) * p
 
-    def push(self, stamps_ns: Sequence[int], now_ns: int) -> Optional[AngleSamples]:
+    def push(self, stamps_ns: Sequence[int], now_ns: int, lost: int = 0) -> Optional[AngleSamples]:
         """Process one batch: edges up to ``now_ns`` (its stamp, ns); the samples it completes.
 
-        Returns None when no grid instant was completed or the prefilter is
-        not ready yet.
+        ``lost``: real edges lost in transport before this batch (from the
+        sender's cumulative count). The decoder then places the first edge
+        by that count, and the grid instants inside the hole are estimated
+        from the edge after it (backward prediction) instead of forward from
+        the last edge before it (which, bounded below the next tooth, would
+        stall the angle over the hole). Returns None when no grid instant was
+        completed or the prefilter is not ready yet.
         """
         dec, pat, pf = self.decoder, self.pattern, self.pf
         restarts = dec.counters.get('restarts', 0)
-        decoded = dec.push(stamps_ns, now_ns=now_ns)
+        decoded = dec.push(stamps_ns, now_ns=now_ns, lost_before=lost)
         # edges lost on the way are re-inserted by the decoder (the tooth count
         # stays right); a restart of the decoder loses it: relearn the pattern
         if pat is not None and dec.counters.get('restarts', 0) != restarts:
@@ -144,6 +154,9 @@ class SensorChannel:
         stale = []
         j = 0
         n = len(decoded)
+        if lost > 0 and n:
+            self._edge(decoded, 0, pat, pf)    # the hole is bridged from the edge after it
+            j = 1
         g = self.next_ns
         for _ in range(n_grid):
             while j < n and decoded[j][0] <= g:
@@ -187,8 +200,8 @@ class SensorChannel:
         """
         if not self.ready:
             return None
-        if self.next_ns is not None and t_ns < self.next_ns - self.period_ns:
-            t_ns = self.next_ns - self.period_ns + 1
+        if self.next_ns is not None and t_ns <= self.next_ns - self.period_ns:
+            t_ns = self.next_ns - self.period_ns + 1   # after the last sample given out
         ts = t_ns * 1e-9
         x, cov = self.pf.estimate_at(ts)
         self.next_ns = self._grid_after(t_ns)

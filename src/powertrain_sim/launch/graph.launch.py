@@ -6,9 +6,13 @@ Reads the same file as the pip-only runner (python -m
 powertrain_sim.run_graph --config FILE), so both start the same nodes with
 the same parameter files, inline parameters and remappings. The graph file
 and the parameter files are looked up in share/backlash_common/config.
+
+Like the runner, the launch ends the whole graph as soon as one node exits
+(the plant exits at the end of its ``duration``): every node's ``on_exit`` is
+a Shutdown action whose reason names the node.
 """
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
@@ -26,7 +30,9 @@ def _nodes(context, *args, **kwargs):
         actions.append(Node(
             package=node.package, executable=node.executable, name=node.name,
             namespace=namespace or None, parameters=params,
-            remappings=list(node.remap.items()), output='screen', emulate_tty=True))
+            remappings=list(node.remap.items()), output='screen', emulate_tty=True,
+            # as run_graph does: one node exiting ends the whole graph
+            on_exit=Shutdown(reason=f'node {node.name!r} exited')))
     return actions
 
 

@@ -63,7 +63,7 @@ from rclpy.node import Node  # noqa: E402
 
 from backlash_common.inputs import SeqCounter, StampGate  # noqa: E402
 from backlash_common.ros import (COMMAND_QOS, DIAG_QOS, SENSOR_QOS, declare, diag_array,  # noqa: E402
-                                 diag_status, now_ns, ns_to_time, run_node, time_to_ns)
+                                 diag_status, ns_to_time, run_node, stamp_reference_ns, time_to_ns)
 from backlash_common.timing import TimingLog  # noqa: E402
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
@@ -153,7 +153,7 @@ class ArbiterNode(Node):
     def _on_pedal(self, msg: DriverDemand) -> None:
         self.counters['pedal_msgs'] += 1
         stamp = time_to_ns(msg.header.stamp)
-        if not self.gates['pedal'].accept(stamp, now_ns(self)):
+        if not self.gates['pedal'].accept(stamp, stamp_reference_ns(self)):
             return
         self.seqs['pedal'].push(msg.seq)
         ok = (self.arbiter.set_pedal(msg.pedal) if self.pedal_input == 'pedal'
@@ -164,7 +164,7 @@ class ArbiterNode(Node):
 
     def _on_size(self, msg: BacklashSize) -> None:
         stamp = time_to_ns(msg.header.stamp)
-        if not self.gates['size'].accept(stamp, now_ns(self)):
+        if not self.gates['size'].accept(stamp, stamp_reference_ns(self)):
             return
         self.seqs['size'].push(msg.seq)
         if not (math.isfinite(msg.alpha_hat_filtered) and 0 < msg.alpha_hat_filtered < 0.5):
@@ -183,7 +183,7 @@ class ArbiterNode(Node):
             self.counters['bad_state'] += 1
             return
         stamp = int(msg.stamps_ns[-1])
-        if not self.gates['state'].accept(stamp, now_ns(self)):
+        if not self.gates['state'].accept(stamp, stamp_reference_ns(self)):
             return
         self.seqs['state'].push(msg.seq)
         a = msg.alpha[-1]
@@ -200,7 +200,7 @@ class ArbiterNode(Node):
             return
         k = len(msg.t) - 1
         stamp = int(msg.epoch_ns) + int(round(msg.t[k] * 1e9))
-        if not self.gates['state'].accept(stamp, now_ns(self)):
+        if not self.gates['state'].accept(stamp, stamp_reference_ns(self)):
             return
         self.counters['state_msgs'] += 1
         vals = (msg.theta_m[k], msg.omega_m[k], msg.theta_l[k], msg.omega_l[k], msg.accel[k], msg.t_m[k],
@@ -214,7 +214,7 @@ class ArbiterNode(Node):
 
     def _on_tick(self, msg: EngineTorque) -> None:
         stamp = time_to_ns(msg.header.stamp)
-        if not self.gates['tick'].accept(stamp, now_ns(self)):
+        if not self.gates['tick'].accept(stamp, stamp_reference_ns(self)):
             return
         if self.last_tick_ns is not None and abs(
                 (stamp - self.last_tick_ns) * 1e-9 * self.params.rate - 1.0) > 0.01:

@@ -26,7 +26,7 @@ import math
 import time
 
 from backlash_common.inputs import SeqCounter, StampGate, check_torque
-from backlash_common.ros import declare, now_ns, time_to_ns
+from backlash_common.ros import declare, stamp_reference_ns, time_to_ns
 from backlash_common.timing import TimingLog
 
 from ..align import StreamAligner
@@ -114,7 +114,7 @@ class EstimatorInputs:
     def _on_request(self, msg) -> None:
         c = self.input_counters
         stamp = time_to_ns(msg.header.stamp)
-        if not self.gates['request'].accept(stamp, now_ns(self)):
+        if not self.gates['request'].accept(stamp, stamp_reference_ns(self)):
             return
         v = self.vehicle
         chk = check_torque(msg.torque, v.u_min, v.T_m_max, self.request_margin)
@@ -129,7 +129,7 @@ class EstimatorInputs:
 
     def _on_angle(self, which: str, msg) -> None:
         stamp = time_to_ns(msg.header.stamp)
-        if not self.gates[which].accept(stamp, now_ns(self)):
+        if not self.gates[which].accept(stamp, stamp_reference_ns(self)):
             return
         self.seqs[which].push(msg.seq)
         stamps, theta, omega, stale = msg.stamps_ns, msg.theta, msg.omega, msg.stale
@@ -176,8 +176,9 @@ class EstimatorInputs:
         values.update({'innovation_rms_theta_m': innov[0], 'innovation_rms_theta_l': innov[1],
                        'input_age_s': age, 'stale': stale})
         level = 1 if stale or problems else 0
-        msg = 'inputs stale: holding the estimate' if stale else (
-            'inputs rejected: ' + ', '.join(problems) if problems else 'ok')
+        parts = (['inputs stale: holding the estimate'] if stale else []) + (
+            ['inputs rejected: ' + ', '.join(problems)] if problems else [])
+        msg = '; '.join(parts) or 'ok'
         self.pub_diag.publish(diag_array(self.get_clock().now().to_msg(),
                                          [diag_status(self.get_fully_qualified_name(), values, level, msg)]))
 

@@ -42,7 +42,7 @@ from rclpy.node import Node  # noqa: E402
 
 from backlash_common.inputs import SeqCounter, StampGate  # noqa: E402
 from backlash_common.ros import (DIAG_QOS, SENSOR_QOS, declare, diag_array, diag_status,  # noqa: E402
-                                 now_ns, ns_to_time, run_node, time_to_ns)
+                                 now_ns, ns_to_time, run_node, stamp_reference_ns, time_to_ns)
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
 from ..channel import SensorChannel  # noqa: E402
@@ -76,6 +76,9 @@ class PulsePrefilterNode(Node):
                             '(the filter converges on the first edges)', lambda v: v >= 1, 'must be >= 1')
         period = declare(self, 'output_period', 0.001, 'spacing of the output grid (s): the state '
                          "estimator's step", lambda v: 1e-5 <= v <= 0.1, 'within [1e-5, 0.1] s')
+        max_lost = declare(self, 'max_lost_edges', 3, 'consecutive lost edges the decoder bridges from '
+                           'the edge timing alone (-); edges lost with a whole message are bridged by the '
+                           'cumulative edge count instead', lambda v: 1 <= v <= 1000, 'within [1, 1000]')
         self.stale_after = declare(self, 'stale_after', 0.5,
                                    'wall s without pulse batches before stale predictions are published',
                                    *_POS)
@@ -87,7 +90,7 @@ class PulsePrefilterNode(Node):
         self.channel = SensorChannel(self.teeth, self.missing, v.pulse_timer_resolution, s,
                                      {'tooth_error_std': err, 'q_jerk': q},
                                      {'learn_pattern': learn, 'pattern_memory': memory},
-                                     output_period=period, min_edges=min_edges)
+                                     output_period=period, min_edges=min_edges, max_lost=max_lost)
         self.pf = self.channel.pf
         self.gate = StampGate('batch', tolerance)
         self.seq = SeqCounter('batches')
@@ -117,20 +120,22 @@ class PulsePrefilterNode(Node):
             c['bad_geometry'] += 1
             return
         stamp = time_to_ns(msg.header.stamp)
-        if not self.gate.accept(stamp, now_ns(self)):
+        if not self.gate.accept(stamp, stamp_reference_ns(self)):
             return
         c['batches'] += 1
         self.seq.push(msg.seq)
         edges = msg.edge_stamps_ns.tolist()
+        lost = 0
         if self.count is not None:
             delta = count_delta(self.count, msg.edge_count)
             if delta != len(edges):
                 c['count_jumps'] += 1
-                if delta > len(edges):
-                    c['edges_lost_in_transport'] += delta - len(edges)
+                if len(edges) < delta < len(edges) + 10_000:   # more is not a loss: a restarted sender
+                    lost = delta - len(edges)
+                    c['edges_lost_in_transport'] += lost
         self.count = msg.edge_count
         used = self.pf.counters['edges']
-        out = self.channel.push(edges, stamp)
+        out = self.channel.push(edges, stamp, lost)
         c['edges'] += self.pf.counters['edges'] - used
         self.last_wall = time.monotonic()
         at_rest = self.pf.initialised and self.pf.stale(stamp * 1e-9)

@@ -32,7 +32,7 @@ from rclpy.clock import Clock, ClockType  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
 from backlash_common.inputs import SeqCounter, StampGate  # noqa: E402
-from backlash_common.ros import SENSOR_QOS, declare, now_ns, ns_to_time, run_node, time_to_ns  # noqa: E402
+from backlash_common.ros import SENSOR_QOS, declare, ns_to_time, run_node, stamp_reference_ns, time_to_ns  # noqa: E402
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
 from ..state_estimator import CONTACT, StateEstimator, StateParams  # noqa: E402
@@ -72,7 +72,7 @@ class StateEstimatorNode(EstimatorInputs, Node):
                                f'{"waiting for" if self.wait_for_size else "not waiting for"} size estimates')
 
     def _on_size(self, msg: BacklashSize) -> None:
-        if not self.size_gate.accept(time_to_ns(msg.header.stamp), now_ns(self)):
+        if not self.size_gate.accept(time_to_ns(msg.header.stamp), stamp_reference_ns(self)):
             return
         self.size_seq.push(msg.seq)
         a = msg.alpha_hat_filtered

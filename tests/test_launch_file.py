@@ -198,3 +198,25 @@ def test_launch_files_name_existing_graph_files(fake_modules):
         graph = _included_graph(path)
         assert (GRAPHS / graph).is_file(), f'{path.relative_to(REPO)}: no config/graphs/{graph}'
         assert load_graph(graph).nodes
+
+
+def test_realtime_priority_runs_the_node_under_chrt(fake_launch):
+    """A graph node with ``priority`` gets ``prefix='chrt -f N'`` in the launch, like the runner's command."""
+    from powertrain_sim.run_graph import GraphRunner
+    spec = load_graph('sim_closed_loop_realtime.yaml')
+    assert all(n.priority > 0 for n in spec.nodes), 'the real-time graph asks for SCHED_FIFO'
+    for action, node in zip(_graph_nodes(fake_launch, 'sim_closed_loop_realtime.yaml'), spec.nodes):
+        assert action.kwargs['prefix'] == f'chrt -f {node.priority}'
+    runner = GraphRunner(spec, echo=False)
+    runner._rt_ok = True            # as where chrt is permitted
+    assert runner._prefix(50) == ['chrt', '-f', '50'] and runner._prefix(0) == []
+    runner._rt_ok = False           # not permitted: normal priority, never a failing command
+    assert runner._prefix(50) == []
+
+
+def test_graph_file_refuses_a_bad_priority(tmp_path):
+    from powertrain_sim.graph import GraphError
+    bad = tmp_path / 'g.yaml'
+    bad.write_text('nodes:\n  - {name: plant, package: powertrain_sim, executable: plant, priority: 120}\n')
+    with pytest.raises(GraphError, match="priority"):
+        load_graph(bad)

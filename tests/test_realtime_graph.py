@@ -16,8 +16,12 @@ The real-time tests check behaviour, not speed (the figures are in
 """
 from __future__ import annotations
 
+import json
 import math
+import os
 import signal
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -333,3 +337,27 @@ def test_composed_realtime_loop(domain, tmp_path):
     names = {n for arr in w.diag for n in (st.name.split('/')[-1] for st in arr.status)}
     assert {'engine_prefilter', 'wheel_prefilter', 'size_estimator', 'state_estimator', 'arbiter'} <= names
     node.destroy_node()
+
+
+def test_demo_realtime_prints_the_realtime_figures(domain, tmp_path):
+    """``demo --realtime``: the manoeuvre table, then the real-time figures, also in summary.json."""
+    from powertrain_sim.run_graph import graph_env
+    out = tmp_path / 'demo'
+    env = graph_env({'ROS_DOMAIN_ID': os.environ['ROS_DOMAIN_ID']})
+    res = subprocess.run([sys.executable, '-m', 'backlash_controller.demo', '--realtime', '--seconds', '10',
+                          '--out', str(out)], capture_output=True, text=True, timeout=240, env=env)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert 'Per manoeuvre' in res.stdout and 'Real time' in res.stdout
+    assert 'ECS sample -> torque request: p50' in res.stdout
+    summary = json.loads((out / 'summary.json').read_text())
+    rt = summary['realtime']
+    assert summary['mode'] == 'realtime'
+    assert set(rt['cpu_cores']) >= {'plant', 'engine_prefilter', 'wheel_prefilter', 'size_estimator',
+                                    'state_estimator', 'arbiter'}
+    assert rt['cpu_cores_vehicle'] == pytest.approx(sum(
+        rt['cpu_cores'][n] for n in ('engine_prefilter', 'wheel_prefilter', 'size_estimator',
+                                     'state_estimator', 'arbiter')))
+    assert rt['requests_answered'] > 0.9 * rt['ecs_samples'] > 300
+    assert 0 < rt['request_latency_p50_ms'] <= rt['request_latency_p99_ms']
+    # the truth was recorded on simulated time (the stamps' epoch taken off)
+    assert summary['truth_samples'] >= 9000 and summary['manoeuvres'][0]['t0'] == pytest.approx(1.0)

@@ -3,7 +3,7 @@
 ``python -m backlash_common.container SPEC.json`` starts the nodes that
 ``SPEC.json`` lists::
 
-    {"executor": "events",
+    {"executor": "events", "lock_memory": true,
      "nodes": [{"name": "engine_prefilter",
                 "module": "backlash_estimator.nodes.pulse_prefilter",
                 "ros_args": ["--ros-args", "-r", "__node:=engine_prefilter",
@@ -74,7 +74,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             name = entry.get('name', entry['module'])
             cls = getattr(importlib.import_module(entry['module']), 'NODE_CLASS')
             nodes.append(cls(cli_args=entry['ros_args'], use_global_arguments=False))
-        spin_nodes(nodes, spec.get('executor', 'events'))
+        spin_nodes(nodes, spec.get('executor', 'events'), lock=bool(spec.get('lock_memory', False)))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ParameterError, ValueError, FileNotFoundError) as exc:

@@ -34,7 +34,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 __all__ = ['SENSOR_QOS', 'COMMAND_QOS', 'CLOCK_QOS', 'DIAG_QOS', 'ParameterError',
            'declare', 'ns_to_time', 'time_to_ns', 'diag_status', 'diag_array', 'run_node', 'finite',
            'drain', 'make_executor', 'declare_executor', 'spin_nodes', 'close_node', 'EXECUTORS', 'now_ns',
-           'stamp_reference_ns']
+           'stamp_reference_ns', 'GC_WATCH', 'GcWatch', 'lock_memory', 'declare_lock_memory']
 
 SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
@@ -179,15 +179,126 @@ def declare_executor(node: Node) -> str:
                    f'one of {", ".join(EXECUTORS)}')
 
 
-def spin_nodes(nodes: Sequence[Node], kind: str, done=None) -> int:
+def declare_lock_memory(node: Node) -> bool:
+    """Declare the node's ``lock_memory`` parameter; its value."""
+    return declare(node, 'lock_memory', False,
+                   'lock the process in RAM (mlockall) before spinning, as a real-time process is: no '
+                   'page of its code or data can be paged out and faulted back in mid-period')
+
+
+def lock_memory(logger=None) -> bool:
+    """``mlockall(MCL_CURRENT | MCL_FUTURE)`` for this process; False (with a warning) if refused.
+
+    A real-time process must not take page faults in its periods: a page of
+    code dropped by the kernel's reclaim (file-backed pages go without swap,
+    e.g. under DAMON's pageout, active on this project's machines) is read
+    back from disk when next used -- tens of ms.
+    """
+    import ctypes
+    import ctypes.util
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library('c') or 'libc.so.6', use_errno=True)
+        ok = libc.mlockall(1 | 2) == 0          # MCL_CURRENT | MCL_FUTURE
+    except (OSError, AttributeError):
+        ok = False
+    if not ok and logger is not None:
+        logger.warning('lock_memory: mlockall was refused (needs CAP_IPC_LOCK or a memlock limit): the '
+                       'process may be paged out')
+    return ok
+
+
+class GcWatch:
+    """Pauses of Python's garbage collector in this process (ms), for ``/diagnostics``.
+
+    A full (generation 2) collection walks every object the process holds:
+    measured here 20-90 ms in a node right after start-up (numpy, rclpy,
+    scipy and the message modules loaded), which made a state estimate two
+    periods late and the arbiter fall back. :func:`spin_nodes` therefore
+    freezes what start-up created (``gc.freeze``: later collections skip
+    it) before spinning; this watch shows what remains.
+    """
+
+    def __init__(self):
+        import time
+        self._clock = time.perf_counter   # bound now: the callback also runs at interpreter exit
+        self.max_ms = 0.0
+        self.over_5ms = 0
+        self.collections = 0
+        self._t0 = 0.0
+        self.installed = False
+
+    def install(self) -> None:
+        """Start watching (once per process)."""
+        if not self.installed:
+            import gc
+            gc.callbacks.append(self._callback)
+            self.installed = True
+
+    def _callback(self, phase: str, info: dict) -> None:
+        if phase == 'start':
+            self._t0 = self._clock()
+            return
+        ms = (self._clock() - self._t0) * 1e3
+        self.collections += 1
+        self.max_ms = max(self.max_ms, ms)
+        if ms > 5.0:
+            self.over_5ms += 1
+
+    def values(self) -> dict:
+        """``gc_pause_max_ms``, ``gc_pauses_over_5ms``, ``gc_collections``."""
+        return {'gc_pause_max_ms': self.max_ms, 'gc_pauses_over_5ms': self.over_5ms,
+                'gc_collections': self.collections}
+
+
+#: the process's garbage-collector watch (installed by :func:`spin_nodes`)
+GC_WATCH = GcWatch()
+
+
+def warm_up_numerics() -> None:
+    """Run the linear algebra once before the first period needs it.
+
+    The first LAPACK call of a process makes OpenBLAS allocate its 32 MiB
+    work buffer (measured: a new 32 MiB mapping in the wheel prefilter at
+    its tooth-pattern learner's first fit -- 8192 page faults, 90 ms of
+    system time inside one 10 ms pulse batch when the process is locked in
+    RAM -- and in the plant at its first matrix exponential, 112 ms). A
+    solve, a product and an inverse at start-up, with numpy's OpenBLAS and,
+    where scipy is loaded, with scipy's, take that cost before spinning.
+    """
+    import numpy as np
+    a = np.eye(8) + 0.01 * np.arange(64.0).reshape(8, 8) / 64
+    b = np.ones((8, 2))
+    np.linalg.solve(a, b)
+    np.linalg.inv(a)
+    _ = a @ a @ b
+    if 'scipy' in sys.modules:
+        # scipy carries an OpenBLAS of its own (the plant's matrix exponentials)
+        import scipy.linalg
+        scipy.linalg.expm(a)
+        scipy.linalg.solve(a, b)
+        scipy.linalg.blas.dgemm(1.0, a, b)
+
+
+def spin_nodes(nodes: Sequence[Node], kind: str, done=None, lock: bool = False) -> int:
     """Spin ``nodes`` on one executor of ``kind`` until shutdown (or ``done`` completes).
 
+    Before spinning, the linear algebra is warmed up
+    (:func:`warm_up_numerics`), everything start-up created is collected
+    once and frozen out of later garbage collections (see :class:`GcWatch`),
+    and with ``lock`` the process is locked in RAM (:func:`lock_memory`).
     Returns ``done``'s result as an exit code (0 without one).
     """
+    import gc
     executor = make_executor(kind)
     try:
         for node in nodes:
             executor.add_node(node)
+        warm_up_numerics()
+        gc.collect()
+        gc.freeze()
+        GC_WATCH.install()
+        if lock and nodes:
+            lock_memory(nodes[0].get_logger())
         # spin_once in a loop: in the pinned rclpy 7.1.6 the events executor's
         # spin() does not return on SIGINT and its spin_until_future_complete()
         # never returns (both measured); rclpy.ok() turns False on SIGINT
@@ -228,7 +339,8 @@ def run_node(factory: Callable[[], Node], args=None) -> int:
     code = 0
     try:
         node = factory()
-        code = spin_nodes([node], declare_executor(node), getattr(node, 'done', None))
+        kind = declare_executor(node)
+        code = spin_nodes([node], kind, getattr(node, 'done', None), declare_lock_memory(node))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ParameterError, ValueError, FileNotFoundError) as exc:

@@ -2,6 +2,9 @@
 
 - :class:`Stats` -- a bounded sample of one quantity (a latency, a lag) with
   percentiles, for ``/diagnostics``;
+- :class:`Budget` -- how long a node's hot callback takes (per message, per
+  control step) against its budget: max, p99 and overruns for
+  ``/diagnostics``;
 - :class:`TimingLog` -- rows of integer nanoseconds per named stream (for
   example ``('ecs', counter, wall_ns)``), kept in memory up to a bound and
   written to ``FOLDER/<node>_timing.npz`` when the node stops. The graph
@@ -18,7 +21,7 @@ from typing import Optional
 
 import numpy as np
 
-__all__ = ['Stats', 'TimingLog', 'load_timing']
+__all__ = ['Stats', 'TimingLog', 'load_timing', 'Budget']
 
 
 class Stats:
@@ -101,3 +104,42 @@ def load_timing(path) -> dict:
     """The streams of a timing file: ``{stream: int64 array (rows, columns)}``."""
     with np.load(path) as data:
         return {k: data[k] for k in data.files}
+
+
+class Budget:
+    """Duration of a node's hot path per call (ms), against a budget.
+
+    ``with budget:`` around the callback body; :meth:`values` gives
+    ``<name>_max_ms``, ``<name>_p99_ms``, ``<name>_over_budget`` (calls
+    longer than ``budget_ms``) and ``<name>_calls``. ``last_over`` keeps
+    the wall time (ns) of the last overrun, for a log line.
+    """
+
+    def __init__(self, name: str, budget_ms: float):
+        import time
+        self._clock = time.perf_counter
+        self.name = name
+        self.budget_ms = float(budget_ms)
+        self.stats = Stats(cap=20_000)
+        self.over = 0
+        self.last_ms = 0.0
+        self._t0 = 0.0
+
+    def __enter__(self) -> 'Budget':
+        self._t0 = self._clock()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        ms = (self._clock() - self._t0) * 1e3
+        self.last_ms = ms
+        self.stats.add(ms)
+        if ms > self.budget_ms:
+            self.over += 1
+
+    def values(self) -> dict:
+        """The figures for /diagnostics."""
+        n = self.name
+        return {f'{n}_max_ms': self.stats.max if self.stats.count else 0.0,
+                f'{n}_p99_ms': self.stats.percentile(99) if self.stats.count else 0.0,
+                f'{n}_over_budget': self.over, f'{n}_budget_ms': self.budget_ms,
+                f'{n}_calls': self.stats.count}

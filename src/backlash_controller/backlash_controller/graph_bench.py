@@ -18,18 +18,27 @@ node in ``lost_by_topic``).
 :func:`bench_graph` is the benchmark: 300 s of the graph (the issue asks
 for the figures over 120 s and for no loss over 5 minutes: one 5-minute
 run gives both), targets checked.
+
+``python -m backlash_controller.graph_bench [--seconds S] [--composed]
+[--set NODE.PARAM=VALUE ...] [--out FILE.json]`` measures one variant of
+the graph (how BENCHMARKS.md's table of design choices was measured: for
+example ``--set engine_prefilter.executor=single_threaded``).
 """
 from __future__ import annotations
 
+import argparse
+import json
 import shutil
+import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Callable, Optional, Sequence
 
-from backlash_common.bench import Figure, machine_info
+from backlash_common.bench import Figure, machine_info, print_table
+from backlash_common.cli import run_main
 
-__all__ = ['measure_realtime', 'bench_graph', 'VEHICLE_NODES', 'REALTIME_GRAPH']
+__all__ = ['measure_realtime', 'bench_graph', 'VEHICLE_NODES', 'REALTIME_GRAPH', 'main']
 
 REALTIME_GRAPH = 'sim_closed_loop_realtime.yaml'
 #: the nodes that run in the car (their CPU is the budget)
@@ -38,11 +47,14 @@ VEHICLE_NODES = ('engine_prefilter', 'wheel_prefilter', 'size_estimator', 'state
 
 def measure_realtime(overrides: Optional[dict] = None, seconds: float = 120.0, log_dir: Optional[Path] = None,
                      recorder_factory: Optional[Callable] = None, echo: bool = False, composed: bool = False,
-                     warmup: float = 5.0, law: str = 'lq', config: str = REALTIME_GRAPH) -> tuple:
+                     warmup: float = 5.0, law: str = 'lq', config: str = REALTIME_GRAPH,
+                     timing_dir: Optional[Path] = None) -> tuple:
     """Run the real-time closed loop for ``seconds`` and measure it.
 
     Returns (figures, recorder or None, observer, exit code). ``warmup``:
     simulated seconds left out of the CPU and latency window at the start.
+    ``timing_dir``: keep the nodes' timing logs there (default: a temporary
+    folder, removed).
     """
     from powertrain_sim.demo import record_graph
     from powertrain_sim.graph import load_graph
@@ -51,7 +63,7 @@ def measure_realtime(overrides: Optional[dict] = None, seconds: float = 120.0, l
     from .observer import TOPICS, Observer
     from .rt_figures import fallback_after_takeover, timing_figures
     tmp = Path(tempfile.mkdtemp(prefix='backlash_rt_'))
-    timing = tmp / 'timing'
+    timing = Path(timing_dir) if timing_dir else tmp / 'timing'
     ov = {k: dict(v) for k, v in (overrides or {}).items()}
     base = load_graph(config).nodes[0].parameters.get('wait_topics', [])
     # the plant starts once this process's subscriptions are matched too
@@ -106,6 +118,28 @@ def measure_realtime(overrides: Optional[dict] = None, seconds: float = 120.0, l
     return figures, rec, obs, code
 
 
+def _figures(f: dict, seconds: float) -> list:
+    """The table rows (targets of issue 9)."""
+    rows = [
+        Figure(f'plant lag behind the wall clock, max over {seconds:.0f} s', f['plant_lag_max_ms'], '<= 20',
+               f['plant_lag_max_ms'] <= 20, 'ms'),
+        Figure('control periods on the fallback once alpha_hat is learnt', f['stale_fallback_periods'], '0',
+               f['stale_fallback_periods'] == 0),
+        Figure('CPU of the in-vehicle nodes', f['cpu_cores_vehicle'], '<= 0.5 (goal 0.25)',
+               f['cpu_cores_vehicle'] <= 0.5, 'cores'),
+        Figure('request latency ECS sample -> request, p50', f['request_latency_p50_ms'], None, None, 'ms'),
+        Figure('request latency ECS sample -> request, p99', f['request_latency_p99_ms'], '<= 5 (goal 2)',
+               f['request_latency_p99_ms'] is not None and f['request_latency_p99_ms'] <= 5, 'ms'),
+        Figure('pulse batch -> state estimate latency, p99', f.get('pulse_to_state_latency_p99_ms'), None,
+               None, 'ms'),
+        Figure(f'messages lost over {seconds:.0f} s (all topics, sequence counters)', f['lost_messages'], '0',
+               f['lost_messages'] == 0),
+    ]
+    for name, cores in sorted(f['cpu_cores'].items()):
+        rows.append(Figure(f'CPU {name}', cores, None, None, 'cores'))
+    return rows
+
+
 def bench_graph(seconds: float = 300.0) -> dict:
     """The graph benchmark (``results/bench/graph.json``)."""
     t = time.monotonic()
@@ -114,24 +148,47 @@ def bench_graph(seconds: float = 300.0) -> dict:
         raise RuntimeError(f'the real-time graph failed (exit code {code})')
     res = {'benchmark': 'graph', 'graph': REALTIME_GRAPH}
     res.update(fig)
-    f = fig
-    res['figures'] = [
-        Figure(f'plant lag behind the wall clock, max over {seconds:.0f} s', f['plant_lag_max_ms'], '<= 20',
-               f['plant_lag_max_ms'] <= 20, 'ms'),
-        Figure('control periods on the fallback once alpha_hat is learnt', f['stale_fallback_periods'], '0',
-               f['stale_fallback_periods'] == 0),
-        Figure('CPU of the in-vehicle nodes (5 processes)', f['cpu_cores_vehicle'], '<= 0.5 (goal 0.25)',
-               f['cpu_cores_vehicle'] <= 0.5, 'cores'),
-        Figure('request latency ECS sample -> request, p50', f['request_latency_p50_ms'], None, None, 'ms'),
-        Figure('request latency ECS sample -> request, p99', f['request_latency_p99_ms'], '<= 5 (goal 2)',
-               f['request_latency_p99_ms'] is not None and f['request_latency_p99_ms'] <= 5, 'ms'),
-        Figure('pulse batch -> state estimate latency, p99', f['pulse_to_state_latency_p99_ms'], None, None,
-               'ms'),
-        Figure(f'messages lost over {seconds:.0f} s (all topics, sequence counters)', f['lost_messages'], '0',
-               f['lost_messages'] == 0),
-    ]
-    for name, cores in sorted(f['cpu_cores'].items()):
-        res['figures'].append(Figure(f'CPU {name}', cores, None, None, 'cores'))
+    res['figures'] = _figures(fig, seconds)
     res['machine'] = machine_info()
     res['run_wall_s'] = time.monotonic() - t
     return res
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Measure one variant of the real-time graph; prints the figures (exit 1 if a target is missed)."""
+    from powertrain_sim.run_graph import parse_set
+    p = argparse.ArgumentParser(prog='python -m backlash_controller.graph_bench', description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument('--seconds', type=float, default=120.0, help='simulated (= wall) seconds, >= 20')
+    p.add_argument('--composed', action='store_true', help='the in-vehicle nodes in one process')
+    p.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',
+                   help='override a node parameter of the graph (repeatable)')
+    p.add_argument('--out', type=Path, default=None, help='write the figures to this JSON file')
+    p.add_argument('--timing-dir', type=Path, default=None,
+                   help="keep the nodes' timing logs (<node>_timing.npz) in this folder")
+    args = p.parse_args(argv)
+    if not args.seconds >= 20:
+        raise ValueError(f'--seconds must be >= 20, got {args.seconds}')
+    overrides = parse_set(args.set)
+    print(f'graph_bench: {REALTIME_GRAPH} for {args.seconds:.0f} s'
+          + (' (composed)' if args.composed else '') + (f', {" ".join(args.set)}' if args.set else ''),
+          flush=True)
+    fig, _, _, code = measure_realtime(overrides, args.seconds, composed=args.composed,
+                                       timing_dir=args.timing_dir)
+    if code != 0:
+        print(f'graph_bench: the graph failed (exit code {code})', file=sys.stderr)
+        return 1
+    res = {'benchmark': 'graph', 'variant': {'composed': args.composed, 'set': args.set}}
+    res.update(fig)
+    res['figures'] = _figures(fig, args.seconds)
+    res['machine'] = machine_info()
+    print_table([res])
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(res, indent=2) + '\n')
+        print(f'wrote {args.out}')
+    return 1 if any(f['ok'] is False for f in res['figures']) else 0
+
+
+if __name__ == '__main__':
+    sys.exit(run_main(main))

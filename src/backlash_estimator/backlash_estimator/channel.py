@@ -108,12 +108,23 @@ class SensorChannel:
         self.min_edges = int(min_edges)
         self.max_samples = int(max_samples)
         self.next_ns: Optional[int] = None   # next grid instant to sample
+        self.origin_ns: Optional[int] = None  # the filters' time origin (ns)
         self.counters = {'samples': 0, 'samples_skipped': 0}
 
     @property
     def ready(self) -> bool:
         """The prefilter has used ``min_edges`` edges (its samples are meaningful)."""
         return self.pf.initialised and self.pf.counters['edges'] >= self.min_edges
+
+    def seconds(self, t_ns: int) -> float:
+        """A stamp (ns) on the filters' time axis (s from a local origin: the first stamp, to the second).
+
+        Stamps on the system clock are 1.7e9 s: as a float64 they would keep
+        only 0.2 us, a tenth of the 2 us timer; from the origin they stay exact.
+        """
+        if self.origin_ns is None:
+            self.origin_ns = int(t_ns) // 1_000_000_000 * 1_000_000_000
+        return (t_ns - self.origin_ns) * 1e-9
 
     def _grid_after(self, t_ns: int) -> int:
         """First grid instant strictly after t_ns."""
@@ -141,6 +152,7 @@ class SensorChannel:
         if self.next_ns is None:
             first = decoded[0][0] if decoded else now_ns
             self.next_ns = self._grid_after(min(first, now_ns) - 1)
+            self.seconds(min(first, now_ns))         # fixes the origin
         n_grid = 0 if now_ns < self.next_ns else (now_ns - self.next_ns) // self.period_ns + 1
         if n_grid > self.max_samples:
             skip = n_grid - self.max_samples
@@ -163,7 +175,7 @@ class SensorChannel:
                 self._edge(decoded, j, pat, pf)
                 j += 1
             if self.ready:
-                ts = g * 1e-9
+                ts = self.seconds(g)
                 x, _ = pf.estimate_at(ts)
                 times.append(g)
                 theta.append(x[0])
@@ -180,7 +192,7 @@ class SensorChannel:
         if not times:
             return None
         self.counters['samples'] += len(times)
-        t_last = times[-1] * 1e-9
+        t_last = self.seconds(times[-1])
         _, cov = pf.estimate_at(t_last)
         return AngleSamples(np.asarray(times, dtype=np.int64), np.asarray(theta), np.asarray(omega),
                             np.asarray(accel), stale, cov, float(pf.time_since_edge(t_last)))
@@ -188,7 +200,7 @@ class SensorChannel:
     def _edge(self, decoded: list, j: int, pat, pf) -> None:
         t_ns, angle = decoded[j]
         nxt = decoded[j + 1][1] if j + 1 < len(decoded) else self.decoder.next_angle
-        t = t_ns * 1e-9
+        t = self.seconds(t_ns)
         if pat is not None:
             angle = pat.correct(t, angle)
         pf.edge(t, angle, nxt)
@@ -202,7 +214,7 @@ class SensorChannel:
             return None
         if self.next_ns is not None and t_ns <= self.next_ns - self.period_ns:
             t_ns = self.next_ns - self.period_ns + 1   # after the last sample given out
-        ts = t_ns * 1e-9
+        ts = self.seconds(t_ns)
         x, cov = self.pf.estimate_at(ts)
         self.next_ns = self._grid_after(t_ns)
         return AngleSamples(np.array([t_ns], dtype=np.int64), x[:1].copy(), x[1:2].copy(),

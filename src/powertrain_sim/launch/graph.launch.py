@@ -9,7 +9,9 @@ and the parameter files are looked up in share/backlash_common/config.
 
 Like the runner, the launch ends the whole graph as soon as one node exits
 (the plant exits at the end of its ``duration``): every node's ``on_exit`` is
-a Shutdown action whose reason names the node.
+a Shutdown action whose reason names the node. A node with a ``priority`` in
+the graph file runs under ``chrt -f PRIORITY`` (SCHED_FIFO), as with the
+runner (the launch needs the permission: root or CAP_SYS_NICE).
 """
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
@@ -27,12 +29,13 @@ def _nodes(context, *args, **kwargs):
         params = [str(p) for p in node.params]
         if node.parameters:
             params.append(dict(node.parameters))
+        extra = {'prefix': f'chrt -f {node.priority}'} if node.priority else {}
         actions.append(Node(
             package=node.package, executable=node.executable, name=node.name,
             namespace=namespace or None, parameters=params,
             remappings=list(node.remap.items()), output='screen', emulate_tty=True,
             # as run_graph does: one node exiting ends the whole graph
-            on_exit=Shutdown(reason=f'node {node.name!r} exited')))
+            on_exit=Shutdown(reason=f'node {node.name!r} exited'), **extra))
     return actions
 
 

@@ -14,6 +14,7 @@ read it, so the two start the same processes with the same parameters::
         params: [plant.yaml]        # ROS parameter files, relative to config/
         parameters: {duration: 4.0} # inline overrides (applied last)
         remap: {}                   # topic remappings, from: to
+        priority: 0                 # optional: real-time priority (SCHED_FIFO 1-99; 0 normal)
 
 Parameter files are standard ROS 2 YAML (``/**: ros__parameters: ...``).
 """
@@ -49,6 +50,7 @@ class NodeSpec:
     params: list = dataclasses.field(default_factory=list)  # absolute paths
     parameters: dict = dataclasses.field(default_factory=dict)
     remap: dict = dataclasses.field(default_factory=dict)
+    priority: int = 0  # SCHED_FIFO priority of the process (1-99), 0: normal scheduling
 
     @property
     def module(self) -> str:
@@ -111,7 +113,7 @@ def load_graph(path: str | Path, overrides: Optional[dict] = None) -> GraphSpec:
         where = f'{src}: nodes[{k}]'
         if not isinstance(entry, dict):
             raise GraphError(f'{where}: expected a mapping')
-        bad = set(entry) - {'name', 'package', 'executable', 'params', 'parameters', 'remap'}
+        bad = set(entry) - {'name', 'package', 'executable', 'params', 'parameters', 'remap', 'priority'}
         if bad:
             raise GraphError(f'{where}: unknown key {sorted(bad)[0]!r}')
         for key in ('name', 'package', 'executable'):
@@ -131,8 +133,12 @@ def load_graph(path: str | Path, overrides: Optional[dict] = None) -> GraphSpec:
         remap = entry.get('remap') or {}
         if not isinstance(remap, dict):
             raise GraphError(f'{where}: key \'remap\' must be a mapping')
+        priority = entry.get('priority', 0)
+        if isinstance(priority, bool) or not isinstance(priority, int) or not 0 <= priority <= 99:
+            raise GraphError(f'{where}: key \'priority\' must be a whole number in [0, 99] (SCHED_FIFO), '
+                             f'got {priority!r}')
         nodes.append(NodeSpec(entry['name'], entry['package'], entry['executable'], files, inline,
-                              {str(a): str(b) for a, b in remap.items()}))
+                              {str(a): str(b) for a, b in remap.items()}, priority))
     unknown_nodes = set(overrides or {}) - seen
     if unknown_nodes:
         raise GraphError(f'{src}: override for unknown node {sorted(unknown_nodes)[0]!r}')

@@ -31,7 +31,7 @@ from backlash_common.cli import run_main
 from .graph import GraphSpec, NodeSpec, load_graph
 from backlash_common.yamlio import safe_load
 
-__all__ = ['GraphRunner', 'node_command', 'node_ros_args', 'main']
+__all__ = ['GraphRunner', 'node_command', 'node_ros_args', 'parse_set', 'main']
 
 
 def node_command(node: NodeSpec, namespace: str, inline_file: Optional[Path]) -> list:
@@ -83,6 +83,10 @@ class GraphRunner:
         ``vehicle``, all on one executor, as a ROS 2 component container
         would (:mod:`backlash_common.container`); the simulator's nodes keep
         a process each.
+
+    A node with ``priority`` in the graph file runs under ``chrt -f
+    PRIORITY`` (SCHED_FIFO: every thread of the process, DDS's included),
+    where that is permitted; otherwise at normal priority, with a warning.
     """
 
     def __init__(self, spec: GraphSpec, log_dir: Optional[Path] = None, echo: bool = True,
@@ -98,6 +102,7 @@ class GraphRunner:
         self._tmp = tempfile.TemporaryDirectory(prefix='backlash_graph_')
         self._lock = threading.Lock()
         self.composed = composed
+        self._rt_ok = None     # chrt works here (checked once, when a node asks for a priority)
         self.width = max([len(n.name) for n in spec.nodes] + [len('vehicle')])
 
     def start(self) -> 'GraphRunner':
@@ -105,6 +110,8 @@ class GraphRunner:
         if self.log_dir:
             self.log_dir.mkdir(parents=True, exist_ok=True)
         composed = []
+        priority = 0
+        lock = False
         for node in self.spec.nodes:
             inline = None
             if node.parameters:
@@ -113,13 +120,33 @@ class GraphRunner:
             if self.composed and node.package != 'powertrain_sim':
                 composed.append({'name': node.name, 'module': node.module,
                                  'ros_args': node_ros_args(node, self.spec.namespace, inline)})
+                priority = max(priority, node.priority)
+                lock = lock or bool(node.parameters.get('lock_memory', False))
                 continue
-            self._spawn(node.name, node_command(node, self.spec.namespace, inline))
+            self._spawn(node.name, self._prefix(node.priority)
+                        + node_command(node, self.spec.namespace, inline))
         if composed:
             spec_file = Path(self._tmp.name) / 'vehicle.json'
-            spec_file.write_text(json.dumps({'nodes': composed}))
-            self._spawn('vehicle', [sys.executable, '-m', 'backlash_common.container', str(spec_file)])
+            spec_file.write_text(json.dumps({'nodes': composed, 'lock_memory': lock}))
+            self._spawn('vehicle', self._prefix(priority)
+                        + [sys.executable, '-m', 'backlash_common.container', str(spec_file)])
         return self
+
+    def _prefix(self, priority: int) -> list:
+        """``chrt -f PRIORITY`` where real-time scheduling is permitted, else nothing (with a warning)."""
+        if priority <= 0:
+            return []
+        if self._rt_ok is None:
+            try:
+                ok = subprocess.run(['chrt', '-f', str(priority), 'true'], capture_output=True,
+                                    timeout=10).returncode == 0
+            except (OSError, subprocess.SubprocessError):
+                ok = False
+            self._rt_ok = ok
+            if not ok:
+                print(f'run_graph: real-time priority (SCHED_FIFO {priority}) is not permitted here '
+                      '(chrt failed): the nodes run at normal priority', flush=True)
+        return ['chrt', '-f', str(priority)] if self._rt_ok else []
 
     def _spawn(self, name: str, cmd: list) -> None:
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -207,7 +234,8 @@ class GraphRunner:
         self._tmp.cleanup()
 
 
-def _parse_set(items: Sequence[str]) -> dict:
+def parse_set(items: Sequence[str]) -> dict:
+    """``['node.param=value', ...]`` -> ``{node: {param: value}}`` (values parsed as YAML)."""
     out: dict = {}
     for item in items:
         key, sep, value = item.partition('=')
@@ -232,7 +260,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    help='run the in-vehicle nodes (every node not of powertrain_sim) in one process '
                         '(one executor, as a component container)')
     args = p.parse_args(argv)
-    spec = load_graph(args.config, _parse_set(args.set))
+    spec = load_graph(args.config, parse_set(args.set))
     print(f'run_graph: starting {spec.name!r}: ' + ', '.join(n.name for n in spec.nodes), flush=True)
     runner = GraphRunner(spec, args.log_dir, echo=not args.quiet, composed=args.composed)
     with runner:

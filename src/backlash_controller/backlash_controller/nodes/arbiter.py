@@ -62,9 +62,9 @@ from rclpy.clock import Clock, ClockType  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
 from backlash_common.inputs import SeqCounter, StampGate  # noqa: E402
-from backlash_common.ros import (COMMAND_QOS, DIAG_QOS, SENSOR_QOS, declare, diag_array,  # noqa: E402
+from backlash_common.ros import (GC_WATCH, COMMAND_QOS, DIAG_QOS, SENSOR_QOS, declare, diag_array,  # noqa: E402
                                  diag_status, ns_to_time, run_node, stamp_reference_ns, time_to_ns)
-from backlash_common.timing import TimingLog  # noqa: E402
+from backlash_common.timing import Budget, TimingLog  # noqa: E402
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
 from ..arbiter import Arbiter, ArbiterParams  # noqa: E402
@@ -118,6 +118,7 @@ class ArbiterNode(Node):
         self.gates = {k: StampGate(k, tolerance) for k in ('pedal', 'state', 'size', 'tick')}
         self.seqs = {k: SeqCounter(f'{k}_msgs') for k in ('pedal', 'state', 'size')}
         self.timing = TimingLog(timing_dir, 'arbiter')
+        self.budget = Budget('control_step', 2.0)   # ms per control period (10 ms)
         self.input = None          # newest ControlInput
         self.input_stamp = -1
         self.size_alpha = math.nan
@@ -260,6 +261,10 @@ class ArbiterNode(Node):
         return gone
 
     def _control(self, counter: int, stamp: int, arrival: float) -> None:
+        with self.budget:
+            self._step(counter, stamp, arrival)
+
+    def _step(self, counter: int, stamp: int, arrival: float) -> None:
         self.counters['ticks'] += 1
         if self.pedal_stamp >= 0 and stamp - self.pedal_stamp > self.pedal_timeout * 1e9:
             if self.arbiter.pedal != 0.0:
@@ -291,6 +296,8 @@ class ArbiterNode(Node):
     def _diag(self) -> None:
         self._refresh_publishers()
         values = dict(self.counters)
+        values.update(GC_WATCH.values())
+        values.update(self.budget.values())
         for g in self.gates.values():
             values.update(g.counters)
         for s in self.seqs.values():

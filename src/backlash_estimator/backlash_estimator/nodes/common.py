@@ -26,8 +26,8 @@ import math
 import time
 
 from backlash_common.inputs import SeqCounter, StampGate, check_torque
-from backlash_common.ros import declare, stamp_reference_ns, time_to_ns
-from backlash_common.timing import TimingLog
+from backlash_common.ros import GC_WATCH, declare, stamp_reference_ns, time_to_ns
+from backlash_common.timing import Budget, TimingLog
 
 from ..align import StreamAligner
 
@@ -95,6 +95,7 @@ class EstimatorInputs:
         self.origin_ns = None
         self.steps = 0
         self.timing = TimingLog(self.timing_dir, self.get_name())
+        self.budget = Budget('angle_callback', 2.0)   # ms per angle batch (two per 10 ms)
         self.last_input = time.monotonic()
         self.wall0 = time.monotonic()
         self.create_subscription(AngleEstimates, 'estimation/engine/angle',
@@ -128,6 +129,13 @@ class EstimatorInputs:
             c['requests_out_of_order'] += 1
 
     def _on_angle(self, which: str, msg) -> None:
+        with self.budget:
+            self._handle_angle(which, msg)
+        if self.budget.last_ms > 10.0:
+            self.get_logger().warn(f'an angle batch took {self.budget.last_ms:.1f} ms',
+                                   throttle_duration_sec=5.0)
+
+    def _handle_angle(self, which: str, msg) -> None:
         stamp = time_to_ns(msg.header.stamp)
         if not self.gates[which].accept(stamp, stamp_reference_ns(self)):
             return
@@ -173,6 +181,8 @@ class EstimatorInputs:
         values.update(self._diag_values())
         health, problems = self.input_health()
         values.update(health)
+        values.update(GC_WATCH.values())
+        values.update(self.budget.values())
         values.update({'innovation_rms_theta_m': innov[0], 'innovation_rms_theta_l': innov[1],
                        'input_age_s': age, 'stale': stale})
         level = 1 if stale or problems else 0

@@ -41,7 +41,8 @@ from rclpy.clock import Clock, ClockType  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
 from backlash_common.inputs import SeqCounter, StampGate  # noqa: E402
-from backlash_common.ros import (DIAG_QOS, SENSOR_QOS, declare, diag_array, diag_status,  # noqa: E402
+from backlash_common.timing import Budget  # noqa: E402
+from backlash_common.ros import (GC_WATCH, DIAG_QOS, SENSOR_QOS, declare, diag_array, diag_status,  # noqa: E402
                                  now_ns, ns_to_time, run_node, stamp_reference_ns, time_to_ns)
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
@@ -93,6 +94,7 @@ class PulsePrefilterNode(Node):
                                      output_period=period, min_edges=min_edges, max_lost=max_lost)
         self.pf = self.channel.pf
         self.gate = StampGate('batch', tolerance)
+        self.budget = Budget('batch_callback', 2.0)   # ms per pulse batch (one per 10 ms)
         self.seq = SeqCounter('batches')
         self.count = None
         self.out_seq = 0
@@ -115,6 +117,13 @@ class PulsePrefilterNode(Node):
                                f'output every {period * 1e3:g} ms')
 
     def _on_pulses(self, msg: PulseEvents) -> None:
+        with self.budget:
+            self._handle_pulses(msg)
+        if self.budget.last_ms > 10.0:
+            self.get_logger().warn(f'a pulse batch ({len(msg.edge_stamps_ns)} edges) took '
+                                   f'{self.budget.last_ms:.1f} ms', throttle_duration_sec=5.0)
+
+    def _handle_pulses(self, msg: PulseEvents) -> None:
         c = self.counters
         if (msg.teeth, msg.missing_teeth) != (self.teeth, self.missing):
             c['bad_geometry'] += 1
@@ -138,7 +147,7 @@ class PulsePrefilterNode(Node):
         out = self.channel.push(edges, stamp, lost)
         c['edges'] += self.pf.counters['edges'] - used
         self.last_wall = time.monotonic()
-        at_rest = self.pf.initialised and self.pf.stale(stamp * 1e-9)
+        at_rest = self.pf.initialised and self.pf.stale(self.channel.seconds(stamp))
         if at_rest and not self._at_rest:
             c['standstills'] += 1
         elif self._at_rest and not at_rest:
@@ -168,6 +177,8 @@ class PulsePrefilterNode(Node):
         wall = max(time.monotonic() - self.wall0, 1e-9)
         values = dict(self.counters)
         values.update(self.gate.counters)
+        values.update(GC_WATCH.values())
+        values.update(self.budget.values())
         values.update(self.seq.counters)
         values.update(self.channel.counters)
         values.update({f'decoder_{k}': v for k, v in self.channel.decoder.counters.items()})

@@ -57,9 +57,9 @@ from rclpy.task import Future  # noqa: E402
 from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: E402
 
 from backlash_common.road import RoadParams  # noqa: E402
-from backlash_common.ros import (CLOCK_QOS, COMMAND_QOS, DIAG_QOS, SENSOR_QOS, declare,  # noqa: E402
+from backlash_common.ros import (GC_WATCH, CLOCK_QOS, COMMAND_QOS, DIAG_QOS, SENSOR_QOS, declare,  # noqa: E402
                                  diag_array, diag_status, ns_to_time, run_node)
-from backlash_common.timing import Stats, TimingLog  # noqa: E402
+from backlash_common.timing import Budget, Stats, TimingLog  # noqa: E402
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
 from ..plant import NS, PlantConfig  # noqa: E402
@@ -176,6 +176,7 @@ class PlantNode(Node):
         self.timing = TimingLog(timing_dir, 'plant')
         self.replies = ReplyTimes(self.timing)
         self.lag = Stats()
+        self.budget = Budget('period', 5.0)   # ms to simulate and publish one 10 ms period
         self.counters = {'periods': 0, 'lockstep_timeouts': 0, 'late_requests': 0,
                          'requests_rejected_nonfinite': 0, 'requests_saturated': 0}
         self.awaiting = None   # ECS counter of the period to simulate next
@@ -269,6 +270,10 @@ class PlantNode(Node):
             self._advance(None)
 
     def _advance(self, u) -> None:
+        with self.budget:
+            self._simulate_period(u)
+
+    def _simulate_period(self, u) -> None:
         sim = self.sim
         before = sim.plant.requests_saturated
         if u is not None:
@@ -327,6 +332,8 @@ class PlantNode(Node):
         c = self.counters
         wall = (time.monotonic_ns() - self.mono0) * 1e-9 if self.mono0 else 0.0
         values = dict(c)
+        values.update(GC_WATCH.values())
+        values.update(self.budget.values())
         values.update({
             'sim_time': sim.t, 'mode': self.mode, 'stamps': 'wall' if self.wall_stamps else 'sim',
             'realtime_factor': sim.t / wall if wall > 0 else 0.0,

@@ -58,7 +58,7 @@ def measure_realtime(overrides: Optional[dict] = None, seconds: float = 120.0, l
     """
     from powertrain_sim.demo import record_graph
     from powertrain_sim.graph import load_graph
-    from powertrain_sim.procstat import CpuMeter
+    from powertrain_sim.procstat import CpuMeter, StallProbe
 
     from .observer import TOPICS, Observer
     from .rt_figures import fallback_after_takeover, timing_figures
@@ -84,6 +84,7 @@ def measure_realtime(overrides: Optional[dict] = None, seconds: float = 120.0, l
         obs = made.get('observer')
         meter.sample({n: p.pid for n, p in runner.procs.items()}, obs.sim_t if obs else 0.0)
 
+    probe = StallProbe(tmp / 'stalls.csv').start()
     try:
         if recorder_factory is None:
             rec, code = record_graph(config, ov, seconds * 1.5 + 120, log_dir or tmp / 'logs', echo=echo,
@@ -94,7 +95,15 @@ def measure_realtime(overrides: Optional[dict] = None, seconds: float = 120.0, l
                                      recorder_factory=recorder_factory, on_sample=sample, composed=composed,
                                      extra_nodes=[observer], progress_every=10.0)
             obs = made['observer']
+        stalls = probe.stop()
         figures = timing_figures(timing, warmup, seconds - 0.5)
+        # the machine's own stalls inside the measured window (a SCHED_FIFO 99 probe)
+        epoch = obs.epoch_ns or 0
+        inside = [ms for wall, ms in stalls if warmup * 1e9 <= wall - epoch <= (seconds - 0.5) * 1e9]
+        figures['machine_stall_max_ms'] = max(inside, default=0.0)
+        figures['machine_stalls_over_20ms'] = sum(1 for ms in inside if ms > 20)
+        figures['machine_stall_probe_priority'] = 'SCHED_FIFO 99' if probe.priority else 'normal'
+        figures['machine_stalls'] = [((wall - epoch) * 1e-9, ms) for wall, ms in stalls if ms > 10][:100]
         cores, wall = meter.cores(warmup, seconds - 0.5)
         vehicle = [n for n in cores if n in VEHICLE_NODES or n == 'vehicle']
         figures['cpu_cores'] = cores
@@ -114,6 +123,7 @@ def measure_realtime(overrides: Optional[dict] = None, seconds: float = 120.0, l
         figures['composed'] = composed
         figures['seconds'] = seconds
     finally:
+        probe.stop()
         shutil.rmtree(tmp, ignore_errors=True)
     return figures, rec, obs, code
 
@@ -123,6 +133,9 @@ def _figures(f: dict, seconds: float) -> list:
     rows = [
         Figure(f'plant lag behind the wall clock, max over {seconds:.0f} s', f['plant_lag_max_ms'], '<= 20',
                f['plant_lag_max_ms'] <= 20, 'ms'),
+        Figure('plant lag behind the wall clock, p99', f['plant_lag_p99_ms'], None, None, 'ms'),
+        Figure(f'the machine\'s own longest stall ({f["machine_stall_probe_priority"]} probe)',
+               f['machine_stall_max_ms'], None, None, 'ms'),
         Figure('control periods on the fallback once alpha_hat is learnt', f['stale_fallback_periods'], '0',
                f['stale_fallback_periods'] == 0),
         Figure('CPU of the in-vehicle nodes', f['cpu_cores_vehicle'], '<= 0.5 (goal 0.25)',
@@ -140,8 +153,14 @@ def _figures(f: dict, seconds: float) -> list:
     return rows
 
 
-def bench_graph(seconds: float = 300.0) -> dict:
-    """The graph benchmark (``results/bench/graph.json``)."""
+def bench_graph(seconds: float = 300.0, composed_seconds: float = 120.0) -> dict:
+    """The graph benchmark (``results/bench/graph.json``).
+
+    ``seconds`` of the real-time graph, one process per node (the figures
+    with targets); then ``composed_seconds`` of the same graph composed (the
+    in-vehicle nodes in one process), reported beside it under
+    ``composed`` (0: not run).
+    """
     t = time.monotonic()
     fig, _, _, code = measure_realtime(seconds=seconds)
     if code != 0:
@@ -149,6 +168,14 @@ def bench_graph(seconds: float = 300.0) -> dict:
     res = {'benchmark': 'graph', 'graph': REALTIME_GRAPH}
     res.update(fig)
     res['figures'] = _figures(fig, seconds)
+    if composed_seconds > 0:
+        comp, _, _, code = measure_realtime(seconds=composed_seconds, composed=True)
+        if code != 0:
+            raise RuntimeError(f'the composed real-time graph failed (exit code {code})')
+        res['composed'] = comp
+        for row in _figures(comp, composed_seconds)[:10]:
+            row = dict(row, figure=f'composed: {row["figure"]}', target=None, ok=None)
+            res['figures'].append(row)
     res['machine'] = machine_info()
     res['run_wall_s'] = time.monotonic() - t
     return res

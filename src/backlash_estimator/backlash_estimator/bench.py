@@ -9,6 +9,7 @@ speed against real time on the 60 s drive.
 """
 from __future__ import annotations
 
+import math
 import os
 import tempfile
 import time
@@ -92,11 +93,14 @@ def bench_estimation() -> dict:
         v = ds.vehicle
         dec = PulseDecoder(v.engine_teeth, v.engine_missing_teeth, 'engine', v.pulse_timer_resolution)
         edges = dec.push(np.round(ds.engine_t * 1e9).astype(np.int64).tolist()) + dec.flush()
-        pf = make_prefilter(v.engine_teeth, v.engine_missing_teeth, v.pulse_timer_resolution, 0.0005)
-        t0 = time.perf_counter()
-        for j, (s, a) in enumerate(edges):
-            pf.edge(s * 1e-9, a, edges[j + 1][1] if j + 1 < len(edges) else None)
-        edges_per_s = len(edges) / (time.perf_counter() - t0)
+        best = math.inf     # best of 3 passes: the other core's load only ever slows it down
+        for _ in range(3):
+            pf = make_prefilter(v.engine_teeth, v.engine_missing_teeth, v.pulse_timer_resolution, 0.0005)
+            t0 = time.perf_counter()
+            for j, (s, a) in enumerate(edges):
+                pf.edge(s * 1e-9, a, edges[j + 1][1] if j + 1 < len(edges) else None)
+            best = min(best, time.perf_counter() - t0)
+        edges_per_s = len(edges) / best
         sec = load_estimator_config(default_params_path())
         best = None
         for _ in range(3):

@@ -1,18 +1,28 @@
-"""CPU use of a graph's processes, read from the operating system (Linux ``/proc``).
+"""CPU use of a graph's processes, and the machine's own stalls (Linux).
 
 :class:`CpuMeter` samples the CPU time (user + system) of each process of a
 :class:`~powertrain_sim.run_graph.GraphRunner` now and then, together with
 the simulated time the graph has reached; :meth:`CpuMeter.cores` gives each
 process's CPU seconds per wall second between two simulated instants (the
 start-up and the shutdown of the graph left out).
+
+:class:`StallProbe` runs ``python -m powertrain_sim.procstat --stall-probe``
+beside a graph, at the highest real-time priority where permitted: a loop
+that sleeps 1 ms and writes down every wake-up more than 5 ms late. Nothing
+in user space delays a SCHED_FIFO 99 process, so what it sees is the
+machine's (kernel's, hypervisor's) own stall: the floor under every
+latency figure of the run.
 """
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import time
-from typing import Optional
+from pathlib import Path
+from typing import Optional, Sequence
 
-__all__ = ['cpu_seconds', 'CpuMeter']
+__all__ = ['cpu_seconds', 'CpuMeter', 'StallProbe', 'main']
 
 _TICK = os.sysconf('SC_CLK_TCK') if hasattr(os, 'sysconf') else 100
 
@@ -54,3 +64,74 @@ class CpuMeter:
         (w0, _, c0), (w1, _, c1) = inside[0], inside[-1]
         wall = w1 - w0
         return {n: (c1[n] - c0[n]) / wall for n in c0 if n in c1}, wall
+
+
+class StallProbe:
+    """The machine's stalls during a run: a SCHED_FIFO 99 process woken every 1 ms (see the module).
+
+    ``start()``, then ``stop()`` returns ``[(wall ns, late ms), ...]`` of
+    every wake-up more than 5 ms late; ``priority`` says whether real-time
+    priority was granted.
+    """
+
+    def __init__(self, out: Path):
+        self.out = Path(out)
+        self.proc = None
+        self.priority = False
+
+    def start(self) -> 'StallProbe':
+        """Start the probe process."""
+        cmd = [sys.executable, '-m', 'powertrain_sim.procstat', '--stall-probe', str(self.out)]
+        try:
+            self.priority = subprocess.run(['chrt', '-f', '99', 'true'], capture_output=True,
+                                           timeout=10).returncode == 0
+        except (OSError, subprocess.SubprocessError):
+            self.priority = False
+        self.proc = subprocess.Popen((['chrt', '-f', '99'] if self.priority else []) + cmd,
+                                     stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                     stderr=subprocess.DEVNULL)
+        return self
+
+    def stop(self) -> list:
+        """Stop it; the late wake-ups it saw."""
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        out = []
+        if self.out.exists():
+            for line in self.out.read_text().split():
+                wall, _, ms = line.partition(',')
+                out.append((int(wall), float(ms)))
+        return out
+
+
+def _probe(path: str) -> int:
+    import signal
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *a: stop.append(1))
+    last = time.monotonic_ns()
+    with open(path, 'w') as f:
+        while not stop:
+            time.sleep(0.001)
+            now = time.monotonic_ns()
+            if now - last > 6_000_000:          # 1 ms sleep + 5 ms late
+                f.write(f'{time.time_ns()},{(now - last) * 1e-6 - 1.0:.2f}\n')
+                f.flush()
+            last = now
+    return 0
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """``python -m powertrain_sim.procstat --stall-probe FILE`` (used by :class:`StallProbe`)."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if len(args) != 2 or args[0] != '--stall-probe':
+        print('usage: python -m powertrain_sim.procstat --stall-probe FILE', file=sys.stderr)
+        return 2
+    return _probe(args[1])
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,15 +1,46 @@
-"""Helpers of the multi-process graph tests (not a test module)."""
+"""Helpers of the multi-process graph tests (not a test module).
+
+DDS domains. Every graph test runs on a domain of its own, in 0-101 (the
+project's range: higher IDs map to UDP ports in the ephemeral range), and a
+new one for every graph run: a participant that has just died stays in the
+others' discovery data until its lease runs out, so a plant started on the
+same domain would count the dead test's subscribers and start before its
+own estimators have matched. Each test module owns a block of IDs
+(:data:`BLOCKS`) and walks through it.
+"""
 from __future__ import annotations
 
+import itertools
 import os
 
 import pytest
 
+#: first domain ID and count per test module (0-101 in all, disjoint)
+BLOCKS = {'nodes_integration': (1, 12), 'closed_loop_graph': (13, 6), 'estimation_graph': (19, 12),
+          'realtime_graph': (31, 18), 'no_simulator': (73, 6)}
+_COUNTERS: dict = {}
 
-def set_ros_domain(monkeypatch, base: int) -> None:
-    """A DDS domain of its own for this test process, discovery on localhost only."""
-    monkeypatch.setenv('ROS_DOMAIN_ID', str(base + os.getpid() % 50))
-    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+
+def next_domain(block: str) -> int:
+    """The next domain ID of a module's block (rotating)."""
+    first, count = BLOCKS[block]
+    counter = _COUNTERS.setdefault(block, itertools.count(os.getpid() % count))
+    return first + next(counter) % count
+
+
+def use_domain(block: str) -> int:
+    """Move this process (rclpy and the children it starts) to a fresh domain of ``block``.
+
+    Shuts rclpy down if it is running and initialises it again on the new
+    domain (``ROS_DOMAIN_ID`` in the environment, inherited by the nodes).
+    """
+    import rclpy
+    rclpy.try_shutdown()
+    d = next_domain(block)
+    os.environ['ROS_DOMAIN_ID'] = str(d)
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    rclpy.init()
+    return d
 
 
 def log_tails(log_dir, codes) -> str:
@@ -23,13 +54,14 @@ def log_tails(log_dir, codes) -> str:
     return '\n'.join(out)
 
 
-def domain_fixture(base: int):
-    """A pytest fixture: own DDS domain (``base`` + pid mod 50), rclpy initialised around the test."""
+def domain_fixture(block: str):
+    """A pytest fixture: a fresh domain of ``block``, rclpy initialised on it around the test."""
     @pytest.fixture
     def domain(monkeypatch):
         import rclpy
-        set_ros_domain(monkeypatch, base)
-        rclpy.init()
-        yield
+        monkeypatch.setenv('ROS_DOMAIN_ID', os.environ.get('ROS_DOMAIN_ID', '0'))  # restored after
+        monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+        d = use_domain(block)
+        yield d
         rclpy.try_shutdown()
     return domain

@@ -35,7 +35,7 @@ from backlash_common.vehicle import default_vehicle  # noqa: E402
 SECONDS = 8.0
 
 
-domain = domain_fixture(100)
+domain = domain_fixture('closed_loop_graph')
 
 
 def test_closed_loop_graph(domain, tmp_path):

@@ -23,24 +23,27 @@ from backlash_common.ros import DIAG_QOS, SENSOR_QOS, drain, time_to_ns  # noqa:
 from powertrain_sim.run_graph import GraphRunner  # noqa: E402
 
 from backlash_estimator.est_metrics import theta_b_rms_error  # noqa: E402
-from graph_util import domain_fixture, log_tails  # noqa: E402
+from graph_util import domain_fixture, log_tails, use_domain  # noqa: E402
 
 ALPHA = 0.029
 SECONDS = 20.0
 
 
-domain = domain_fixture(150)
+domain = domain_fixture('estimation_graph')
 
 
 def _run_estimation(tmp_path, plant_extra=None):
-    """The estimation graph for SECONDS; the size, state, truth and diagnostics messages."""
+    """The estimation graph for SECONDS, on a fresh domain; the size, state, truth and diagnostics messages."""
+    use_domain('estimation_graph')
     node = rclpy.create_node('test_estimation_collector')
     size, state, truth, diag = [], [], [], []
     node.create_subscription(BacklashSize, 'estimation/backlash/size', size.append, SENSOR_QOS)
     node.create_subscription(PowertrainStates, 'estimation/powertrain/state', state.append, SENSOR_QOS)
     node.create_subscription(PlantTruth, 'sim/truth', truth.append, SENSOR_QOS)
     node.create_subscription(DiagnosticArray, '/diagnostics', diag.append, DIAG_QOS)
-    plant = {'duration': SECONDS, 'true_alpha': ALPHA, 'start_delay': 2.0,
+    # (start_delay: the nodes finish matching each other; the plant runs at ~10x real time,
+    # so a request the size estimator misses while matching costs simulated seconds)
+    plant = {'duration': SECONDS, 'true_alpha': ALPHA, 'start_delay': 3.0,
              'wait_topics': ['powertrain/engine/torque', 'powertrain/engine/pulses',
                              'powertrain/wheel/pulses', 'sim/truth',
                              'estimation/engine/angle:2', 'estimation/wheel/angle:2',
@@ -100,7 +103,9 @@ def test_alpha_on_the_topic_converges(domain, tmp_path):
     # the size estimates of the drive arrived at 100 Hz, in order and without
     # holes (this collector, started last, may miss the first and last few)
     stamps = np.array([time_to_ns(m.header.stamp) for m in size])
-    assert len(size) >= 0.85 * SECONDS * 100
+    # (the estimator starts at its first torque request: within the first 2 s)
+    assert stamps[0] <= 2_000_000_000
+    assert len(size) >= 0.85 * (t_end_ns - stamps[0]) * 1e-7
     assert stamps[-1] >= 0.9 * t_end_ns
     assert np.all(np.diff(stamps) == 10_000_000), 'one estimate every 10 ms, none lost'
 

@@ -25,19 +25,9 @@ from backlash_common.ros import COMMAND_QOS, DIAG_QOS, SENSOR_QOS, drain, time_t
 from powertrain_sim.run_graph import GraphRunner, graph_env  # noqa: E402
 from backlash_common.vehicle import default_vehicle  # noqa: E402
 
-_DOMAIN = [60 + os.getpid() % 40]
+from graph_util import domain_fixture  # noqa: E402
 
-
-@pytest.fixture
-def domain(monkeypatch):
-    """A fresh ROS_DOMAIN_ID for this test, localhost-only discovery."""
-    _DOMAIN[0] += 1
-    d = 100 + _DOMAIN[0] % 100
-    monkeypatch.setenv('ROS_DOMAIN_ID', str(d))
-    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    rclpy.init()
-    yield d
-    rclpy.try_shutdown()
+domain = domain_fixture('nodes_integration')
 
 
 class Collector:

@@ -40,7 +40,7 @@ from powertrain_sim.run_graph import GraphRunner, node_command  # noqa: E402
 
 from graph_util import domain_fixture, log_tails  # noqa: E402
 
-domain = domain_fixture(20)
+domain = domain_fixture('realtime_graph')
 PERIOD_NS = 10_000_000
 
 

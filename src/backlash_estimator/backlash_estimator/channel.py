@@ -109,6 +109,7 @@ class SensorChannel:
         self.max_samples = int(max_samples)
         self.next_ns: Optional[int] = None   # next grid instant to sample
         self.origin_ns: Optional[int] = None  # the filters' time origin (ns)
+        self.last_ns = -1                      # stamp of the last sample given out
         self.counters = {'samples': 0, 'samples_skipped': 0}
 
     @property
@@ -192,6 +193,7 @@ class SensorChannel:
         if not times:
             return None
         self.counters['samples'] += len(times)
+        self.last_ns = times[-1]
         t_last = self.seconds(times[-1])
         _, cov = pf.estimate_at(t_last)
         return AngleSamples(np.asarray(times, dtype=np.int64), np.asarray(theta), np.asarray(omega),
@@ -212,8 +214,10 @@ class SensorChannel:
         """
         if not self.ready:
             return None
+        t_ns = max(int(t_ns), self.last_ns + 1)         # after the last sample given out
         if self.next_ns is not None and t_ns <= self.next_ns - self.period_ns:
-            t_ns = self.next_ns - self.period_ns + 1   # after the last sample given out
+            t_ns = self.next_ns - self.period_ns + 1   # after the last grid instant sampled
+        self.last_ns = t_ns
         ts = self.seconds(t_ns)
         x, cov = self.pf.estimate_at(ts)
         self.next_ns = self._grid_after(t_ns)

@@ -68,6 +68,10 @@ class EstimatorInputs:
                                       lambda v: v >= 0, 'must be >= 0')
         self.max_gap = declare(self, 'max_gap', 0.05, 'longest gap in an angle stream bridged by '
                                'interpolation (s)', lambda v: v > 0, 'must be > 0')
+        self.max_skew = declare(self, 'max_skew', 60.0, 'how far (s) one angle stream may run ahead of the '
+                                'other before its oldest samples are dropped (a lockstep run lets a slow '
+                                'prefilter fall seconds behind); bounds the buffers', lambda v: 0.01 <= v <= 600,
+                                'within [0.01, 600] s')
         self.timing_dir = declare(self, 'timing_log', '', 'folder for <node>_timing.npz (publish '
                                   'times, for the graph benchmark); empty: none')
 
@@ -84,7 +88,9 @@ class EstimatorInputs:
         from backlash_common.ros import COMMAND_QOS, DIAG_QOS, SENSOR_QOS
         self.est = est
         self.vehicle = vehicle
-        self.aligner = StreamAligner(period, self.max_gap, phased=phased)
+        # the prefilters sample at 1 kHz: max_skew seconds of samples per stream
+        self.aligner = StreamAligner(period, self.max_gap, phased=phased,
+                                     max_buffer=int(self.max_skew * 1000) + 100)
         tol = self.stamp_tolerance
         self.gates = {'engine': StampGate('engine_angle', tol), 'wheel': StampGate('wheel_angle', tol),
                       'request': StampGate('request', tol, allow_equal=True)}

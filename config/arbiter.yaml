@@ -21,6 +21,7 @@
     stamp_tolerance: 0.5        # s an input stamp may lie ahead of the node's clock
     recover_time: 0.2           # s
     min_traverses: 3            # traverses seen by the size estimator before a switching law runs
+    alpha_band: 4.0             # a size estimate beyond the vehicle file alpha x/÷ 4 is implausible: fallback
     switch_rate: 10000.0        # Nm/s: the largest step at a switch is switch_rate / rate
     bumpless_time: 0.3          # s
     max_input_lag: 0.002        # s

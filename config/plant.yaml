@@ -35,5 +35,6 @@
     road_random_walk: 0.0       # Nm^2/s
     publish_clock: true
     exit_linger: 1.0            # wall s after the duration before the process exits
+    exit_ack_timeout: 10.0      # then wall s at most until every reader acknowledged the reliable messages
     diagnostics_period: 1.0     # wall s
     timing_log: ""              # folder for plant_timing.npz; empty: none

@@ -53,13 +53,18 @@ def test_fallback_in_the_same_period_when_inputs_go_stale():
 def test_fallback_on_invalid_inputs(bad):
     a = arb()
     a.set_pedal(0.1)
-    a.step(0.0, inp(0.0))
+    before = a.step(0.0, inp(0.0))
     x = inp(0.01, **bad)
     if not bad.get('alpha', 1.0) == 0.0:
         x = dataclasses.replace(x, valid=False)
     out = a.step(0.01, x)
     assert out.controller == 'industrial' and out.fallback
-    assert -1e9 < out.u < 1e9 and V.u_min <= out.u <= V.T_m_max
+    # industrial follows the driver's demand (pedal 0.1: a_ref -0.6 m/s^2 at the last valid speed,
+    # 15 m/s wheel speed: -24.03 Nm), which the contact law requested the period before: the
+    # fallback neither jumps nor takes anything from the bad input
+    assert out.demand == pytest.approx(before.demand, abs=1e-9) == pytest.approx(-24.0266, abs=1e-3)
+    assert out.u == pytest.approx(out.demand, abs=1e-9) and out.u == pytest.approx(before.u, abs=1e-9)
+    assert V.u_min <= out.u <= V.T_m_max
 
 
 def test_recovers_after_recover_time_and_only_in_contact():
@@ -203,6 +208,25 @@ def test_switching_law_waits_for_alpha_to_be_learnt():
     a2.step(0.0, None)
     out = a2.step(0.01, dataclasses.replace(inp(0.01), source='estimate', traverses=3))
     assert out.controller == 'switching_mod'
+
+
+@pytest.mark.parametrize('controller', ['switching_mod', 'lq'])
+def test_an_implausible_alpha_hat_falls_back(controller):
+    """A size estimate beyond the vehicle file's alpha x/÷ alpha_band (4): the law tuned on it does not run."""
+    a = arb(controller, recover_time=0.0, alpha_band=4.0)
+    a.set_pedal(0.1)
+    a.step(0.0, None)
+    assert a.step(0.01, inp(0.01)).controller == controller
+    out = a.step(0.02, inp(0.02, alpha=V.alpha / 4 * 0.99))           # 0.0072 rad: a diverged estimate
+    assert out.controller == 'industrial' and out.fallback and 'implausible' in out.decision, out
+    assert a.counters['implausible_alpha'] == 1
+    out = a.step(0.03, inp(0.03, alpha=V.alpha * 4 * 1.01))
+    assert out.controller == 'industrial' and a.counters['implausible_alpha'] == 2
+    for k, alpha in enumerate((V.alpha / 4 * 1.01, V.alpha * 4 * 0.99)):   # inside the band: the law runs
+        out = a.step(0.04 + 0.01 * k, inp(0.04 + 0.01 * k, alpha=alpha))
+        assert out.controller == controller and not out.fallback
+    with pytest.raises(ValueError, match='alpha_band'):
+        ArbiterParams.from_mapping({'alpha_band': 0.5})
 
 
 def test_gap_at_tip_takes_the_gap_law_at_the_tip_and_lands_on_the_demanded_side():

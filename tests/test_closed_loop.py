@@ -57,10 +57,12 @@ def test_best_active_controller_30_percent_faster_than_industrial(estimated_runs
 
 
 def _robust(estimated_runs, scale):
-    best, _ = _best(estimated_runs)
+    best, ind = _best(estimated_runs)
     nominal = estimated_runs[(best, 1.0)].metrics['contact_jerk']
     m = estimated_runs[(best, scale)].metrics
-    assert m['rise_time'] is not None
+    # still faster than industrial at the nominal gap (measured, lq: rise 0.306 s at 0.5 x alpha,
+    # 0.362 s at 2 x, 0.250 s at 1 x; industrial 0.412 s): a law that waits out a wrong alpha misses it
+    assert m['rise_time'] is not None and m['rise_time'] < ind['rise_time'], (scale, m['rise_time'], ind)
     assert m['contact_jerk'] is not None and m['contact_jerk'] <= 1.3 * nominal, (scale, m)
 
 
@@ -202,9 +204,11 @@ def test_evaluate_cli_writes_spec_metrics(tmp_path):
 
 def test_evaluate_cli_bad_input(tmp_path, capsys):
     from backlash_common.cli import run_main
-    assert run_main(evaluate_mod.main, ['--controller', 'pid', '--out', str(tmp_path / 'x.json'),
-                                        '--alpha-scale', '-1']) == 2
-    assert 'alpha_scale' in capsys.readouterr().err
+    with pytest.raises(SystemExit) as info:   # argparse: the option's range, before any run
+        run_main(evaluate_mod.main, ['--controller', 'pid', '--out', str(tmp_path / 'x.json'),
+                                     '--alpha-scale', '-1'])
+    assert info.value.code == 2
+    assert '--alpha-scale must be a number within [0.1, 10]' in capsys.readouterr().err
     bad = tmp_path / 'bad.yaml'
     bad.write_text('/**:\n  ros__parameters:\n    laws:\n      pid: {kp: .nan}\n')
     assert run_main(evaluate_mod.main, ['--controller', 'pid', '--out', str(tmp_path / 'x.json'),
@@ -236,24 +240,46 @@ def test_demo_manoeuvre_table_from_a_core_drive():
     state = list(zip(tr['t'], tr['theta_d'], tr['theta_b'], mode, tr['alpha']))
     rows = manoeuvre_table(tr, res.profile, status, size, state, V.i)
     assert [r['k'] for r in rows] == [r['k'] for r in res.manoeuvres]
+    checked = 0
     for r, m in zip(rows, res.manoeuvres):
         assert r['contact_jerk'] == m['contact_jerk'] and r['controller'] == 'pid_comp'
         assert r['alpha_hat'] == 0.03 and r['alpha_error'] == pytest.approx(0.001 / V.alpha)
         if m['t_contact'] is not None:
             assert r['contact_time_error'] <= 0.0011
+            checked += 1
+    assert checked >= 5, checked     # measured: 5 of the 6 manoeuvres reach a contact
 
 
 def test_tune_cli_checks_the_drive_and_writes_a_file_the_loop_reads(tmp_path, capsys):
+    """A short tune from the shipped pid (tuned on the tip-in alone): on the tip-in alone it keeps
+    every limit (measured: rise 0.715 s, contact jerk 35.70 vs industrial's 35.71 m/s^3) and the
+    file it writes gives the loop that result; checked also on the tip-out and the drive, the
+    pid cannot keep the limits in 4 runs (measured: the tip-out overshoots, does not settle and
+    rises 1.69 s slower than industrial), and the tuner says so, naming the tip-out."""
     from backlash_controller import tune as tune_mod
     out = tmp_path / 'pid.yaml'
     assert tune_mod.main(['--controller', 'pid', '--iterations', '4', '--restarts', '0',
-                          '--check', 'tip_out,drive', '--out', str(out)]) == 0
-    text = out.read_text()
-    assert 'limits also on tip_out, drive' in text and 'drive: worst contact jerk' in text
-    got = load_law_params(out)['pid']
-    assert run_closed_loop(V, 'pid', {'pid': got}).metrics['rise_time'] is not None
+                          '--check', 'none', '--out', str(out)]) == 0
     err = capsys.readouterr().err
-    assert 'tune pid:' in err and ('all limits met' in err or 'LIMITS NOT ALL MET: ' in err)
+    assert 'tune pid:' in err and 'all limits met' in err and 'NOT ALL MET' not in err, err
+    got = load_law_params(out)['pid']
+    m = run_closed_loop(V, 'pid', {'pid': got}).metrics
+    ind = run_closed_loop(V, 'industrial', LAWS).metrics
+    assert m['contact_jerk'] <= ind['contact_jerk'], (m['contact_jerk'], ind['contact_jerk'])
+    # no slower than the shipped pid it started from (0.715 s; the tuner keeps the best run)
+    assert m['rise_time'] <= run_closed_loop(V, 'pid', LAWS).metrics['rise_time'] + 1e-9
+    assert 'all limits met' in out.read_text()
+
+    out2 = tmp_path / 'pid_checked.yaml'
+    assert tune_mod.main(['--controller', 'pid', '--iterations', '4', '--restarts', '0',
+                          '--check', 'tip_out,drive', '--out', str(out2)]) == 0
+    err = capsys.readouterr().err
+    text = out2.read_text()
+    assert 'limits also on tip_out, drive' in text and 'drive: worst contact jerk' in text
+    violations = err.split('LIMITS NOT ALL MET: ', 1)[-1]
+    assert 'LIMITS NOT ALL MET: ' in err and 'all limits met' not in err, err
+    assert 'tip_out: ' in violations and 'drive tip_out' in violations, violations
+    assert 'LIMITS NOT ALL MET: ' in text
 
 
 def test_tune_cli_bad_check_named(capsys):

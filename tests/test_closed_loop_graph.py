@@ -3,11 +3,16 @@
 config/graphs/sim_closed_loop.yaml: plant (lockstep), scenario (pedal),
 two pulse_prefilter processes, size_estimator, state_estimator and the
 arbiter running lq (the shipped law) on estimated states -- 7 processes --
-for 8 simulated seconds of tip-ins and tip-outs. The test listens and checks that
-every ECS tick got its torque request, the requests stay within the
-limits, the arbiter ran the configured law on the estimates (after the
-start-up fallback), changed mode in the manoeuvres, and that the car did
-what the pedal asked. (With switching_mod, which creeps onto the contact on
+for 16 simulated seconds of tip-ins and tip-outs. The size estimator starts
+from a wrong alpha (half the plant's) and the arbiter needs
+``min_traverses`` traverses of the size estimator before it runs lq: so the
+test covers learning alpha across processes and leaving the fallback. It
+listens and checks that alpha_hat on the topic converges to the plant's,
+that the arbiter started on its fallback (industrial) and left it for lq
+once alpha was learnt (and not again), that every ECS tick got its torque
+request, the requests stay within the limits, lq changed mode in the
+manoeuvres, and that the car did what the pedal asked. (With switching_mod,
+which creeps onto the contact on
 the drive's first tip-out -- 0.44 s in the gap mode on the core -- the graph's
 timing sometimes left that tip-out in the gap mode: once for good, before
 the arbiter's gap-mode timeout; since then up to 0.6 s, and the car was then
@@ -21,7 +26,7 @@ import numpy as np
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
-from backlash_msgs.msg import ControllerStatus, EngineTorque, PlantTruth, TorqueRequest  # noqa: E402
+from backlash_msgs.msg import BacklashSize, ControllerStatus, EngineTorque, PlantTruth, TorqueRequest  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 
 from powertrain_sim.graph import load_graph  # noqa: E402
@@ -32,7 +37,12 @@ from graph_util import domain_fixture, log_tails  # noqa: E402
 from powertrain_sim.scenarios import make_profile  # noqa: E402
 from backlash_common.vehicle import default_vehicle  # noqa: E402
 
-SECONDS = 8.0
+SECONDS = 16.0
+#: the plant's half gap (graph file) and the size estimator's wrong initial guess
+ALPHA = 0.029
+GUESS = ALPHA / 2
+#: traverses the size estimator must report before the arbiter runs lq (config/arbiter.yaml's)
+MIN_TRAVERSES = 3
 
 
 domain = domain_fixture('closed_loop_graph')
@@ -40,28 +50,32 @@ domain = domain_fixture('closed_loop_graph')
 
 def test_closed_loop_graph(domain, tmp_path):
     node = rclpy.create_node('test_closed_loop_collector')
-    status, requests, ticks, truth, diag = [], [], [], [], []
+    status, requests, ticks, truth, diag, size = [], [], [], [], [], []
     node.create_subscription(ControllerStatus, 'control/status', status.append, COMMAND_QOS)
     node.create_subscription(TorqueRequest, 'powertrain/torque_request', requests.append, COMMAND_QOS)
     node.create_subscription(EngineTorque, 'powertrain/engine/torque', ticks.append, SENSOR_QOS)
     node.create_subscription(PlantTruth, 'sim/truth', truth.append, SENSOR_QOS)
     node.create_subscription(DiagnosticArray, '/diagnostics', diag.append, DIAG_QOS)
-    wait = load_graph('sim_closed_loop.yaml').nodes[0].parameters['wait_topics']
+    node.create_subscription(BacklashSize, 'estimation/backlash/size', size.append, SENSOR_QOS)
+    graph = load_graph('sim_closed_loop.yaml')
+    assert graph.nodes[0].parameters['true_alpha'] == ALPHA
+    wait = graph.nodes[0].parameters['wait_topics']
     spec = load_graph('sim_closed_loop.yaml', {
         # the plant starts once this collector is subscribed too
         'plant': {'duration': SECONDS, 'start_delay': 2.0,
                   'wait_topics': wait + ['control/status', 'sim/truth', 'powertrain/engine/torque:3']},
         'scenario': {'seconds': SECONDS},
-        'arbiter': {'controller': 'lq', 'min_traverses': 0, 'input_timeout': 10.0}})
+        'size_estimator': {'initial_alpha': GUESS},
+        'arbiter': {'controller': 'lq', 'min_traverses': MIN_TRAVERSES, 'input_timeout': 10.0}})
     with GraphRunner(spec, echo=False, log_dir=tmp_path) as runner:
-        end = time.monotonic() + 240
+        end = time.monotonic() + 300
         exited = None
         while exited is None and time.monotonic() < end:
             rclpy.spin_once(node, timeout_sec=0.05)
             exited = runner.poll()
         assert exited == 'plant', f'the plant should end the run, got {exited!r} ({runner.codes})' + \
             log_tails(tmp_path, runner.codes)
-        drain(node, lambda: len(status) + len(truth), quiet=2.0, limit=30.0)
+        drain(node, lambda: len(status) + len(truth) + len(size), quiet=2.0, limit=30.0)
         runner.stop()
         assert runner.exit_code() == 0, log_tails(tmp_path, runner.codes)
     node.destroy_node()
@@ -78,14 +92,45 @@ def test_closed_loop_graph(domain, tmp_path):
     assert not missing, f'{len(missing)} ticks without a request'
     u = np.array([m.torque for m in requests])
     assert np.all((u >= v.u_min) & (u <= v.T_m_max))
-    # the arbiter ran lq on the estimates; the fallback only at start-up
+
+    # alpha learnt across the processes: from the wrong guess to the plant's
+    sz_t = np.array([time_to_ns(m.header.stamp) * 1e-9 for m in size])
+    a_raw = np.array([m.alpha_hat for m in size])
+    a_filt = np.array([m.alpha_hat_filtered for m in size])
+    trav = np.array([m.traverses for m in size])
+    assert sz_t[0] < 1.0 and a_raw[0] == pytest.approx(GUESS, rel=0.05), 'starts from the wrong guess'
+    # measured (4 runs): alpha_hat 0.02876-0.02892 at 16 s, at most 0.8 % off (filtered the same).
+    # 5 %: a size estimator stuck near its guess (50 % off) or one that learns a wrong gap misses it.
+    assert abs(a_raw[-1] - ALPHA) / ALPHA < 0.05, f'alpha_hat {a_raw[-1]:.5f} vs {ALPHA}'
+    assert abs(a_filt[-1] - ALPHA) / ALPHA < 0.05, f'alpha_hat_filtered {a_filt[-1]:.5f} vs {ALPHA}'
+    # 8 tip-ins/outs after the start, 7 traverses counted (measured; the first contact is no
+    # traverse, the last tip-out at 15.54 s settles too late); one may be lost
+    assert trav[-1] >= 6 and np.all(np.diff(trav) >= 0), trav[-1]
+    t_learnt = sz_t[np.argmax(trav >= MIN_TRAVERSES)]    # the size estimator's third traverse
+    assert trav.max() >= MIN_TRAVERSES
+
+    # the arbiter: fallback (industrial) at the start, lq once alpha is learnt, then for good
     st_t = np.array([time_to_ns(m.header.stamp) * 1e-9 for m in status])
-    laws = [m.controller for m in status]
-    assert laws.count('lq') > 0.8 * len(laws)
+    laws = np.array([m.controller for m in status])
     fb = np.array([m.fallback for m in status])
-    assert not np.any(fb[st_t > 1.0]), 'no fallback once the estimates flow'
+    decisions = [(t, m.decision) for t, m in zip(st_t, status) if m.decision]
+    assert st_t[0] < 0.1 and fb[0] and laws[0] == 'industrial', decisions[:3]
+    assert not np.any(fb[st_t > 10.0]), 'the fallback was left'
+    t_lq = st_t[np.argmax(~fb)]
+    # the estimates flow from the start (with min_traverses 0 this test saw lq, no fallback,
+    # from 1 s on): what keeps the fallback until the third traverse is alpha not learnt yet;
+    # it is left within recover_time (0.2 s) and a contact after it (measured: 0.20-0.21 s)
+    assert np.all(fb[st_t < t_learnt]) and np.all(laws[st_t < t_learnt] == 'industrial')
+    assert t_learnt <= t_lq <= t_learnt + 0.5, (t_learnt, t_lq)
+    assert any(d == 'industrial -> lq' for t, d in decisions if t == t_lq), decisions
+    # then lq for good (no fallback to the end), alpha learnt when it took over: measured
+    # 1.3-1.5 % off at the switch (the filtered value the state estimator uses: 10-13 %)
+    assert np.all(laws[st_t >= t_lq] == 'lq') and not np.any(fb[st_t >= t_lq])
+    j = np.searchsorted(sz_t, t_lq)
+    assert abs(a_raw[j] - ALPHA) / ALPHA < 0.10, (t_lq, a_raw[j])
     assert {m.mode for m in status if m.controller == 'lq'} == {'contact', 'backlash'}
-    assert any('tip_in' in m.decision for m in status) and any('tip_out' in m.decision for m in status)
+    assert any('tip_in' in d for t, d in decisions if t > t_lq) and \
+        any('tip_out' in d for t, d in decisions if t > t_lq)
     # the car followed the pedal: acceleration near a_ref at the end of each segment
     tt = np.concatenate([m.t for m in truth])
     acc = np.concatenate([m.accel for m in truth])
@@ -97,6 +142,8 @@ def test_closed_loop_graph(domain, tmp_path):
             continue
         sel = (tt > t_stop - 0.2) & (tt < t_stop)
         errs.append(abs(np.mean(acc[sel]) - prof.accels[k]))
-    assert errs and max(errs) < 0.25, errs
+    # measured (7 runs): at most 0.046 m/s^2 (the first tip-in's segment, under industrial); the
+    # failure of the docstring's note (a tip-out left in the gap mode) was 0.2-0.3 m/s^2 off
+    assert len(errs) == 7 and max(errs) < 0.1, errs
     names = {st.name.split('/')[-1] for arr in diag for st in arr.status}
     assert 'arbiter' in names

@@ -2,8 +2,6 @@
 from __future__ import annotations
 
 import shutil
-import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,7 +11,6 @@ from backlash_estimator.dataset_io import (DatasetError, load_dataset, read_tabl
 from powertrain_sim.generate import main as generate
 from backlash_common.vehicle import reference_vehicle_path
 
-EXTERNAL = Path('/work/shared/data/external_drive_a')
 TRUTH_HEADER = 't,theta_m,omega_m,theta_l,omega_l,T_m,theta_b,theta_d,alpha'
 
 
@@ -27,20 +24,9 @@ def generated(tmp_path_factory):
 
 
 @pytest.fixture
-def small(tmp_path):
-    """A hand-written data set: 5 edges per sensor, 4 ECS rows, 3 truth rows."""
-    folder = tmp_path / 'small'
-    folder.mkdir()
-    (folder / 'engine_pulses.csv').write_text('t\n0.001\n0.002\n0.003\n0.004\n0.005\n')
-    (folder / 'wheel_pulses.csv').write_text('t\n0.010\n0.020\n0.030\n0.040\n0.050\n')
-    (folder / 'ecs.csv').write_text('t,torque_request,engine_torque,engine_speed\n'
-                                    '0.00,1.0,0.5,200.0\n0.01,2.0,1.5,201.0\n'
-                                    '0.02,3.0,2.5,202.0\n0.03,4.0,3.5,203.0\n')
-    (folder / 'truth.csv').write_text(TRUTH_HEADER + '\n' + '\n'.join(
-        ','.join(str(v) for v in [0.001 * (k + 1), 1, 2, 3, 4, 5, -0.029, 7, 0.029])
-        for k in range(3)) + '\n')
-    shutil.copy(reference_vehicle_path(), folder / 'vehicle.yaml')
-    return folder
+def small(small_dataset):
+    """conftest's hand-written data set: 5 edges per sensor, 4 ECS rows, 3 truth rows."""
+    return small_dataset
 
 
 def error_of(folder, **kwargs) -> str:
@@ -219,11 +205,14 @@ def test_read_table_direct(tmp_path):
 
 
 # ----------------------------------------------------------------- the external data set
-@pytest.mark.skipif(not EXTERNAL.is_dir(), reason='external data set not present')
-def test_external_drive_loads_fast():
-    t0 = time.perf_counter()
-    ds = load_dataset(EXTERNAL)
-    elapsed = time.perf_counter() - t0
-    assert len(ds.engine_t) > 90_000 and len(ds.truth['t']) == 40_000
-    assert ds.has_engine_speed and ds.vehicle.alpha == 0.015
-    assert elapsed < 1.0, f'load_dataset took {elapsed:.2f} s'
+def test_external_drive_loads(external_drive_a):
+    """Every row of the shared drive is read (row counts of its CSV files, without the header).
+
+    (How fast it loads is not a unit test's business: the estimation benchmark,
+    ``make bench``, times the chain on the drives.)"""
+    ds = load_dataset(external_drive_a)
+    assert len(ds.engine_t) == 93_010 and len(ds.wheel_t) == 6_414
+    assert len(ds.ecs['t']) == 4_000 and len(ds.truth['t']) == 40_000
+    assert np.all(np.diff(ds.engine_t) > 0) and np.all(np.diff(ds.wheel_t) > 0)
+    assert ds.has_engine_speed and ds.vehicle.alpha == 0.015       # vehicle.yaml's guess
+    assert np.all(ds.truth['alpha'] == pytest.approx(0.031))        # the drive's true alpha

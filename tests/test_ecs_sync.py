@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,7 +14,6 @@ from backlash_estimator.ecs_sync import (EdgeAngle, apply_offset, box_smoothed_a
                                          estimate_ecs_offset, pulse_speed_model)
 from powertrain_sim.generate import main as generate
 
-EXTERNAL = Path('/work/shared/data/external_drive_a')
 PITCH = 2 * math.pi / 60
 
 
@@ -245,12 +243,11 @@ def truth_offset(ds, window):
                            options={'xatol': 1e-7}).x
 
 
-@pytest.mark.skipif(not EXTERNAL.is_dir(), reason='external data set not present')
-def test_offset_on_external_drive():
+def test_offset_on_external_drive(external_drive_a):
     """The external ECS logs the mean speed over its last 10 ms period, quantised to
     0.1 rad/s, on the pulse clock (its truth: best shift ~0). With that model the pulse-based
     shift agrees with the truth-based one; read as an instantaneous speed it is 5 ms off."""
-    ds = load_dataset(EXTERNAL)
+    ds = load_dataset(external_drive_a)
     v = ds.vehicle
     ref = truth_offset(ds, 0.01)
     assert abs(ref) < 2e-4
@@ -259,8 +256,13 @@ def test_offset_on_external_drive():
                                speed_window=ecs_period(ds.ecs['t']))
     assert mean.ok, mean.reason
     assert mean.offset == pytest.approx(ref, abs=3e-4)
-    # lost and spurious edges were handled (the README: rare ones)
-    assert mean.edges.spurious > 0 and mean.edges.lost > 0
+    # lost and spurious edges were handled (the README: rare ones). Measured: 2 lost and
+    # 6 spurious of the 93 010 edges; every spurious one dropped, and one missing-tooth gap per
+    # revolution of the 60-2 wheel (58 edges): 1604
+    e = mean.edges
+    assert 1 <= e.spurious <= 20 and 1 <= e.lost <= 20, (e.spurious, e.lost)
+    assert len(e.t) == len(ds.engine_t) - e.spurious
+    assert e.gaps == pytest.approx((len(ds.engine_t) - e.spurious + e.lost) / 58, abs=2)
     inst = estimate_ecs_offset(ds.engine_t, v.engine_teeth, v.engine_missing_teeth,
                                ds.ecs['t'], ds.ecs['engine_speed'], speed_window=0.0)
     # the default model is the mean over one ECS period

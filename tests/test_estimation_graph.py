@@ -112,7 +112,9 @@ def test_alpha_on_the_topic_converges(domain, tmp_path):
     a = np.array([m.alpha_hat for m in size])
     assert a[0] == pytest.approx(ALPHA / 2, rel=0.05), 'starts from the initial guess'
     assert abs(a[-1] - ALPHA) / ALPHA < 0.05, f'alpha_hat {a[-1]:.5f} vs {ALPHA}'
-    assert size[-1].traverses >= 4
+    # 10 sign changes of the request after the start, the first contact no traverse: 9
+    # (measured 9); at most one lost to the end of the run
+    assert size[-1].traverses >= 8, size[-1].traverses
     assert {m.mode for m in size} >= {0, 1, 2, 3}, 'all four modes were used'
     # the state estimate tracks the true shaft displacement at 1 kHz
     tt = np.concatenate([m.t for m in truth])

@@ -36,8 +36,10 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 SRC = ROOT / 'src'
 NODE_MODULES = ('backlash_estimator.nodes.pulse_prefilter', 'backlash_estimator.nodes.size_estimator',
-                'backlash_estimator.nodes.state_estimator', 'backlash_controller.nodes.arbiter')
-IMPORT_MODULES = NODE_MODULES + ('backlash_common.container', 'backlash_estimator.replay')
+                'backlash_estimator.nodes.state_estimator', 'backlash_controller.nodes.arbiter',
+                'backlash_estimator.nodes.can_bridge')
+IMPORT_MODULES = NODE_MODULES + ('backlash_common.container', 'backlash_estimator.replay',
+                                 'backlash_estimator.can_replay', 'backlash_estimator.can_log')
 MARK = 'POWERTRAIN_SIM_MODULES='
 # Prelude of every child: powertrain_sim blocked, the powertrain_sim modules
 # actually loaded printed at exit (the None placeholder itself does not count).
@@ -243,6 +245,8 @@ SINGLE = [
     ('backlash_estimator.nodes.state_estimator', 'state_estimator',
      ['--params-file', config_file('estimator.yaml')]),
     ('backlash_controller.nodes.arbiter', 'arbiter', ['--params-file', config_file('arbiter.yaml')]),
+    ('backlash_estimator.nodes.can_bridge', 'can_bridge',
+     ['--params-file', config_file('can_bridge.yaml'), '-p', 'autostart:=true']),
 ]
 
 
@@ -262,6 +266,7 @@ CONTAINER_NODES = [
     ('size_estimator', 'backlash_estimator.nodes.size_estimator', 'estimator.yaml', None),
     ('state_estimator', 'backlash_estimator.nodes.state_estimator', 'estimator.yaml', None),
     ('arbiter', 'backlash_controller.nodes.arbiter', 'arbiter.yaml', None),
+    ('can_bridge', 'backlash_estimator.nodes.can_bridge', 'can_bridge.yaml', None),
 ]
 
 
@@ -308,8 +313,10 @@ def test_replay_runs_without_simulator(recorded_drive, tmp_path, with_truth):
     for bad in BAD_STDERR:
         assert bad not in p.stderr, p.stderr
     assert sim_modules(p.stdout) == []
-    assert (out / 'estimates.csv').stat().st_size > 0
+    rows = (out / 'estimates.csv').read_text().splitlines()
+    assert rows[0].startswith('t,alpha_hat') and len(rows) > 1000  # 1 kHz estimates of the drive
     summary = json.loads((out / 'summary.json').read_text())
-    assert 'alpha_hat' in summary
+    assert summary['quality'] in ('ok', 'degraded') and summary['alpha_is_estimate']
+    assert summary['alpha_hat'] > 0
     assert ('alpha_error' in summary) == with_truth  # the metrics need truth.csv
     assert list(out.glob('*.png'))  # the plots (imported lazily) were drawn too

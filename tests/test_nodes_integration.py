@@ -67,12 +67,12 @@ def _sim_graph(duration, extra_plant=None):
     return load_graph('sim_open_loop.yaml', {'plant': plant, 'scenario': {'seconds': duration}})
 
 
-def _run_plant_alone(col, duration, lockstep_timeout):
+def _run_plant_alone(col, duration, lockstep_timeout, **params):
     """The plant as the only process, driven by this test's node, until it ends."""
     spec = GraphSpec('plant_only', '', [NodeSpec(
         'plant', 'powertrain_sim', 'plant', load_graph('sim_open_loop.yaml').nodes[0].params,
         {'duration': duration, 'diagnostics_period': 0.1, 'lockstep_timeout': lockstep_timeout,
-         'start_delay': 2.0, 'wait_topics': ['powertrain/engine/torque', 'sim/truth']})], None)
+         'start_delay': 2.0, 'wait_topics': ['powertrain/engine/torque', 'sim/truth'], **params})], None)
     with GraphRunner(spec, echo=False) as runner:
         exited = col.spin_until(runner, 60)
         runner.stop()
@@ -167,6 +167,35 @@ def test_bad_torque_requests_are_held_saturated_and_counted(domain):
     node.destroy_node()
 
 
+def test_plant_holds_requests_one_ecs_period_and_echoes_the_request_in_force(domain):
+    """request_delay_periods 1 (an ECS's timing, the HIL reference): the answer to sample k acts from
+    t_{k+1}; ecs_request_topic carries, with sample k, the request in force from t_k."""
+    node = rclpy.create_node('test_controller_hold')
+    col = Collector(node)
+    pub = node.create_publisher(TorqueRequest, 'powertrain/torque_request', COMMAND_QOS)
+    echoes = []
+    node.create_subscription(TorqueRequest, 'powertrain/ecs_request', echoes.append, COMMAND_QOS)
+    answered = set()
+
+    def on_tick(msg):
+        if msg.counter not in answered:
+            answered.add(msg.counter)
+            pub.publish(TorqueRequest(torque=10.0 + msg.counter, counter=msg.counter))
+
+    node.create_subscription(EngineTorque, 'powertrain/engine/torque', on_tick, SENSOR_QOS)
+    _run_plant_alone(col, duration=0.2, lockstep_timeout=5.0, request_delay_periods=1,
+                     ecs_request_topic='powertrain/ecs_request')
+    drain(node, lambda: len(echoes))
+    # sample k reports the request that acted over the period before it: the answer to k - 2
+    by_counter = {m.counter: m.torque_request for m in col.ecs}
+    assert all(by_counter[k] == pytest.approx(10.0 + k - 2) for k in range(3, 20)), by_counter
+    echo = {m.counter: m.torque for m in echoes}
+    assert all(echo[k] == pytest.approx(10.0 + k - 1) for k in range(2, 20)), echo
+    assert all(time_to_ns(m.header.stamp) == 10_000_000 * m.counter for m in echoes)
+    assert col.plant_diag()['lockstep_timeouts'] == '0'
+    node.destroy_node()
+
+
 def test_plant_reports_lockstep_timeouts_as_warn(domain):
     """No reply for one period: the plant holds the last request after lockstep_timeout, WARN names it."""
     node = rclpy.create_node('test_controller')
@@ -227,10 +256,11 @@ def test_sigint_stops_a_waiting_plant_cleanly(domain):
 
 def test_runner_stops_the_graph_when_a_node_fails(domain):
     spec = _sim_graph(5.0, {'backlash_model': 'rubber'})
-    t = time.monotonic()
     with GraphRunner(spec, echo=False) as runner:
         code = runner.wait(timeout=60)
     assert code == 1
     assert runner.codes['plant'] == 2
     assert runner.codes['scenario'] == 0, 'the healthy node is stopped cleanly'
-    assert time.monotonic() - t < 30
+    # the failing plant ended by itself and the runner then stopped the scenario (not the 60 s
+    # timeout: that would have stopped both, and printed a timeout)
+    assert 'plant' not in runner.stopped_by_us and 'scenario' in runner.stopped_by_us

@@ -289,16 +289,16 @@ def test_aligner_buffer_bounded_when_one_stream_stalls():
     n = 100_000
     te = (np.arange(n, dtype=np.int64) + 10) * MS
     z = np.zeros(10)
-    wall = time.perf_counter()
     longest = 0
     for i in range(0, n, 10):
         al.add(StreamAligner.ENGINE, te[i:i + 10], z, z)
         assert al.pairs() == []
         longest = max(longest, len(al.streams[0]), len(al.streams[1]))
-    wall = time.perf_counter() - wall
+    # (bounded buffers keep the cost per message constant; how long it takes is no unit test's
+    # business: make bench's graph benchmark, graph.json, measures the estimator nodes that use
+    # the aligner -- cpu_cores_vehicle, pulse_to_state_latency_p99_ms)
     assert longest <= 100
     assert al.counters['overflow'] == 1 + n - 100
-    assert wall < 3.0, wall
     # the wheel comes back at the engine's last sample: the old wheel sample (9 ms) and the
     # new one are 100 s apart, so only the last instant is paired; the 99 999 instants from
     # 10 ms on are skipped, each counted once (the engine's dropped samples: unpaired; the
@@ -831,7 +831,7 @@ def test_channel_samples_on_absolute_grid_once_in_order(tip_in_edges, sensor):
         prev = s
     st, th, om = _concat(outs)
     assert np.all(np.diff(st) == MS) and st[-1] == 1500 * MS and st[0] < 50 * MS
-    assert ch.counters == {'samples': len(st), 'samples_skipped': 0}
+    assert ch.counters == {'samples': len(st), 'samples_skipped': 0, 'teeth_rejected': 0, 'teeth_restarts': 0}
     # the offline chain (as tests/test_prefilter.py::_through_chain)
     teeth, missing, err = SENSORS[sensor][:3]
     dec = PulseDecoder(teeth, missing, timer_resolution=v.pulse_timer_resolution)
@@ -904,7 +904,7 @@ def test_channel_long_pause_returns_at_most_max_samples(tip_in_edges):
     o = ch.push([], far)
     assert len(o) == 1000
     assert o.stamps_ns[0] == 4501 * MS and o.stamps_ns[-1] == far and np.all(np.diff(o.stamps_ns) == MS)
-    assert ch.counters == {'samples': n0 + 1000, 'samples_skipped': 4000}
+    assert ch.counters == {'samples': n0 + 1000, 'samples_skipped': 4000, 'teeth_rejected': 0, 'teeth_restarts': 0}
     assert all(o.stale) and o.time_since_edge > 4.9
 
 
@@ -931,3 +931,51 @@ def test_channel_predict_stale_never_goes_back(tip_in_edges):
     seq = ([500 * MS] + p.stamps_ns.tolist() + o.stamps_ns.tolist() + p2.stamps_ns.tolist()
            + o2.stamps_ns.tolist())
     assert all(b > a for a, b in zip(seq, seq[1:]))
+
+
+# ----------------------------------------------------------------- RequestHorizon
+def _pairs(*ms):
+    return [(int(m * 1e6), 0.0, 0.0, 0.0, 0.0) for m in ms]
+
+
+def test_request_horizon_holds_pairs_a_missing_request_could_change():
+    """L_e = 10 ms, requests every 10 ms: with the newest request at 20 ms, a missing
+    one is stamped >= 30 ms and changes u(t - L_e) from t = 40 ms on."""
+    from backlash_estimator.align import RequestHorizon
+    h = RequestHorizon(delay=0.010, timeout=0.05)
+    assert h.offer(_pairs(1), now=0.0) == []           # no request yet: nothing is final
+    h.request(10_000_000)
+    h.request(20_000_000)
+    assert h.horizon_ns() == 40_000_000
+    assert [p[0] for p in h.release(now=0.001)] == [1_000_000]
+    out = h.offer(_pairs(39, 40, 41, 42), now=0.002)
+    assert [p[0] for p in out] == [39_000_000, 40_000_000]
+    assert h.counters['waited'] == 3 and h.counters['held_max'] == 2
+    h.request(30_000_000)                                # the request for 30 ms arrives
+    assert [p[0] for p in h.release(now=0.003)] == [41_000_000, 42_000_000]
+    assert h.counters['released_on_timeout'] == 0
+
+
+def test_request_horizon_releases_after_the_timeout_when_requests_stop():
+    from backlash_estimator.align import RequestHorizon
+    h = RequestHorizon(delay=0.010, timeout=0.05)
+    h.request(0)
+    h.request(10_000_000)
+    assert h.offer(_pairs(35, 36), now=1.0) == []
+    assert h.release(now=1.049) == []
+    assert [p[0] for p in h.release(now=1.05)] == [35_000_000, 36_000_000]
+    assert h.counters['released_on_timeout'] == 2
+    # later pairs keep their order behind held ones
+    assert h.offer(_pairs(37), now=2.0) == []
+    h.request(40_000_000)
+    assert [p[0] for p in h.offer(_pairs(38), now=2.001)] == [37_000_000, 38_000_000]
+
+
+def test_request_horizon_bounds_its_buffer():
+    from backlash_estimator.align import RequestHorizon
+    h = RequestHorizon(delay=0.010, timeout=math.inf, max_held=3)
+    h.request(0)
+    out = h.offer(_pairs(100, 101, 102, 103, 104), now=0.0)
+    assert [p[0] for p in out] == [100_000_000, 101_000_000]   # the oldest, beyond 3 held
+    assert h.counters['released_on_overflow'] == 2
+    assert h.release(now=1e9) == []                            # no timeout in lockstep

@@ -42,6 +42,7 @@ from graph_util import domain_fixture, log_tails  # noqa: E402
 
 domain = domain_fixture('realtime_graph')
 PERIOD_NS = 10_000_000
+STALE_AFTER_NS = 15_000_000  # config/arbiter.yaml stale_after
 
 
 def _diag_of(diag: list, name: str) -> list:
@@ -295,7 +296,22 @@ def test_realtime_loop_falls_back_when_an_estimator_is_lost(domain, tmp_path):
     last_state = max(s for s in w.state if s <= t_state + PERIOD_NS)
     fb = _first_fallback_after(rows, last_state)
     assert fb is not None and fb[0] - last_state <= 2 * PERIOD_NS, (fb, last_state)
-    assert 'estimation/powertrain/state' in fb[3]
+    # the switch that put the arbiter on this fallback names the lost input, unless
+    # the arbiter was on the fallback already (a loaded CI machine can stall the
+    # loop past input_timeout just before the kill: measured once); the decision is
+    # written at switches only, so then /diagnostics names it (asserted below)
+    # The switch may also come from the size estimate, late at that same moment on a
+    # loaded machine (measured once in CI: 'input gone: estimation/backlash/size (20 ms
+    # old)' 10 ms after the last state estimate, before the state was stale_after old)
+    began = next(r for r in reversed(rows) if r[0] <= fb[0] and '-> industrial' in r[3])
+    state_overdue = began[0] - last_state > STALE_AFTER_NS
+    if began[0] > last_state and (state_overdue or 'input gone' not in began[3]):
+        assert 'estimation/powertrain/state' in began[3], began
+    elif began[0] > last_state:
+        print('another input went first, before the state estimate was overdue:', began)
+    else:
+        recent = [r for r in rows if r[3] and last_state - 10**9 < r[0] <= fb[0]]
+        print('already on the fallback when the state estimator was killed:', began, recent)
     assert any('estimation/powertrain/state' in msg for _, msg, _ in arb)
     assert all(r[2] for r in rows if r[0] > fb[0]), 'on the fallback for the rest of the run'
     # the real-time plant kept its clock: 100 ECS samples per wall second

@@ -11,7 +11,6 @@ import csv
 import json
 import math
 import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -26,7 +25,6 @@ COLUMNS = ['t', 'alpha_hat', 'alpha_hat_filtered', 'theta_o_pos', 'theta_o_neg',
 METRIC_KEYS = ('alpha_error', 'traverses_to_converge', 'theta_b_rms_error',
                'contact_time_error_median', 'contact_time_error_max')
 PNGS = ('alpha.png', 'startup.png', 'switching.png', 'theta_b.png', 'theta_d.png')
-EXTERNAL = Path('/work/shared/data/external_drive_a')
 
 
 @pytest.fixture(scope='module')
@@ -105,9 +103,12 @@ def test_summary_metrics_consistent(replayed):
     assert s['alpha_true'] == 0.029
     assert s['alpha_error'] == pytest.approx(abs(s['alpha_hat'] - 0.029) / 0.029, rel=1e-9)
     assert s['alpha_error'] <= 0.03
-    assert isinstance(s['traverses_to_converge'], int) and s['traverses_to_converge'] >= 0
+    # measured on this 20 s drive: converged after 3 of 9 traverses, theta_b RMS
+    # error 14 % of alpha (over the whole drive, the first traverses on the guess)
+    assert isinstance(s['traverses_to_converge'], int) and 1 <= s['traverses_to_converge'] <= 6
     assert 0 <= s['contact_time_error_median'] <= s['contact_time_error_max']
-    assert 0 < s['theta_b_rms_error'] < 1
+    assert 0 < s['theta_b_rms_error'] < 0.25
+    assert s['quality'] == 'ok', s['quality_reasons']
 
 
 def test_pngs_written(replayed):
@@ -218,11 +219,10 @@ def test_missing_input_folder(tmp_path, capsys):
 
 
 # ----------------------------------------------------------------- external drive
-@pytest.mark.skipif(not (EXTERNAL / 'engine_pulses.csv').exists(), reason='external drive not mounted')
-def test_external_drive(tmp_path):
+def test_external_drive(tmp_path, external_drive_a):
     """Truth alpha 0.031 rad, vehicle.yaml's guess 0.015 rad (measured here: 0.03123)."""
     out = tmp_path / 'ext'
-    assert replay_mod.main([str(EXTERNAL), '--out', str(out), '--quiet']) == 0
+    assert replay_mod.main([str(external_drive_a), '--out', str(out), '--quiet']) == 0
     s = json.loads((out / 'summary.json').read_text())
     assert s['alpha_initial_guess'] == 0.015
     assert abs(s['alpha_hat'] - 0.031) / 0.031 <= 0.03
@@ -245,7 +245,12 @@ def test_prefilter_lowers_theta_b_error(drive, replayed):
 def test_standstill_is_counted_and_direction_flagged(replayed, drive, tmp_path):
     """Without edges for 1 s on both wheels (as at a standstill, the only way to
     reverse), the decoders restart and the summary counts it and says that the
-    direction is assumed forward; the drive without a pause has none."""
+    direction is assumed forward; the drive without a pause has none.
+
+    The car did not stop here: the edges of 1 s of driving are cut out, so the
+    angles jump when they resume. The quality verdict must call that invalid
+    (exit 3; measured: the size estimator's innovations 1000 x the expected).
+    """
     assert replayed[3]['standstills'] == 0
     cut = _copy(drive, tmp_path)
 
@@ -255,7 +260,9 @@ def test_standstill_is_counted_and_direction_flagged(replayed, drive, tmp_path):
     _edit_lines(cut / 'engine_pulses.csv', pause)
     _edit_lines(cut / 'wheel_pulses.csv', pause)
     out = tmp_path / 'out'
-    assert replay_mod.main([str(cut), '--out', str(out), '--quiet', '--no-plots']) == 0
+    assert replay_mod.main([str(cut), '--out', str(out), '--quiet', '--no-plots']) == 3
     s = json.loads((out / 'summary.json').read_text())
+    assert s['quality'] == 'invalid'
+    assert any(r.startswith('innovations:') for r in s['quality_reasons']), s['quality_reasons']
     assert s['standstills'] >= 2, s['decoder_counters']
     assert 'forward' in s['direction']

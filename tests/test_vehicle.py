@@ -165,10 +165,12 @@ def test_non_physical(tmp_path, key, raw):
 
 @pytest.mark.parametrize('tmin,tmax', [('200.0', '200.0'), ('250.0', '200.0')])
 def test_torque_limits_order(tmp_path, tmin, tmax):
-    # T_m_min >= T_m_max refused (u_min set below both so only this rule triggers)
+    # T_m_min >= T_m_max refused (u_min set below both so only this rule triggers). Since
+    # the ranges (T_m_min <= 0 < 1 <= T_m_max) such a T_m_min is refused as not physical
+    # already, with its range; the order rule stays behind it.
     path = _write(tmp_path, _yaml_text({'T_m_min': tmin, 'T_m_max': tmax, 'u_min': '-500.0'}))
     msg = _assert_refused(path, 'T_m_min')
-    assert 'T_m_max' in msg
+    assert 'physical' in msg and '[-1000, 0] Nm' in msg
 
 
 def test_u_min_above_t_m_min(tmp_path):

@@ -16,7 +16,7 @@ nodes:
       wait_topics: ["powertrain/engine/torque:2", "powertrain/engine/pulses", "powertrain/wheel/pulses",
                     "estimation/engine/angle:2", "estimation/wheel/angle:2",
                     "estimation/backlash/size:2", "estimation/powertrain/state",
-                    "powertrain/torque_request:3", "driver/pedal"]
+                    "powertrain/torque_request:3", "driver/pedal", "sim/scenario_ready"]
   - name: scenario
     package: powertrain_sim
     executable: scenario

@@ -15,7 +15,7 @@ nodes:
       # start once every estimator is subscribed (angles: size and state)
       wait_topics: ["powertrain/engine/torque", "powertrain/engine/pulses", "powertrain/wheel/pulses",
                     "estimation/engine/angle:2", "estimation/wheel/angle:2",
-                    "estimation/backlash/size", "powertrain/torque_request:3"]
+                    "estimation/backlash/size", "powertrain/torque_request:3", "sim/scenario_ready"]
   - name: scenario
     package: powertrain_sim
     executable: scenario

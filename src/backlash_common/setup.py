@@ -19,6 +19,7 @@ setup(
         ('share/' + PACKAGE + '/config/vehicles', glob('config/vehicles/*.yaml')),
         ('share/' + PACKAGE + '/config/graphs', glob('config/graphs/*.yaml')),
         ('share/' + PACKAGE + '/config/controllers', glob('config/controllers/*.yaml')),
+        ('share/' + PACKAGE + '/config/can', glob('config/can/*.dbc')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

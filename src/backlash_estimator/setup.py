@@ -18,14 +18,17 @@ setup(
     zip_safe=True,
     maintainer='backlash maintainers',
     maintainer_email='maintainers@backlash-project.org',
-    description='Event-based pulse prefilters, switched Kalman filter for the backlash size and switched EKF for the powertrain state and the position in the backlash gap',
+    description=('Event-based pulse prefilters, switched Kalman filter for the backlash size and '
+                 'switched EKF for the powertrain state and the position in the backlash gap'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
             'pulse_prefilter = backlash_estimator.nodes.pulse_prefilter:main',
             'size_estimator = backlash_estimator.nodes.size_estimator:main',
             'state_estimator = backlash_estimator.nodes.state_estimator:main',
+            'can_bridge = backlash_estimator.nodes.can_bridge:main',
             'replay = backlash_estimator.replay:main',
+            'can_log = backlash_estimator.can_log:cli',
         ],
     },
 )

@@ -15,6 +15,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/PowertrainStates.msg"
   "msg/ControllerStatus.msg"
   "msg/PlantTruth.msg"
+  "msg/CanFrame.msg"
   DEPENDENCIES std_msgs
 )
 

@@ -24,6 +24,7 @@ setup(
         'console_scripts': [
             'plant = powertrain_sim.nodes.plant:main',
             'scenario = powertrain_sim.nodes.scenario:main',
+            'can_plant = powertrain_sim.can_plant:cli',
         ],
     },
 )

@@ -31,7 +31,7 @@ from .cli import single_threaded_blas
 
 single_threaded_blas()
 
-__all__ = ['main', 'load_spec']
+__all__ = ['main', 'load_spec', 'build_node']
 
 
 def load_spec(path: str) -> dict:
@@ -50,12 +50,18 @@ def load_spec(path: str) -> dict:
     return spec
 
 
+def build_node(module: str, ros_args: Sequence[str]):
+    """The ``NODE_CLASS`` of ``module`` built with the node's own ``--ros-args`` (rclpy initialised)."""
+    cls = getattr(importlib.import_module(module), 'NODE_CLASS')
+    return cls(cli_args=list(ros_args), use_global_arguments=False)
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point; returns the exit code."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    from .ros import ParameterError, close_node, spin_nodes
+    from .ros import ParameterError, close_node, spin_nodes, start_shutdown_watchdog
     argv = list(sys.argv[1:] if argv is None else argv)
     if len(argv) != 1:
         print('usage: python -m backlash_common.container SPEC.json', file=sys.stderr)
@@ -66,14 +72,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f'error: {exc}', file=sys.stderr)
         return 2
     rclpy.init()
+    start_shutdown_watchdog()
     nodes = []
     code = 0
     name = '?'
     try:
         for entry in spec['nodes']:
             name = entry.get('name', entry['module'])
-            cls = getattr(importlib.import_module(entry['module']), 'NODE_CLASS')
-            nodes.append(cls(cli_args=entry['ros_args'], use_global_arguments=False))
+            nodes.append(build_node(entry['module'], entry['ros_args']))
         spin_nodes(nodes, spec.get('executor', 'events'), lock=bool(spec.get('lock_memory', False)))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

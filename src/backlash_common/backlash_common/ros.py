@@ -26,7 +26,8 @@ from typing import Any, Callable, Optional, Sequence
 import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType,
+                                SetParametersResult)
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -53,9 +54,58 @@ class ParameterError(ValueError):
     """A node parameter is invalid; the message names the parameter."""
 
 
+def _short(x: float) -> str:
+    return f'{x:g}'.replace('e+0', 'e').replace('e+', 'e').replace('e-0', 'e-')
+
+
+def _guard(node: Node) -> dict:
+    """The node's registry of range-checked parameters, with its on-set callback installed once.
+
+    rclpy checks a descriptor's floating_point_range only for values of type
+    double; a float parameter declared with dynamic typing (so that
+    ``duration:=10`` works) also takes integers, which would bypass it. The
+    callback refuses, for every parameter declared with a range or check,
+    any set that leaves the range or fails the check.
+    """
+    registry = getattr(node, '_backlash_param_guard', None)
+    if registry is None:
+        registry = {}
+        node._backlash_param_guard = registry
+
+        def on_set(params):
+            for param in params:
+                entry = registry.get(param.name)
+                if entry is None:
+                    continue
+                reason = _refusal(param.name, param.value, *entry)
+                if reason:
+                    return SetParametersResult(successful=False, reason=reason)
+            return SetParametersResult(successful=True)
+        node.add_on_set_parameters_callback(on_set)
+    return registry
+
+
+def _refusal(name: str, value: Any, lo, hi, check, must: str) -> str:
+    """Why ``value`` is refused for parameter ``name`` ('' if it is not)."""
+    if lo is not None:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return f'parameter {name!r}: expected a number, got {value!r}'
+        if not (math.isfinite(value) and lo <= value <= hi):
+            return f'parameter {name!r}: must lie within [{_short(lo)}, {_short(hi)}], got {value!r}'
+    if check is not None:
+        try:
+            ok = check(value)
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            return f'parameter {name!r}: {must or "invalid value"}, got {value!r}'
+    return ''
+
+
 def declare(node: Node, name: str, default: Any, description: str,
-            check: Optional[Callable[[Any], bool]] = None, must: str = '') -> Any:
-    """Declare a typed parameter with a description and return its value.
+            check: Optional[Callable[[Any], bool]] = None, must: str = '', *,
+            lo: Optional[float] = None, hi: Optional[float] = None, read_only: bool = False) -> Any:
+    """Declare a typed parameter with a description (and range) and return its value.
 
     Parameters
     ----------
@@ -65,21 +115,45 @@ def declare(node: Node, name: str, default: Any, description: str,
         Parameter name.
     default : bool, int, float, str or list of str
         Typed default; the parameter's type follows it (an int default for
-        a float parameter is refused: write 1.0).
+        a float parameter is refused: write 1.0). It must lie in the range.
     description : str
         Meaning and unit, shown by ``ros2 param describe``.
     check : callable, optional
         Predicate on the value; on False a :class:`ParameterError` names the
         parameter and ``must``.
+    lo, hi : float, optional
+        Closed range of a numeric parameter (both or neither). It goes into
+        the descriptor (``floating_point_range`` or ``integer_range``: shown
+        by ``ros2 param describe``, enforced by rclpy on every set), and is
+        checked here at start as well (an override outside it is a
+        :class:`ParameterError`). ``check`` may narrow it further (an open
+        bound: ``v > 0``).
+    read_only : bool
+        Refuse changes after start (``ros2 param set`` fails): for what
+        the node builds its model, streams or timers from, which a change
+        at run time would not reach or would make inconsistent.
     """
     if isinstance(default, list):
         ptype = ParameterType.PARAMETER_STRING_ARRAY
     else:
         ptype = _TYPES[type(default)]
+    if (lo is None) != (hi is None):
+        raise ValueError(f'declare {name!r}: give both lo and hi, or neither')
+    if lo is not None and (isinstance(default, bool) or not isinstance(default, (int, float))):
+        raise ValueError(f'declare {name!r}: a range needs a numeric parameter')
     # a float parameter also takes a whole number (duration:=10); other
     # types are checked below, naming the parameter
     desc = ParameterDescriptor(name=name, type=ptype, description=description,
-                               dynamic_typing=isinstance(default, float))
+                               dynamic_typing=isinstance(default, float), read_only=read_only)
+    if lo is not None:
+        if isinstance(default, float):
+            desc.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi),
+                                                            step=0.0)]
+        else:
+            desc.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
+        desc.additional_constraints = f'within [{_short(lo)}, {_short(hi)}]' + (f'; {must}' if must else '')
+    elif must:
+        desc.additional_constraints = must
     try:
         value = node.declare_parameter(name, default, desc).value
     except Exception as exc:  # noqa: BLE001 - rclpy raises several types for bad overrides
@@ -90,8 +164,11 @@ def declare(node: Node, name: str, default: Any, description: str,
         value = float(value)
         if not math.isfinite(value) and check is None:
             raise ParameterError(f'parameter {name!r}: must be finite, got {value!r}')
-    if check is not None and not check(value):
-        raise ParameterError(f'parameter {name!r}: {must or "invalid value"}, got {value!r}')
+    reason = _refusal(name, value, lo, hi, check, must)
+    if reason:
+        raise ParameterError(reason)
+    if lo is not None or check is not None:
+        _guard(node)[name] = (lo, hi, check, must)
     return value
 
 
@@ -324,6 +401,46 @@ def close_node(node: Node) -> None:
             raise
 
 
+#: the exit code a forced exit reports (run_node keeps it current)
+WATCHDOG_EXIT_CODE = [0]
+
+
+def start_shutdown_watchdog(grace: float = 3.0) -> None:
+    """Force the exit if the process has not ended ``grace`` s after the context stopped.
+
+    In the pinned rclpy 7.1.6 a node has, rarely, not returned from its
+    executor after SIGINT (seen twice in the graph test runs so far: a prefilter
+    spinning a core, a scenario node ignoring SIGINT and SIGTERM until the
+    runner's SIGKILL 7 s later). The work is done once the context is shut
+    down, so a daemon thread waits for that, gives the normal teardown
+    ``grace`` seconds, then prints every thread's stack (where it hung, for
+    the bug report) and ends the process with the exit code the node had
+    reached (:data:`WATCHDOG_EXIT_CODE`, 0 unless it failed). The thread
+    sleeps on an event set by the context's on-shutdown callback, and checks
+    ``rclpy.ok()`` once a second besides (1.1 us a call, measured): a SIGINT
+    makes ``rclpy.ok()`` false without running the on-shutdown callbacks.
+    """
+    import faulthandler
+    import os
+    import threading
+
+    stopped = threading.Event()
+    rclpy.get_default_context().on_shutdown(stopped.set)
+
+    def watch() -> None:
+        while not stopped.wait(1.0) and rclpy.ok():
+            pass
+        stopped.clear()
+        stopped.wait(grace)  # never set again: a plain sleep of grace seconds
+        sys.stderr.write(f'shutdown watchdog: the process did not end {grace:g} s after the ROS '
+                         'context stopped; forcing the exit. Threads:\n')
+        faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
+        sys.stderr.flush()
+        os._exit(WATCHDOG_EXIT_CODE[0])
+
+    threading.Thread(target=watch, name='shutdown-watchdog', daemon=True).start()
+
+
 def run_node(factory: Callable[[], Node], args=None) -> int:
     """Spin a node the ros2/demos way; returns the process exit code.
 
@@ -335,12 +452,14 @@ def run_node(factory: Callable[[], Node], args=None) -> int:
     gives exit code 2.
     """
     rclpy.init(args=args)
+    start_shutdown_watchdog()
     node = None
     code = 0
     try:
         node = factory()
         kind = declare_executor(node)
         code = spin_nodes([node], kind, getattr(node, 'done', None), declare_lock_memory(node))
+        WATCHDOG_EXIT_CODE[0] = code
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ParameterError, ValueError, FileNotFoundError) as exc:
@@ -349,11 +468,13 @@ def run_node(factory: Callable[[], Node], args=None) -> int:
         else:
             print(f'error: {exc}', file=sys.stderr, flush=True)
             code = 2
+            WATCHDOG_EXIT_CODE[0] = code
     except Exception:  # noqa: BLE001
         # A SIGINT shuts the context down under a running callback; its
         # publish then raises (RCLError, invalid handle). That is a clean
         # stop; anything else while the context is alive is a real failure.
         if rclpy.ok():
+            WATCHDOG_EXIT_CODE[0] = 1
             raise
     finally:
         if node is not None:

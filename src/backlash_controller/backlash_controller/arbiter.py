@@ -97,6 +97,7 @@ class ArbiterParams(ValidatedParams):
     max_gap_time: float = 0.6           #: longest gap mode without a landing on the demanded side (s)
     max_gap_attempts: int = 2           #: gap-mode entries per manoeuvre before the contact law finishes it
     min_traverses: int = 3              #: traverses the size estimator must have seen before a switching law runs
+    alpha_band: float = 4.0             #: a size estimate beyond the vehicle file's alpha x/÷ this is implausible
     switch_rate: float = 10000.0        #: slew of the request after a switch (Nm/s)
     bumpless_time: float = 0.3          #: longest slew after a switch (s)
 
@@ -104,21 +105,30 @@ class ArbiterParams(ValidatedParams):
     SPEC = {
         'controller': ParamSpec('control law', lambda v: v in CONTROLLERS,
                                 'one of ' + ', '.join(CONTROLLERS)),
-        'rate': ParamSpec('control rate (Hz)', lambda v: 1.0 <= v <= 10000.0, 'within [1, 10000] Hz'),
-        'a_released': ParamSpec('a_ref at released pedal (m/s^2)', lambda v: -10 <= v <= 10, 'within [-10, 10]'),
-        'a_full': ParamSpec('a_ref at full pedal (m/s^2)', lambda v: -10 <= v <= 10, 'within [-10, 10]'),
-        'tip_hysteresis': ParamSpec('demand hysteresis (Nm)', lambda v: v >= 0, '>= 0'),
-        'mode_hysteresis': ParamSpec('mode hysteresis (rad)', lambda v: 0 <= v <= 0.05, 'within [0, 0.05] rad'),
-        'min_dwell': ParamSpec('shortest stay in contact (s)', lambda v: 0 <= v <= 1, 'within [0, 1] s'),
-        'stale_after': ParamSpec('input age limit (s)', lambda v: v > 0, '> 0'),
-        'recover_time': ParamSpec('good inputs before leaving the fallback (s)', lambda v: v >= 0, '>= 0'),
-        'max_gap_time': ParamSpec('longest gap mode (s)', lambda v: 0.05 <= v <= 5, 'within [0.05, 5] s'),
+        'rate': ParamSpec('control rate (Hz)', lambda v: 1.0 <= v <= 10000.0, 'within [1, 10000] Hz',
+                          lo=1.0, hi=10000.0),
+        'a_released': ParamSpec('a_ref at released pedal (m/s^2)', lambda v: -10 <= v <= 10, 'within [-10, 10]',
+                                lo=-10.0, hi=10.0),
+        'a_full': ParamSpec('a_ref at full pedal (m/s^2)', lambda v: -10 <= v <= 10, 'within [-10, 10]',
+                            lo=-10.0, hi=10.0),
+        'tip_hysteresis': ParamSpec('demand hysteresis (Nm)', lambda v: v >= 0, '>= 0', lo=0.0, hi=1000.0),
+        'mode_hysteresis': ParamSpec('mode hysteresis (rad)', lambda v: 0 <= v <= 0.05, 'within [0, 0.05] rad',
+                                     lo=0.0, hi=0.05),
+        'min_dwell': ParamSpec('shortest stay in contact (s)', lambda v: 0 <= v <= 1, 'within [0, 1] s',
+                               lo=0.0, hi=1.0),
+        'stale_after': ParamSpec('input age limit (s)', lambda v: v > 0, '> 0', lo=0.0, hi=10.0),
+        'recover_time': ParamSpec('good inputs before leaving the fallback (s)', lambda v: v >= 0, '>= 0',
+                                  lo=0.0, hi=60.0),
+        'max_gap_time': ParamSpec('longest gap mode (s)', lambda v: 0.05 <= v <= 5, 'within [0.05, 5] s',
+                                  lo=0.05, hi=5.0),
         'max_gap_attempts': ParamSpec('gap-mode entries per manoeuvre', lambda v: 1 <= v <= 100,
-                                      'within [1, 100]'),
+                                      'within [1, 100]', lo=1, hi=100),
         'min_traverses': ParamSpec('traverses before a switching law runs on estimates',
-                                   lambda v: 0 <= v <= 1000, 'within [0, 1000]'),
-        'switch_rate': ParamSpec('slew after a switch (Nm/s)', lambda v: v > 0, '> 0'),
-        'bumpless_time': ParamSpec('longest slew after a switch (s)', lambda v: v >= 0, '>= 0'),
+                                   lambda v: 0 <= v <= 1000, 'within [0, 1000]', lo=0, hi=1000),
+        'alpha_band': ParamSpec('factor around the vehicle file alpha outside which a size estimate is implausible '
+                                '(a switching law then falls back)', lambda v: v >= 1, '>= 1', lo=1.0, hi=1000.0),
+        'switch_rate': ParamSpec('slew after a switch (Nm/s)', lambda v: v > 0, '> 0', lo=0.0, hi=1e7),
+        'bumpless_time': ParamSpec('longest slew after a switch (s)', lambda v: v >= 0, '>= 0', lo=0.0, hi=10.0),
     }
 
 
@@ -181,7 +191,7 @@ class Arbiter:
         self.counters = {'pedal_clamped': 0, 'pedal_rejected': 0, 'stale_inputs': 0,
                          'invalid_inputs': 0, 'fallbacks': 0, 'law_failures': 0, 'mode_switches': 0,
                          'tip_ins': 0, 'tip_outs': 0, 'limited': 0, 'gap_timeouts': 0,
-                         'inputs_gone': 0}
+                         'inputs_gone': 0, 'implausible_alpha': 0}
         self._mode_note = ''
         self._last_speed = 0.0
         #: run ``industrial`` before this time whatever the inputs (warm-up, commissioning) (s)
@@ -239,6 +249,12 @@ class Arbiter:
             if inp.alpha <= 0:
                 self.counters['invalid_inputs'] += 1
                 return False, 'alpha not positive'
+            nominal, band = self.vehicle.alpha, self.params.alpha_band
+            if not nominal / band <= inp.alpha <= nominal * band:
+                # a diverged size estimate: a law tuned on it shook a HIL car at +-400 Nm with alpha_hat 0.002 rad
+                self.counters['implausible_alpha'] += 1
+                return False, (f'alpha {inp.alpha:.4f} rad implausible (vehicle file {nominal:.4f} rad, '
+                               f'band x/÷ {band:g})')
             if 0 <= inp.traverses < self.params.min_traverses:
                 return False, f'alpha not learnt yet ({inp.traverses} traverses)'
         if t - inp.t > self.params.stale_after:

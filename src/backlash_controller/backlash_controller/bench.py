@@ -179,8 +179,12 @@ def _find(rows, name, states='true', scale=1.0, noise=0.0):
     raise KeyError(name)
 
 
-def bench_control(progress=None) -> dict:
-    """Run the control benchmark; returns the JSON-ready result."""
+def bench_control(progress=None, out_dir='results/bench') -> dict:
+    """Run the control benchmark; returns the JSON-ready result.
+
+    ``out_dir``: folder of ``control.png`` (``powertrain_sim.bench`` passes
+    its temporary result folder, renamed onto ``--out`` at the end).
+    """
     import sys
     v = default_vehicle()
     law_params = load_law_params()
@@ -189,10 +193,11 @@ def bench_control(progress=None) -> dict:
     rows = _run_grid(v, law_params, say)
     wall = time.monotonic() - t_all
     print(format_grid(rows), flush=True)
+    png = f'{out_dir}/control.png'
     try:
-        plot_grid(rows, 'results/bench/control.png')
+        plot_grid(rows, png)
     except OSError as exc:   # a read-only working directory: the JSON still holds everything
-        say(f'could not write results/bench/control.png ({exc})')
+        say(f'could not write {png} ({exc})')
     figs = []
     ind = _find(rows, 'industrial', 'estimated')
     ok_rows = [(_find(rows, n, 'estimated'), n) for n in ACTIVE]

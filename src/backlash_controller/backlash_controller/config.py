@@ -9,7 +9,8 @@ evaluate / tune / bench tools)::
           pid_comp: {kp: 25.0, ki: 180.0, ...}
 
 Every key is validated by the law's parameter class (unknown keys and
-values out of range are refused, naming the file, the law and the key).
+values out of range are refused, naming the file, the law and the key); a
+file that is not valid YAML is refused naming the file, line and column.
 """
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from pathlib import Path
 from typing import Iterable, Optional, Union
 
 from backlash_common.vehicle import config_dir
-from backlash_common.yamlio import safe_load
+from backlash_common.yamlio import load_yaml_file
 
 from .laws import CONTROLLERS
 
@@ -50,10 +51,7 @@ def load_law_params(where: Optional[Union[str, Path, Iterable]] = None) -> dict:
     """
     out = {}
     for f in _files(default_params_dir() if where is None else where):
-        try:
-            data = safe_load(f.read_text())
-        except OSError as exc:
-            raise ValueError(f'{f}: cannot read ({exc.strerror or exc})') from exc
+        data = load_yaml_file(f)  # YamlError (a ValueError) names file, line and column
         if isinstance(data, dict) and len(data) == 1 and isinstance(next(iter(data.values())), dict) \
                 and 'ros__parameters' in next(iter(data.values())):
             data = next(iter(data.values()))['ros__parameters']
@@ -62,6 +60,8 @@ def load_law_params(where: Optional[Union[str, Path, Iterable]] = None) -> dict:
         for name, values in data['laws'].items():
             if name not in CONTROLLERS:
                 raise ValueError(f'{f}: unknown law {name!r} (known: {", ".join(CONTROLLERS)})')
+            if values is not None and not isinstance(values, dict):
+                raise ValueError(f'{f}: laws.{name} must be a mapping of parameters, got {values!r}')
             pcls = CONTROLLERS[name][1]
             try:
                 out[name] = pcls.from_mapping(values or {}, f'laws.{name}')

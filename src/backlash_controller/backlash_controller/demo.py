@@ -24,6 +24,14 @@ messages lost; :mod:`.graph_bench`), also in ``summary.json``
 
 The controllers see only the estimators' outputs (pulse sensors and the
 ECS), as in Fig. 5.1; the truth is recorded for the evaluation only.
+
+``OUT`` is written whole or not at all: the graph's node logs, the CSV
+files, the PNGs and ``summary.json`` go into a temporary folder beside it,
+renamed onto ``OUT`` at the end; an interrupted run (Ctrl-C, SIGTERM) leaves
+a previous ``OUT`` untouched, a finished one replaces it as a whole (a
+second ``make demo`` needs no ``--force``). A non-empty folder no backlash
+command wrote is refused unless ``--force``. When the graph fails, ``OUT``
+is left as it was and the node logs go to ``OUT.failed-logs/``.
 """
 from __future__ import annotations
 
@@ -35,7 +43,8 @@ import time
 from pathlib import Path
 from typing import Optional, Sequence
 
-from backlash_common.cli import run_main, single_threaded_blas
+from backlash_common.cli import bounded_float, run_main, seed_int, single_threaded_blas
+from backlash_common.outdir import ResultDir, add_out_options, check_target
 
 single_threaded_blas()
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -48,6 +57,12 @@ from .laws import CONTROLLERS  # noqa: E402
 from .report import fmt  # noqa: E402
 
 __all__ = ['main', 'manoeuvre_table']
+
+#: option ranges (argparse types; ``.text`` is the range for the help)
+SECONDS = bounded_float('--seconds', 5, 3600, 's')      # a drive needs a few manoeuvres; <= 1 h
+ALPHA = bounded_float('--alpha', 0, 0.5, 'rad', lo_open=True)   # 17 x the reference car's 0.029
+INITIAL_ALPHA = bounded_float('--initial-alpha', 0, 0.5, 'rad', lo_open=True)
+TIMEOUT = bounded_float('--timeout', 0, 86400, 's', lo_open=True)
 
 COLUMNS = ('k', 'kind', 't0', 'a_ref', 'rise_time', 'time_to_contact', 'traverse_time', 'impact_speed',
            'contact_jerk', 'alpha_hat', 'alpha_error', 'contact_time_error', 'controller')
@@ -89,15 +104,23 @@ def _recorder():
     return ClosedLoopRecorder()
 
 
-def run_graph(overrides: dict, timeout: float, log_dir: Path, echo: bool):
-    """Run sim_closed_loop.yaml until the plant finishes; returns (recorder, exit code)."""
+def drive_overrides(args) -> dict:
+    """The graph overrides of a demo drive (``args``: seconds, seed, alpha, initial_alpha, controller)."""
+    return {'plant': {'duration': args.seconds, 'true_alpha': args.alpha},
+            'scenario': {'seconds': args.seconds, 'seed': args.seed},
+            'size_estimator': {'initial_alpha': args.initial_alpha},
+            'arbiter': {'controller': args.controller}}
+
+
+def run_graph(overrides: dict, timeout: float, log_dir: Path, echo: bool, config: str = 'sim_closed_loop.yaml'):
+    """Run ``config`` (default sim_closed_loop.yaml) until the plant finishes; returns (recorder, exit code)."""
     from powertrain_sim.demo import record_graph
     from powertrain_sim.graph import load_graph
     ov = {k: dict(v) for k, v in overrides.items()}
-    base = load_graph('sim_closed_loop.yaml').nodes[0].parameters.get('wait_topics', [])
+    base = load_graph(config).nodes[0].parameters.get('wait_topics', [])
     # the plant starts once this recorder is subscribed too (else it misses the first seconds)
     ov['plant']['wait_topics'] = list(base) + ['control/status', 'sim/truth']
-    return record_graph('sim_closed_loop.yaml', ov, timeout, log_dir, echo=echo,
+    return record_graph(config, ov, timeout, log_dir, echo=echo,
                         recorder_factory=_recorder, progress_every=0.0 if echo else 5.0)
 
 
@@ -186,18 +209,21 @@ def _plots(out: Path, truth, rec, rows, law: str) -> list[Path]:
     ax[1].plot(truth['t'], truth['t_m'], lw=0.8, label='delivered T_m')
     ax[1].set_ylabel('torque [Nm]')
     ax[1].legend(loc='upper right', fontsize=8)
+    # truth wide and light underneath, so that it stays visible under the estimates
+    ax[2].axhline(float(truth['alpha'][0]), color='0.6', lw=4, alpha=0.5, zorder=1, label='true alpha')
     if len(size_t):
-        ax[2].plot(size_t, [s[1] for s in rec.size], lw=0.6, label='alpha_hat')
-        ax[2].plot(size_t, [s[2] for s in rec.size], lw=1.0, label='alpha_hat filtered')
-    ax[2].axhline(float(truth['alpha'][0]), color='k', ls='--', lw=0.8, label='true alpha')
-    ax[2].set_ylabel('alpha [rad]')
+        ax[2].plot(size_t, [s[1] for s in rec.size], lw=0.6, zorder=3, label='alpha_hat')
+        ax[2].plot(size_t, [s[2] for s in rec.size], lw=1.0, zorder=3, label='alpha_hat filtered')
+    ax[2].set_ylabel('alpha (half gap, load side) [rad]')
     ax[2].legend(loc='lower right', fontsize=8)
     ax[3].step(st_t, gap, where='post', lw=0.8, label='backlash mode')
     ax[3].step(st_t, 0.5 * fb, where='post', lw=0.8, label='fallback (industrial)')
-    ax[3].set_ylabel('mode')
+    ax[3].set_ylabel('mode [0/1]')
     ax[3].set_xlabel('time [s]')
     ax[3].legend(loc='upper right', fontsize=8)
-    fig.suptitle('Closed loop through the ROS 2 graph: estimated states only (thesis Fig. 5.1)')
+    t_all = truth['t']
+    fig.suptitle(f'Closed loop through the ROS 2 graph, the whole drive {t_all[0]:.1f}-{t_all[-1]:.1f} s: '
+                 f'{law} on estimated states only (thesis Fig. 5.1)')
     fig.tight_layout()
     p = out / 'drive.png'
     fig.savefig(p, dpi=100)
@@ -215,7 +241,8 @@ def _plots(out: Path, truth, rec, rows, law: str) -> list[Path]:
         sel = (truth['t'] >= lo) & (truth['t'] <= hi)
         ss = (st_t >= lo) & (st_t <= hi)
         es = (state_t >= lo) & (state_t <= hi)
-        fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+        fig, ax = plt.subplots(4, 1, figsize=(8, 8.5), sharex=True,
+                               gridspec_kw={'height_ratios': [1, 1, 1.2, 0.7]})
         t = truth['t'][sel] - r['t0']
         ax[0].plot(t, truth['accel'][sel], label='chassis acceleration')
         ax[0].step(st_t[ss] - r['t0'], a_ref[ss], where='post', ls='--', label='a_ref')
@@ -225,17 +252,23 @@ def _plots(out: Path, truth, rec, rows, law: str) -> list[Path]:
         ax[1].plot(t, truth['t_m'][sel], '--', label='delivered T_m')
         ax[1].set_ylabel('torque [Nm]')
         ax[1].legend(fontsize=8)
-        ax[2].plot(t, truth['theta_d'][sel], label='theta_d true')
-        ax[2].plot(state_t[es] - r['t0'], state_td[es], ':', label='theta_d estimated')
-        ax[2].plot(t, truth['theta_b'][sel], label='theta_b true')
+        # truth wide and light underneath, the estimate thin on top
+        ax[2].plot(t, truth['theta_d'][sel], color='0.6', lw=4, alpha=0.6, label='theta_d true')
+        ax[2].plot(state_t[es] - r['t0'], state_td[es], 'k-', lw=0.9, label='theta_d estimated')
+        ax[2].plot(t, truth['theta_b'][sel], color='tab:green', lw=1, label='theta_b true')
         a = float(truth['alpha'][0])
         for y in (-a, a):
             ax[2].axhline(y, color='grey', lw=0.5)
         ax[2].set_ylabel('angle [rad]')
-        ax[2].set_xlabel(f'time after the {kind.replace("_", "-")} [s] (t0 = {r["t0"]:.2f} s)')
         ax[2].legend(fontsize=8)
-        fig.suptitle(f'{kind.replace("_", "-")} #{r["k"]} with {r["controller"]}: rise {fmt(r["rise_time"])} s, '
-                     f'contact jerk {fmt(r["contact_jerk"], 1)} m/s$^3$ (cf. thesis Fig. 5.2)')
+        err = state_td[es] - np.interp(state_t[es], truth['t'], truth['theta_d'])
+        ax[3].plot(state_t[es] - r['t0'], 1e3 * err, 'k-', lw=0.8)
+        ax[3].axhline(0.0, color='grey', lw=0.5)
+        ax[3].set_ylabel('theta_d error [mrad]')
+        ax[3].set_xlabel(f'time after the {kind.replace("_", "-")} [s] (t0 = {r["t0"]:.2f} s)')
+        fig.suptitle(f'{kind.replace("_", "-")} #{r["k"]} with {r["controller"]}, {lo:.2f}-{hi:.2f} s: rise '
+                     f'{fmt(r["rise_time"])} s, contact jerk {fmt(r["contact_jerk"], 1)} m/s$^3$ '
+                     '(cf. thesis Fig. 5.2)', fontsize=10)
         fig.tight_layout()
         p = out / f'manoeuvre_{r["k"]}_{kind}.png'
         fig.savefig(p, dpi=100)
@@ -248,30 +281,37 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point; returns the exit code."""
     p = argparse.ArgumentParser(prog='python -m backlash_controller.demo', description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument('--out', type=Path, default=Path('results/demo'))
+    add_out_options(p, 'results/demo')
     p.add_argument('--controller', default='lq', choices=sorted(CONTROLLERS))
-    p.add_argument('--seconds', type=float, default=30.0, help='simulated time (s)')
-    p.add_argument('--seed', type=int, default=0, help='seed of the drive')
-    p.add_argument('--alpha', type=float, default=0.029, help='true half gap of the plant (rad)')
-    p.add_argument('--initial-alpha', type=float, default=0.0145,
-                   help="the size estimator's initial guess (rad)")
-    p.add_argument('--timeout', type=float, default=600.0, help='wall-time limit (s)')
+    p.add_argument('--seconds', type=SECONDS, default=30.0, help=f'simulated time ({SECONDS.text})')
+    p.add_argument('--seed', type=seed_int(), default=0,
+                   help='seed of the drive (an integer within [0, 2^32-1])')
+    p.add_argument('--alpha', type=ALPHA, default=0.029, help=f'true half gap of the plant ({ALPHA.text})')
+    p.add_argument('--initial-alpha', type=INITIAL_ALPHA, default=0.0145,
+                   help=f"the size estimator's initial guess ({INITIAL_ALPHA.text})")
+    p.add_argument('--timeout', type=TIMEOUT, default=600.0, help=f'wall-time limit ({TIMEOUT.text})')
     p.add_argument('--echo', action='store_true', help='echo the node logs')
     p.add_argument('--realtime', action='store_true',
                    help='run the graph in real time (sim_closed_loop_realtime.yaml) and measure it')
     p.add_argument('--composed', action='store_true',
                    help='with --realtime: the in-vehicle nodes in one process')
     args = p.parse_args(argv)
-    if not (args.seconds >= 5 and args.alpha > 0 and args.initial_alpha > 0):
-        raise ValueError('--seconds must be >= 5 and --alpha, --initial-alpha > 0')
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    overrides = {
-        'plant': {'duration': args.seconds, 'true_alpha': args.alpha},
-        'scenario': {'seconds': args.seconds, 'seed': args.seed},
-        'size_estimator': {'initial_alpha': args.initial_alpha},
-        'arbiter': {'controller': args.controller},
-    }
+    out: Path = check_target(args.out, args.force)   # before the graph is started
+    from powertrain_sim.demo import GraphFailed
+    try:
+        with ResultDir(out, command='demo', force=args.force) as tmp:
+            pngs = _run(args, tmp, out)
+    except GraphFailed as exc:
+        print(f'demo: {exc}', file=sys.stderr)
+        return exc.code
+    print(f'\nwrote {out / "summary.json"}, ' + ', '.join(str(out / p.name) for p in pngs))
+    return 0
+
+
+def _run(args, tmp: Path, out: Path) -> list[Path]:
+    """The graph run, the table and every file, into the temporary folder ``tmp``; the PNGs."""
+    from powertrain_sim.demo import GraphFailed, keep_failed_logs
+    overrides = drive_overrides(args)
     procs = ('the in-vehicle nodes in one process' if args.composed and args.realtime
              else 'arbiter as 7 processes')
     print(f'demo: closed loop ({args.controller} on estimated states) through the ROS 2 graph: plant, '
@@ -281,25 +321,25 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     rt = None
     if args.realtime:
         from .graph_bench import measure_realtime
-        rt, rec, _, code = measure_realtime(overrides, args.seconds, log_dir=out / 'logs',
+        rt, rec, _, code = measure_realtime(overrides, args.seconds, log_dir=tmp / 'logs',
                                             recorder_factory=_recorder, echo=args.echo,
                                             composed=args.composed, law=args.controller)
     else:
-        rec, code = run_graph(overrides, args.timeout, out / 'logs', echo=args.echo)
+        rec, code = run_graph(overrides, args.timeout, tmp / 'logs', echo=args.echo)
     wall = time.monotonic() - wall
     truth = rec.truth_arrays()
     n = len(truth['t'])
     if code != 0 or n == 0 or not rec.status:
-        print(f'demo: the graph failed (exit code {code}, {n} truth samples, {len(rec.status)} status '
-              f'messages); see {out / "logs"}', file=sys.stderr)
-        return 1
-    rec.out_dir = str(out)
+        logs = keep_failed_logs(tmp / 'logs', out)
+        raise GraphFailed(f'the graph failed (exit code {code}, {n} truth samples, {len(rec.status)} status '
+                          f'messages); {out} left as it was' + (f'; node logs in {logs}' if logs else ''))
+    rec.out_dir = str(tmp)
     rec.save()
     from backlash_common.vehicle import default_vehicle
     v = default_vehicle()
     profile = make_profile('estimation_drive', args.seconds, seed=args.seed)
     rows = manoeuvre_table(truth, profile, rec.status, rec.size, rec.state, v.i)
-    pngs = _plots(out, truth, rec, rows, args.controller)
+    pngs = _plots(tmp, truth, rec, rows, args.controller)
     fallback_periods = sum(1 for s in rec.status if s[5])
     u = np.array([s[4] for s in rec.status])
     from .closed_loop import drive_summary
@@ -315,7 +355,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         'decisions': [(s[0], s[6]) for s in rec.status if s[6]][:200],
         'mode': 'realtime' if args.realtime else 'lockstep', 'realtime': rt,
     }
-    (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
+    (tmp / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
     print('\nPer manoeuvre (control: SPEC section 5 from the truth; estimation: alpha_hat at the end of '
           'the manoeuvre, contact-time error of the state estimator):')
     print(format_table(rows))
@@ -329,8 +369,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
           f'{wall:.1f} s wall for {args.seconds:.0f} s simulated')
     if rt is not None:
         print(format_realtime(rt))
-    print(f'\nwrote {out / "summary.json"}, ' + ', '.join(str(p) for p in pngs))
-    return 0
+    return pngs
 
 
 if __name__ == '__main__':

@@ -1,6 +1,6 @@
 """Tune a controller for minimum rise time under driveability limits (Paper I §4.1).
 
-    python -m backlash_controller.tune --controller NAME --vehicle FILE [--out FILE]
+    python -m backlash_controller.tune --controller NAME --vehicle FILE [--out FILE] [--force]
            [--iterations N] [--restarts R] [--scenario tip_in|tip_out|both] [--check tip_out,drive|none]
 
 Each law is simulated on the tip-in scenario (``--scenario``) with true
@@ -31,9 +31,16 @@ max jerk, reaching 0.9 a_ref; with ``own``, industrial's worst contact
 jerk and mean rise time of the kind on that drive): one tuned tip-in and
 tip-out do not show how a law lands from other starting accelerations.
 Each violation adds a penalty proportional to its size, so the optimiser
-can cross infeasible regions. Progress goes to stderr; the result is a
-parameter file the ``arbiter`` node, ``evaluate`` and ``make bench`` read
-(``config/controllers/NAME.yaml`` by default).
+can cross infeasible regions. Progress goes to stderr, starting with the
+expected duration (one evaluation timed, times the evaluations of the
+starts: for the defaults about 15 min on pid and pid_comp, 30 min on the
+laws with ``gap_at_tip``, whose two variants are both tried; measured on the
+project's 2-core machine); the result is a parameter file in the format
+the ``arbiter`` node, ``evaluate`` (``--params``) and ``make bench`` read:
+``results/tune/NAME.yaml`` by default, written whole or
+not at all (a temporary name, then renamed) once the tuning is done. The
+shipped files (``config/controllers/NAME.yaml``, what the nodes and the
+bench read by default) are overwritten only with ``--force``.
 """
 from __future__ import annotations
 
@@ -41,22 +48,41 @@ import argparse
 import dataclasses
 import functools
 import math
+import os
 import sys
 import time
 from pathlib import Path
 from typing import Optional, Sequence
 
-import numpy as np
+from backlash_common.cli import bounded_float, bounded_int, run_main, seed_int, single_threaded_blas
 
-from backlash_common.cli import run_main, single_threaded_blas
-from backlash_common.vehicle import load_vehicle, reference_vehicle_path
+# before numpy is imported, else it does not take effect (measured: one evaluation
+# 5.7 s with the threaded OpenBLAS on the 2-core machine, 1.0 s single-threaded)
+single_threaded_blas()
 
-from .closed_loop import finish_loop, prepare_loop, run_closed_loop, run_drive
-from .config import default_params_dir, load_law_params, write_law_params
-from .laws import CONTROLLERS
-from .report import fmt
+import numpy as np  # noqa: E402
 
-__all__ = ['TUNED_KEYS', 'CHECKS', 'Tuner', 'main']
+from backlash_common.vehicle import config_dir, load_vehicle, reference_vehicle_path  # noqa: E402
+
+from .closed_loop import finish_loop, prepare_loop, run_closed_loop, run_drive  # noqa: E402
+from .config import load_law_params, write_law_params  # noqa: E402
+from .laws import CONTROLLERS  # noqa: E402
+from .report import fmt  # noqa: E402
+
+__all__ = ['TUNED_KEYS', 'CHECKS', 'Tuner', 'main', 'evaluations', 'check_out']
+
+#: default ``--out`` (``{name}``: the law)
+DEFAULT_OUT = 'results/tune/{name}.yaml'
+#: wall time of one evaluation with the default checks (tip-in, tip-out, 30 s drive; s),
+#: measured on the project's 2-core machine: 1.15-1.33 s (pid, pid_comp, switching, lq);
+#: a whole default pid run did 518 evaluations in 661 s
+MEASURED_EVAL_S = 1.2
+
+#: option ranges (argparse types; ``.text`` is the range for the help)
+ITERATIONS = bounded_int('--iterations', 1, 100_000)
+RESTARTS = bounded_int('--restarts', 0, 100)
+JERK_MARGIN = bounded_float('--jerk-margin', 0.1, 2)
+ALPHA_RATIO = bounded_float('--alpha-ratio', 1, 10)
 
 #: scenarios whose limits (not their rise times) can be checked
 CHECKS = ('tip_in', 'tip_out', 'drive')
@@ -237,7 +263,7 @@ def tune(vehicle, name: str, base: dict, iterations: int = 250, restarts: int = 
          scenarios=('tip_in',), checks=('tip_out',), progress=None, method: str = 'nm',
          variants=None, estimated: bool = False, data_seed: int = 1,
          jerk_margin: float = 1.0, alpha_checks=(), alpha_ratio: float = 1.2,
-         drive_seed: int = 4, check_limits: str = 'own') -> tuple[dict, dict, dict]:
+         drive_seed: int = 4, check_limits: str = 'own', estimate=None) -> tuple[dict, dict, dict]:
     """Tune ``name``; returns (parameters, metrics per scenario of the best, limits per scenario).
 
     ``method`` 'nm': Nelder-Mead from the base and ``restarts`` perturbed
@@ -257,7 +283,9 @@ def tune(vehicle, name: str, base: dict, iterations: int = 250, restarts: int = 
     manoeuvre on the drive) is held to industrial's contact jerk and rise
     time on that same scenario (kind); 'comfort': to the larger of its and
     the objective's contact jerk (one comfort limit for the car), rise time
-    free.
+    free. ``estimate``: called once before the optimisation as
+    ``estimate(seconds_per_evaluation, evaluations)`` (one evaluation timed
+    here, the most the optimiser runs; see :func:`evaluations`).
     """
     if check_limits not in ('own', 'comfort'):
         raise ValueError(f"check_limits must be 'own' or 'comfort', got {check_limits!r}")
@@ -304,6 +332,12 @@ def tune(vehicle, name: str, base: dict, iterations: int = 250, restarts: int = 
     rng = np.random.default_rng(seed)
     if variants is None:
         variants = [dict()] if 'gap_at_tip' not in base else [{'gap_at_tip': False}, {'gap_at_tip': True}]
+    if estimate is not None:
+        tuner.base = dict(base, **variants[0])
+        t = time.monotonic()
+        tuner.objective(tuner.z0())
+        estimate(time.monotonic() - t, evaluations(len(tuner.keys), iterations, restarts, len(variants),
+                                                   method))
     j = 0
     for var in variants:
         tuner.base = dict(base, **var)
@@ -328,6 +362,63 @@ def tune(vehicle, name: str, base: dict, iterations: int = 250, restarts: int = 
     return tuner.best[1], tuner.best[2], limits
 
 
+def evaluations(keys: int, iterations: int, restarts: int, variants: int = 1, method: str = 'nm') -> int:
+    """The most evaluations :func:`tune` runs (Nelder-Mead may stop earlier).
+
+    'nm': ``iterations`` per start, ``1 + restarts`` starts per variant;
+    'de': ``(iterations + 1)`` generations of ``8 x keys`` members, then 150
+    Nelder-Mead evaluations, per variant.
+    """
+    if method == 'de':
+        return variants * ((iterations + 1) * 8 * keys + 150)
+    return variants * (1 + restarts) * iterations
+
+
+def _duration(seconds: float) -> str:
+    return f'about {seconds / 60:.0f} min' if seconds >= 90 else f'about {seconds:.0f} s'
+
+
+def check_out(path: Path, force: bool) -> Path:
+    """Refuse, before any tuning, an ``--out`` that cannot or must not be written.
+
+    Raises
+    ------
+    ValueError
+        ``path`` is a folder, its parent is not a folder, or it lies in the
+        shipped config folder (:func:`backlash_common.vehicle.config_dir`)
+        and ``force`` is not set.
+    """
+    out = Path(path)
+    if out.is_dir():
+        raise ValueError(f'--out {out}: is a folder; give a parameter file path (e.g. {out / "NAME.yaml"})')
+    parent = out.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ValueError(f'--out {out}: {parent} is not a folder')
+    try:
+        shipped = config_dir().resolve()
+    except FileNotFoundError:
+        shipped = None
+    if shipped is not None and not force and out.resolve().is_relative_to(shipped):
+        raise ValueError(f'--out {out}: is in the shipped config folder {shipped} (what the nodes, '
+                         'evaluate and the bench read by default); pass --force to overwrite it, or '
+                         f'write elsewhere (default {DEFAULT_OUT.format(name="NAME")})')
+    return out
+
+
+def _write_atomic(out: Path, name: str, params: dict, header: str) -> Path:
+    """The parameter file, whole or not at all: a temporary name beside it, then renamed."""
+    tmp = out.with_name(f'.{out.name}.part-{os.getpid()}')
+    try:
+        write_law_params(tmp, name, params, header)
+        os.replace(tmp, out)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return out
+
+
 def _summary(ms: Optional[dict]) -> str:
     if not ms:
         return 'no feasible run yet'
@@ -350,10 +441,19 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p = argparse.ArgumentParser(prog='python -m backlash_controller.tune', description=__doc__.split('\n')[0])
     p.add_argument('--controller', required=True, choices=sorted(CONTROLLERS))
     p.add_argument('--vehicle', default=None, help='vehicle file (default: the reference car)')
-    p.add_argument('--out', default=None, help='parameter file to write (default config/controllers/NAME.yaml)')
+    p.add_argument('--out', default=None,
+                   help=f'parameter file to write (default {DEFAULT_OUT}; a file under the shipped '
+                        'config/ folder only with --force)')
+    p.add_argument('--force', action='store_true', help='allow --out to overwrite a shipped parameter file')
     p.add_argument('--start', default=None, help='parameter file or folder to start from (default: shipped)')
-    p.add_argument('--iterations', type=int, default=250, help='evaluations per start')
-    p.add_argument('--restarts', type=int, default=2, help='perturbed starts besides the file values')
+    p.add_argument('--iterations', type=ITERATIONS, default=250,
+                   help=f'evaluations per start ({ITERATIONS.text}). The defaults (250 x 3 starts, checks '
+                        f'tip_out,drive) take about 15 min for pid and pid_comp and 30 min for the laws '
+                        f'with gap_at_tip (both variants tried): {MEASURED_EVAL_S:.1f} s per evaluation '
+                        "measured on the project's 2-core machine; the tool prints its own estimate "
+                        'at the start')
+    p.add_argument('--restarts', type=RESTARTS, default=2,
+                   help=f'perturbed starts besides the file values ({RESTARTS.text})')
     p.add_argument('--scenario', default='tip_in', choices=('tip_in', 'tip_out', 'both'),
                    help='scenario(s) of the rise-time objective (both: their mean)')
     p.add_argument('--check', default='tip_out,drive',
@@ -363,7 +463,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument('--check-limits', default='own', choices=('own', 'comfort'),
                    help="own: a checked scenario (each kind on the drive) keeps industrial's contact jerk "
                         "and rise time on it; comfort: the larger of its and the objective's contact jerk")
-    p.add_argument('--drive-seed', type=int, default=4,
+    p.add_argument('--drive-seed', type=seed_int('--drive-seed'), default=4,
                    help="seed of the 'drive' check's estimation drive (default 4: apart from make bench's 0-3)")
     p.add_argument('--method', default='nm', choices=('nm', 'de'),
                    help='nm: Nelder-Mead restarts; de: differential evolution, then Nelder-Mead')
@@ -372,29 +472,28 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument('--estimated', action='store_true',
                    help="tune on the estimators' outputs (one shared 20 s warm-up per scenario, seed "
                         '--data-seed) instead of the true states')
-    p.add_argument('--data-seed', type=int, default=1, help='seed of the drive with --estimated')
-    p.add_argument('--jerk-margin', type=float, default=1.0,
-                   help="contact-jerk limit as a fraction of industrial's (e.g. 0.9: 10 %% margin)")
+    p.add_argument('--data-seed', type=seed_int('--data-seed'), default=1,
+                   help='seed of the drive with --estimated (an integer within [0, 2^32-1])')
+    p.add_argument('--jerk-margin', type=JERK_MARGIN, default=1.0,
+                   help=f"contact-jerk limit as a fraction of industrial's (e.g. 0.9: 10 %% margin; "
+                        f"{JERK_MARGIN.text})")
     p.add_argument('--alpha-checks', default='',
                    help='comma-separated true-alpha scales (e.g. 0.5,2) whose tip-in contact jerk must '
                         'stay within 1.2 x the nominal one')
-    p.add_argument('--alpha-ratio', type=float, default=1.2,
-                   help='largest contact jerk at the --alpha-checks scales / nominal (-)')
-    p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--alpha-ratio', type=ALPHA_RATIO, default=1.2,
+                   help=f'largest contact jerk at the --alpha-checks scales / nominal (-, {ALPHA_RATIO.text})')
+    p.add_argument('--seed', type=seed_int(), default=0,
+                   help='seed of the perturbed starts (an integer within [0, 2^32-1])')
     p.add_argument('--quiet', action='store_true')
     args = p.parse_args(argv)
-    if args.iterations < 1 or args.restarts < 0:
-        raise ValueError('--iterations must be >= 1 and --restarts >= 0')
+    out = check_out(Path(args.out) if args.out else Path(DEFAULT_OUT.format(name=args.controller)),
+                    args.force)
     try:
         alpha_checks = tuple(float(x) for x in args.alpha_checks.split(',') if x.strip())
     except ValueError:
         raise ValueError(f'--alpha-checks: expected numbers separated by commas, got {args.alpha_checks!r}')
     if any(not (0.1 <= x <= 10) for x in alpha_checks):
         raise ValueError(f'--alpha-checks: scales must be within [0.1, 10], got {args.alpha_checks!r}')
-    if not 1.0 <= args.alpha_ratio <= 10.0:
-        raise ValueError(f'--alpha-ratio must be within [1, 10], got {args.alpha_ratio}')
-    if not 0.1 <= args.jerk_margin <= 2.0:
-        raise ValueError(f'--jerk-margin must be within [0.1, 2], got {args.jerk_margin}')
     vfile = args.vehicle or reference_vehicle_path()
     vehicle = load_vehicle(vfile)
     name = args.controller
@@ -417,6 +516,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f'tune {name}: start {j + 1}, {tuner.evals} runs, best cost {c:.4f} '
               f'({_summary(ms)}), {now - t_start:.0f} s', file=sys.stderr, flush=True)
 
+    def estimate(per_eval, n):
+        if not args.quiet:
+            print(f'tune {name}: one evaluation took {per_eval:.2f} s; at most {n} evaluations: '
+                  f'{_duration(per_eval * n)} (Ctrl-C stops it, {out} untouched)', file=sys.stderr, flush=True)
+
     scenarios = ('tip_in', 'tip_out') if args.scenario == 'both' else (args.scenario,)
     checks = () if args.check.strip() == 'none' else tuple(c.strip() for c in args.check.split(',') if c.strip())
     bad = [c for c in checks if c not in CHECKS]
@@ -428,8 +532,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     params, ms, limits = tune(vehicle, name, base, args.iterations, args.restarts, args.seed, scenarios,
                               checks, progress, args.method, variants, args.estimated, args.data_seed,
                               args.jerk_margin, alpha_checks, args.alpha_ratio, args.drive_seed,
-                              args.check_limits)
-    out = Path(args.out) if args.out else default_params_dir() / f'{name}.yaml'
+                              args.check_limits, estimate)
     flat = {}
     for sc, lv in limits.items():
         flat.update({f'{sc} {k}s': v for k, v in lv.items()} if isinstance(lv, dict) else {sc: lv})
@@ -440,7 +543,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
               f'objective: rise time on {", ".join(scenarios)}, limits also on {", ".join(checks) or "-"} '
               f'(--check-limits {args.check_limits}; contact jerk m/s^3 / rise time of industrial: {lim}).\n'
               f'Result: {_summary(ms)}.')
-    write_law_params(out, name, params, header)
+    _write_atomic(out, name, params, header)
     if not args.quiet:
         print(f'tune {name}: {_summary(ms)}; wrote {out}', file=sys.stderr)
     return 0

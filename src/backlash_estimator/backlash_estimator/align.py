@@ -29,9 +29,9 @@ from __future__ import annotations
 
 import collections
 import math
-from typing import Sequence
+from typing import Optional, Sequence
 
-__all__ = ['StreamAligner', 'hermite']
+__all__ = ['StreamAligner', 'RequestHorizon', 'hermite']
 
 
 def hermite(u: float, h: float, th0: float, w0: float, th1: float, w1: float) -> float:
@@ -167,3 +167,93 @@ class StreamAligner:
             return None, t1                  # nothing between t0 and t1 can be bridged
         u = (t - t0) / (t1 - t0)               # exact in integer ns, whatever the epoch
         return (hermite(u, (t1 - t0) * 1e-9, th0, w0, th1, w1), w0 + u * (w1 - w0), True), t
+
+
+class RequestHorizon:
+    """Hold angle pairs until the torque request they depend on can have arrived.
+
+    An estimator step at time t uses the request in force at t - L_e
+    (:class:`~.delay.DelayLine`). With requests every ``interval`` and the
+    newest one stamped s, a request not yet received is stamped s + interval
+    or later, so the pairs with t <= s + interval + L_e are final; later
+    pairs wait. Requests and angles come from different publishers: in a
+    lockstep run an angle batch can be delivered before the request that
+    the plant waited for (an estimator would then step on the previous
+    request and can learn a wrong gap). In real time the request of a period
+    comes ~2 ms after its ECS sample, before the angles that need it, so
+    nothing waits. When requests stop (a controller gone) held pairs are
+    released ``timeout`` seconds (wall) after they arrived: the estimator
+    goes on with the last request instead of stalling. In lockstep (sim
+    time) the request always comes, however late (measured: a state
+    estimator had 2.9 s of simulated pairs ahead of its requests at 10x real
+    time), so there ``timeout`` is infinite and only ``max_held`` bounds the
+    buffer (the oldest pairs are released beyond it).
+
+    Parameters
+    ----------
+    delay : float
+        The engine delay L_e (s).
+    timeout : float
+        Longest wall-clock hold (s).
+    interval : float
+        Request interval until two requests have been seen (s).
+    max_held : int
+        Most pairs held at once.
+    """
+
+    def __init__(self, delay: float, timeout: float = 0.05, interval: float = 0.01,
+                 max_held: int = 60_000):
+        self.delay_ns = int(round(delay * 1e9))
+        self.timeout = timeout
+        self.interval_ns = int(round(interval * 1e9))
+        self.last_ns: Optional[int] = None
+        self.max_held = max_held
+        self._held: collections.deque = collections.deque()   # (wall s, pair)
+        #: pairs that waited for a request; of them released by the timeout or the
+        #: buffer bound; most held at once
+        self.counters = {'waited': 0, 'released_on_timeout': 0, 'released_on_overflow': 0,
+                         'held_max': 0}
+
+    def horizon_ns(self) -> Optional[int]:
+        """Last pair stamp (ns) that no missing request can change; None before any request."""
+        if self.last_ns is None:
+            return None
+        return self.last_ns + self.interval_ns + self.delay_ns
+
+    def request(self, t_ns: int) -> None:
+        """A request stamped t_ns (ns) was accepted."""
+        if self.last_ns is not None and t_ns > self.last_ns:
+            self.interval_ns = min(t_ns - self.last_ns, 100_000_000)
+        if self.last_ns is None or t_ns > self.last_ns:
+            self.last_ns = t_ns
+
+    def offer(self, pairs: list, now: float) -> list:
+        """Pairs (first item the stamp in ns) now final, in order; the rest are held."""
+        if pairs and (self._held or self.last_ns is None or pairs[-1][0] > self.horizon_ns()):
+            self._held.extend((now, p) for p in pairs)
+            out = self.release(now)
+            self.counters['waited'] += min(len(pairs), len(self._held))
+            self.counters['held_max'] = max(self.counters['held_max'], len(self._held))
+            return out
+        if self._held:
+            return self.release(now)
+        return pairs
+
+    def release(self, now: float) -> list:
+        """Held pairs that became final (or waited ``timeout``), in order."""
+        out = []
+        horizon = self.horizon_ns()
+        held = self._held
+        while held:
+            wall, pair = held[0]
+            if horizon is not None and pair[0] <= horizon:
+                out.append(held.popleft()[1])
+            elif now - wall >= self.timeout:
+                out.append(held.popleft()[1])
+                self.counters['released_on_timeout'] += 1
+            elif len(held) > self.max_held:
+                out.append(held.popleft()[1])
+                self.counters['released_on_overflow'] += 1
+            else:
+                break
+        return out

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Callable, Optional
+from typing import Callable, List, Optional, Sequence
 
 import numpy as np
 
@@ -54,12 +54,21 @@ class ChainResult:
         Traverses counted by the size estimator.
     counters : dict
         Decoder and prefilter counters.
+    size_inputs : ndarray, shape (n, 5)
+        What the size estimator was given at its rate: ``t`` (s),
+        ``theta_m``, ``theta_l`` (rad), ``omega_m``, ``omega_l`` (rad/s); the
+        quality checks re-run the size estimator on it with a perturbed model.
+    innovations : dict
+        :meth:`SizeEstimator.innovation_consistency` under ``size`` and
+        :meth:`StateEstimator.innovation_consistency` under ``state``.
     """
 
     columns: dict
     contacts: list
     traverses: int
     counters: dict
+    size_inputs: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 5)))
+    innovations: dict = dataclasses.field(default_factory=dict)
 
 
 class EstimatorChain:
@@ -129,7 +138,7 @@ class EstimatorChain:
     def run(self, engine_t: np.ndarray, wheel_t: np.ndarray, ecs_t: np.ndarray, ecs_u: np.ndarray,
             t_end: Optional[float] = None,
             progress: Optional[Callable[[float], None]] = None) -> ChainResult:
-        """Run over a recorded drive.
+        """Run over a recorded drive: decode the edge times, then :meth:`run_angles`.
 
         Parameters
         ----------
@@ -143,29 +152,76 @@ class EstimatorChain:
         progress : callable, optional
             Called with the time reached, about once per simulated second.
         """
-        v = self.vehicle
-        dt = self.state.dt
         e_ns = np.round(np.asarray(engine_t, dtype=float) * 1e9).astype(np.int64)
         w_ns = np.round(np.asarray(wheel_t, dtype=float) * 1e9).astype(np.int64)
         em = self.dec_m.push(e_ns.tolist()) + self.dec_m.flush()
         wl = self.dec_l.push(w_ns.tolist()) + self.dec_l.flush()
-        if len(em) < 3 or len(wl) < 3:
+        counters = {'engine_' + k: v_ for k, v_ in getattr(self.dec_m, 'counters', {}).items()}
+        counters.update({'wheel_' + k: v_ for k, v_ in getattr(self.dec_l, 'counters', {}).items()})
+        return self.run_angles([s[0] * 1e-9 for s in em], [s[1] for s in em],
+                               [s[0] * 1e-9 for s in wl], [s[1] for s in wl], ecs_t, ecs_u,
+                               t_end=t_end, progress=progress, counters=counters)
+
+    def run_angles(self, engine_t: Sequence[float], engine_angle: Sequence[float], wheel_t: Sequence[float],
+                   wheel_angle: Sequence[float], ecs_t: np.ndarray, ecs_u: np.ndarray, *,
+                   engine_next: Optional[Sequence[float]] = None, wheel_next: Optional[Sequence[float]] = None,
+                   t_end: Optional[float] = None, progress: Optional[Callable[[float], None]] = None,
+                   counters: Optional[dict] = None) -> ChainResult:
+        """Run over already decoded edges: (time, tooth angle) per sensor (the estimation loop).
+
+        :meth:`run` calls it after decoding edge times; the CAN-log replay
+        (:mod:`.can_replay`) after decoding the frames' edge counts.
+
+        Parameters
+        ----------
+        engine_t, wheel_t : sequence of float
+            Stamps of the decoded edges (s), increasing, on one time base.
+        engine_angle, wheel_angle : sequence of float
+            Their tooth angles (rad, cumulative, increasing; eq. 8).
+        ecs_t, ecs_u : array of float
+            ECS sample times (s, on the pulse time base) and torque requests (Nm).
+        engine_next, wheel_next : sequence of float, optional
+            Per edge, the angle of the next real tooth (rad): the bound of the prefilter's
+            prediction between edges (``EventPrefilter.edge``'s ``next_angle``). Default: the
+            next decoded edge's angle (every edge decoded, as :meth:`run` gives them), none for
+            the last. A counted decoder stamps only some edges: give its ``Edge.next_angle``.
+        t_end : float, optional
+            Last output instant (s); default the last edge.
+        progress : callable, optional
+            Called with the time reached, about once per simulated second.
+        counters : dict, optional
+            Decoder counters to return in :attr:`ChainResult.counters` (``engine_*``, ``wheel_*``,
+            the keys the quality gates read).
+
+        Raises
+        ------
+        ValueError
+            Fewer than 3 edges of a sensor, or a ``*_next`` of another length than its edges.
+        """
+        v = self.vehicle
+        dt = self.state.dt
+        em_t, em_a = [float(x) for x in engine_t], [float(x) for x in engine_angle]
+        wl_t, wl_a = [float(x) for x in wheel_t], [float(x) for x in wheel_angle]
+        if len(em_t) < 3 or len(wl_t) < 3:
             raise ValueError('too few edges to estimate (need at least 3 per sensor)')
-        em_t = [s * 1e-9 for s, _ in em]
-        em_a = [a for _, a in em]
-        wl_t = [s * 1e-9 for s, _ in wl]
-        wl_a = [a for _, a in wl]
+        for name, times, angles, nxt in (('engine', em_t, em_a, engine_next), ('wheel', wl_t, wl_a, wheel_next)):
+            if len(angles) != len(times) or (nxt is not None and len(nxt) != len(times)):
+                raise ValueError(f'{name}: {len(times)} edge times, {len(angles)} angles'
+                                 + ('' if nxt is None else f', {len(nxt)} next angles'))
         # the learners see each edge once, in time order, as in the node
         if self.pat_m is not None:
             em_a = self.pat_m.correct_batch(em_t, em_a).tolist()
         if self.pat_l is not None:
             wl_a = self.pat_l.correct_batch(wl_t, wl_a).tolist()
+        em_n = _next_angles(em_a, engine_next)
+        wl_n = _next_angles(wl_a, wheel_next)
         t_start = max(em_t[2], wl_t[2], float(ecs_t[0]) if len(ecs_t) else 0.0)
         t_stop = float(t_end) if t_end is not None else min(em_t[-1], wl_t[-1])
         k0 = int(math.ceil(t_start / dt))
         k1 = int(math.floor(t_stop / dt + 1e-9))
         n = max(k1 - k0 + 1, 0)
         rows = []
+        size_in = []
         size_row = None
         ie = iw = iu = 0
         ne, nw, nu = len(em_t), len(wl_t), len(ecs_t)
@@ -182,10 +238,10 @@ class EstimatorChain:
             # the decoder knows the angle of the next tooth (the 60-2 gap):
             # it bounds the prefilter's prediction between edges
             while ie < ne and em_t[ie] <= t:
-                pf_m.edge(em_t[ie], em_a[ie], em_a[ie + 1] if ie + 1 < ne else None)
+                pf_m.edge(em_t[ie], em_a[ie], em_n[ie])
                 ie += 1
             while iw < nw and wl_t[iw] <= t:
-                pf_l.edge(wl_t[iw], wl_a[iw], wl_a[iw + 1] if iw + 1 < nw else None)
+                pf_l.edge(wl_t[iw], wl_a[iw], wl_n[iw])
                 iw += 1
             if self.use_prefilter:
                 th_m, om_m = pf_m.theta_omega_at(t)
@@ -196,6 +252,7 @@ class EstimatorChain:
                 om_m = pf_m.x[1]
                 om_l = pf_l.x[1]
             if j % self.size_every == 0:
+                size_in.append((t, th_m, th_l, om_m, om_l))
                 size.step(t, th_m, th_l, om_m, om_l)
                 state.set_alpha(size.alpha_filtered)
                 state.set_offset(size.theta_o_centre)
@@ -213,6 +270,17 @@ class EstimatorChain:
                 'theta_o_pos': arr[:, 3], 'theta_o_neg': arr[:, 4], 'size_mode': arr[:, 5],
                 'theta_b_hat': arr[:, 12], 'theta_d_hat': arr[:, 6] / v.i - arr[:, 8],
                 'omega_m_hat': arr[:, 7], 'omega_l_hat': arr[:, 9], 'state_mode': arr[:, 13]}
-        counters = {'engine_' + k: v_ for k, v_ in getattr(self.dec_m, 'counters', {}).items()}
-        counters.update({'wheel_' + k: v_ for k, v_ in getattr(self.dec_l, 'counters', {}).items()})
-        return ChainResult(cols, list(state.contacts), size.traverses, counters)
+        return ChainResult(cols, list(state.contacts), size.traverses, dict(counters or {}),
+                           np.array(size_in, dtype=float).reshape(-1, 5),
+                           {'size': size.innovation_consistency(),
+                            'state': state.innovation_consistency()})
+
+
+def _next_angles(angles: List[float], given: Optional[Sequence[float]]) -> List[Optional[float]]:
+    """Per edge, the prefilter's ``next_angle`` bound (rad): as given, else the next edge's (corrected) angle.
+
+    None for the last edge without ``given`` (the prefilter then assumes one pitch).
+    """
+    if given is not None:
+        return [None if x is None else float(x) for x in given]
+    return angles[1:] + [None]

@@ -110,7 +110,10 @@ class SensorChannel:
         self.next_ns: Optional[int] = None   # next grid instant to sample
         self.origin_ns: Optional[int] = None  # the filters' time origin (ns)
         self.last_ns = -1                      # stamp of the last sample given out
-        self.counters = {'samples': 0, 'samples_skipped': 0}
+        self.n_teeth, self.missing = int(teeth), int(missing)
+        self._last_tooth: Optional[int] = None    # counted mode (the CAN bridge's tooth indexes)
+        self._counted_next: Optional[float] = None
+        self.counters = {'samples': 0, 'samples_skipped': 0, 'teeth_rejected': 0, 'teeth_restarts': 0}
 
     @property
     def ready(self) -> bool:
@@ -132,7 +135,8 @@ class SensorChannel:
         p = self.period_ns
         return (t_ns // p + 1) * p
 
-    def push(self, stamps_ns: Sequence[int], now_ns: int, lost: int = 0) -> Optional[AngleSamples]:
+    def push(self, stamps_ns: Sequence[int], now_ns: int, lost: int = 0,
+             teeth: Optional[Sequence[int]] = None) -> Optional[AngleSamples]:
         """Process one batch: edges up to ``now_ns`` (its stamp, ns); the samples it completes.
 
         ``lost``: real edges lost in transport before this batch (from the
@@ -140,16 +144,23 @@ class SensorChannel:
         by that count, and the grid instants inside the hole are estimated
         from the edge after it (backward prediction) instead of forward from
         the last edge before it (which, bounded below the next tooth, would
-        stall the angle over the hole). Returns None when no grid instant was
-        completed or the prefilter is not ready yet.
+        stall the angle over the hole). ``teeth``: the senders' tooth index
+        of every edge (``PulseEvents.edge_teeth``, the CAN bridge); the
+        angles then come from the count (:meth:`_counted`), not from the
+        timing. Returns None when no grid instant was completed or the
+        prefilter is not ready yet.
         """
         dec, pat, pf = self.decoder, self.pattern, self.pf
-        restarts = dec.counters.get('restarts', 0)
-        decoded = dec.push(stamps_ns, now_ns=now_ns, lost_before=lost)
-        # edges lost on the way are re-inserted by the decoder (the tooth count
-        # stays right); a restart of the decoder loses it: relearn the pattern
-        if pat is not None and dec.counters.get('restarts', 0) != restarts:
-            pat.forget()
+        if teeth is not None and len(teeth):
+            decoded = self._counted(stamps_ns, teeth)
+            lost = 0
+        else:
+            restarts = dec.counters.get('restarts', 0)
+            decoded = dec.push(stamps_ns, now_ns=now_ns, lost_before=lost)
+            # edges lost on the way are re-inserted by the decoder (the tooth count
+            # stays right); a restart of the decoder loses it: relearn the pattern
+            if pat is not None and dec.counters.get('restarts', 0) != restarts:
+                pat.forget()
         if self.next_ns is None:
             first = decoded[0][0] if decoded else now_ns
             self.next_ns = self._grid_after(min(first, now_ns) - 1)
@@ -188,7 +199,7 @@ class SensorChannel:
         while j < n:
             self._edge(decoded, j, pat, pf)
             j += 1
-        if not decoded and dec.next_angle is not None:
+        if not decoded and self._counted_next is None and dec.next_angle is not None:
             pf.set_next_angle(dec.next_angle)
         if not times:
             return None
@@ -200,12 +211,58 @@ class SensorChannel:
                             np.asarray(accel), stale, cov, float(pf.time_since_edge(t_last)))
 
     def _edge(self, decoded: list, j: int, pat, pf) -> None:
-        t_ns, angle = decoded[j]
-        nxt = decoded[j + 1][1] if j + 1 < len(decoded) else self.decoder.next_angle
+        t_ns, angle = decoded[j][0], decoded[j][1]
+        if j + 1 < len(decoded):
+            nxt = decoded[j + 1][1]
+        else:
+            nxt = self._counted_next if self._counted_next is not None else self.decoder.next_angle
         t = self.seconds(t_ns)
+        if len(decoded[j]) > 2:                   # counted: the sender's decoder restarted here
+            self.counters['teeth_restarts'] += 1
+            if pat is not None:
+                pat.forget()
+            pf.initialise(t, angle)
+            pf.set_next_angle(nxt)
+            return
         if pat is not None:
             angle = pat.correct(t, angle)
         pf.edge(t, angle, nxt)
+
+    def _counted(self, stamps_ns: Sequence[int], teeth: Sequence[int]) -> list:
+        """Edges with the sender's tooth indexes: ``[(t_ns, angle)]`` by eq. 8, theta = 2 pi n / N.
+
+        A tooth index not after the previous one, or a length mismatch, drops
+        the edge (``teeth_rejected``); a jump of more than a revolution (the
+        sender's decoder restarted: the angle turned meanwhile is unknown)
+        restarts the prefilter on that edge (``teeth_restarts``): the item
+        then carries a third element. The next real tooth after the last edge
+        (the prefilter's bound) skips the missing teeth, which follow tooth
+        ``N - missing - 1`` (tooth 0 is the one after the gap).
+        """
+        n_teeth, real = self.n_teeth, self.n_teeth - self.missing
+        pitch = 2.0 * math.pi / n_teeth
+        out = []
+        if len(teeth) != len(stamps_ns):
+            self.counters['teeth_rejected'] += len(stamps_ns)
+            return out
+        last = self._last_tooth
+        for t, n in zip(stamps_ns, teeth):
+            n = int(n)
+            if last is not None and n <= last:
+                self.counters['teeth_rejected'] += 1
+                continue
+            if last is not None and n - last > n_teeth:
+                out.append((int(t), n * pitch, True))
+            else:
+                out.append((int(t), n * pitch))
+            last = n
+        if last is not None:
+            nxt = last + 1
+            if nxt % n_teeth >= real:
+                nxt = (nxt // n_teeth + 1) * n_teeth
+            self._counted_next = nxt * pitch
+        self._last_tooth = last
+        return out
 
     def predict_stale(self, t_ns: int) -> Optional[AngleSamples]:
         """One prediction at ``t_ns`` for a sensor that has stopped sending (flagged stale).

@@ -1,8 +1,14 @@
 """Offline replay of a recorded drive through the estimators.
 
     python -m backlash_estimator.replay INPUT --out DIR [--vehicle FILE] [--params FILE]
+    python -m backlash_estimator.replay LOGFILE --vehicle FILE --out DIR [--dbc FILE]
 
-INPUT is a raw pulse data set folder (SPEC section 3). The replay runs the
+INPUT is a raw pulse data set folder (SPEC section 3), or a CAN log of the
+frames of ``config/can/backlash.dbc`` (a file ending in ``.log`` (candump),
+``.asc`` or ``.blf``; :mod:`.can_replay`): its frames are decoded by the
+``can_bridge`` node's core (frame checks, sensor ECU timer, counted pulse
+decoder), so ``--vehicle`` is required (a log carries no tooth counts) and
+``--dbc`` may name another DBC of the same contract. The replay runs the
 very same core as the nodes (decoder, prefilters, size and state
 estimators, :mod:`.chain`) and writes
 
@@ -10,45 +16,73 @@ estimators, :mod:`.chain`) and writes
   theta_o_neg, size_mode, theta_b_hat, theta_d_hat, omega_m_hat,
   omega_l_hat, state_mode`` at the state estimator's rate (1 kHz), the modes
   as words (``wait+ wait- est+ est-``, ``contact backlash``);
-- ``DIR/summary.json``: final alpha_hat, traverses detected, ECS clock
-  alignment, decoder counters and, when truth.csv is present, every
-  estimation metric of SPEC section 5;
+- ``DIR/summary.json``: the quality verdict (``quality``: ok, degraded or
+  invalid, ``quality_reasons`` in words, every gate in ``quality_checks``;
+  :mod:`.quality`), final alpha_hat with its uncertainty
+  (``alpha_uncertainty``: filter sigma, per-traverse spread, traverses,
+  shift for a +-10 % stiffness error; ``alpha_hat`` is null when the
+  estimator never left its initial guess), ECS clock alignment, decoder
+  counters, innovation statistics and, when truth.csv is present, every
+  estimation metric of SPEC section 5; ``units`` names the units;
 - PNGs: ``alpha.png`` (thesis Fig. 4.4), ``startup.png`` (Fig. 4.5),
   ``switching.png`` (Paper VI Fig. 4), ``theta_d.png`` (Fig. 6),
   ``theta_b.png`` (Fig. 7).
 
+For a CAN log, summary.json says ``input_kind: can_log`` and holds the
+decode (``can_log``: frames, rejects by reason with the first rejected
+frames' numbers, ids and times, lost frames, re-bases, timer and decoder
+resets, the share of edges stamped), the times are seconds from
+``can_log.time_origin_s`` (the log's first stamp floored to a second), the
+gate ``ecs_speed`` is not applicable (the ECS frames are received on the
+pulse frames' clock and carry no speed) and the gate ``can_frames`` judges
+the frames missing from the streams. A log has no truth: no truth metrics,
+no theta_b / theta_d plots.
+
 The data set is validated completely before anything is computed; a bad
-file stops the replay with a message naming the file, row and column and
-exit code 2, and nothing is written. Outputs are written under temporary
-names and renamed at the end, so a folder never presents half a result.
+file stops the replay with a message naming the file, row and column (for
+a CAN log: the frame) and exit code 2, and nothing is written. The results
+are written into a temporary folder beside DIR and renamed onto it at the
+end: DIR is replaced
+as a whole (a folder not written by backlash needs ``--force``), and an
+interrupted replay leaves the previous DIR untouched.
+
+Exit codes: 0 verdict ``ok`` or ``degraded``; 3 ``invalid`` (the estimates
+are written, marked so in summary.json and in a comment line on top of
+estimates.csv); 2 bad input (nothing written); 1 internal error.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
 from pathlib import Path
 from typing import Optional, Sequence
 
-from backlash_common.cli import Progress, run_main, single_threaded_blas
+from backlash_common.cli import EXIT_INVALID, EXIT_OK, Progress, run_main, single_threaded_blas
 
 single_threaded_blas()
 
 import numpy as np  # noqa: E402
 
+from backlash_common.outdir import ResultDir, check_target  # noqa: E402
 from backlash_common.vehicle import config_dir, load_vehicle  # noqa: E402
 
-from .chain import OUTPUT_COLUMNS, EstimatorChain  # noqa: E402
-from .dataset_io import load_dataset  # noqa: E402
+# (can_replay imports python-can and cantools only when a log is read)
+from .can_replay import CanLog, is_can_log, print_progress, read_can_log  # noqa: E402
+from .chain import OUTPUT_COLUMNS, ChainResult, EstimatorChain  # noqa: E402
+from .dataset_io import DatasetError, load_dataset  # noqa: E402
 from .ecs_sync import estimate_ecs_offset  # noqa: E402
 from .est_metrics import estimation_summary  # noqa: E402
 from .params import load_estimator_config  # noqa: E402
+from .quality import (DEGRADED, INVALID, LEVELS, OK, Check, QualityThresholds, Verdict,  # noqa: E402
+                      alpha_uncertainty, assess, load_thresholds)
 from .size_estimator import MODES, SizeParams  # noqa: E402
 from .state_estimator import StateParams  # noqa: E402
 
-__all__ = ['replay', 'main']
+__all__ = ['replay', 'replay_can', 'main']
 
 
 def default_params_path() -> Path:
@@ -111,48 +145,142 @@ def converged_metrics(truth: dict, alpha_true: float, cols: dict, contacts, m: d
             'converged_from_t': t_from, 'traverses_to_converge_filtered': conv}
 
 
+def _spans(ds, ecs_t: np.ndarray) -> dict:
+    """First and last stamp (s) of each stream, the ECS on the pulse time base."""
+    return {'engine_pulses.csv': (float(ds.engine_t[0]), float(ds.engine_t[-1])),
+            'wheel_pulses.csv': (float(ds.wheel_t[0]), float(ds.wheel_t[-1])),
+            'ecs.csv': (float(ecs_t[0]), float(ecs_t[-1]))}
+
+
+def _check_common_window(where, spans: dict) -> None:
+    """Refuse streams without a common time window (bad input, nothing to estimate on)."""
+    lo = max(a for a, _ in spans.values())
+    hi = min(b for _, b in spans.values())
+    if hi - lo > 0:
+        return
+    text = ', '.join(f'{k} {a:.6g}..{b:.6g} s' for k, (a, b) in spans.items())
+    apart = []
+    for name, (a, b) in spans.items():
+        others = [v for k, v in spans.items() if k != name]
+        if all(b <= o[0] or a >= o[1] for o in others):
+            apart.append(name)
+    who = (' and '.join(apart) + (' share' if len(apart) > 1 else ' shares') + ' no time with '
+           'any other file') if apart else 'no time is common to all the files'
+    raise DatasetError(f'{where}: the time spans do not overlap ({text}): {who}; all files must be '
+                       'in seconds on one time base '
+                       '(stamps in milliseconds, or a log on another clock?)')
+
+
+#: units of the summary's figures (keys without a unit suffix)
+SUMMARY_UNITS = {
+    'alpha_hat': 'rad (half the backlash gap, load side)', 'alpha_hat_filtered': 'rad',
+    'alpha_initial_guess': 'rad', 'alpha_true': 'rad', 'alpha_error': '- (relative)',
+    'theta_b_rms_error': '- (relative to alpha)', 'contact_time_error_median': 's',
+    'contact_time_error_max': 's', 'rate_hz': 'Hz', 'size_rate_hz': 'Hz', 'wall_time_s': 's',
+}
+
+
+class _Setup:
+    """Estimator parameters (validated, the file named in errors), quality thresholds and the model."""
+
+    def __init__(self, vehicle, params_file, use_prefilter: bool, initial_alpha: Optional[float],
+                 thresholds: Optional[QualityThresholds]):
+        pfile = params_file or default_params_path()
+        self.sections = load_estimator_config(pfile)
+        try:
+            self.size_p = SizeParams.from_mapping(self.sections.get('size'), 'size')
+            self.state_p = StateParams.from_mapping(self.sections.get('state'), 'state')
+            EstimatorChain(vehicle, self.size_p, self.state_p, self.sections.get('prefilter'), use_prefilter)
+        except ValueError as exc:
+            raise ValueError(f'{pfile}: {exc}') from exc
+        self.thresholds = thresholds if thresholds is not None else load_thresholds()
+        self.vehicle = vehicle if initial_alpha is None else vehicle.replace(alpha=initial_alpha)
+        self.use_prefilter = use_prefilter
+
+    def chain(self) -> EstimatorChain:
+        """A new estimator chain."""
+        return EstimatorChain(self.vehicle, self.size_p, self.state_p, self.sections.get('prefilter'),
+                              self.use_prefilter)
+
+
+def _finish(where, setup: _Setup, chain: EstimatorChain, res: ChainResult, spans: dict, ecs_t: np.ndarray,
+            ecs_u: np.ndarray, sync, has_speed: bool, can_log: Optional[CanLog] = None) -> tuple:
+    """Uncertainty, quality verdict and the common summary of a chain run: (verdict, summary)."""
+    cols = res.columns
+    if not len(cols['t']):
+        raise DatasetError(f'{where}: no estimator step in the common time window of the '
+                           'pulse and ECS logs (' + ', '.join(
+                               f'{k} {a:.6g}..{b:.6g} s' for k, (a, b) in spans.items()) + ')')
+    vehicle, size_p, state_p = setup.vehicle, setup.size_p, setup.state_p
+    unc = alpha_uncertainty(cols, chain.size_every, chain.size, res.traverses, res.size_inputs,
+                            ecs_t, ecs_u)
+    verdict = assess(spans=spans, counters=res.counters, vehicle=vehicle, cols=cols, sync=sync,
+                     has_speed=has_speed, traverses=res.traverses,
+                     innovations=res.innovations, uncertainty=unc, size_params=size_p,
+                     thresholds=setup.thresholds)
+    if can_log is not None:
+        verdict = _can_verdict(verdict, can_log, setup.thresholds)
+    is_estimate = res.traverses > 0
+    summary = {
+        'input': str(where), 'input_kind': 'dataset' if can_log is None else 'can_log',
+        'quality': verdict.level, 'quality_reasons': verdict.reasons,
+        'quality_checks': [c.as_dict() for c in verdict.checks],
+        'alpha_is_estimate': is_estimate,
+        # never the initial guess presented as an estimate
+        'alpha_hat': float(cols['alpha_hat'][-1]) if is_estimate else None,
+        'alpha_hat_filtered': float(cols['alpha_hat_filtered'][-1]) if is_estimate else None,
+        'alpha_filter_output_rad': float(cols['alpha_hat'][-1]),
+        'alpha_initial_guess': vehicle.alpha, 'traverses_detected': res.traverses,
+        'alpha_uncertainty': unc, 'innovations': res.innovations,
+        'estimator_contacts': len(res.contacts), 'samples': int(len(cols['t'])),
+        'rate_hz': state_p.rate, 'size_rate_hz': size_p.rate, 'prefilter': setup.use_prefilter,
+        'ecs_sync': None if sync is None else {
+            'offset_s': sync.offset, 'ok': sync.ok, 'reason': sync.reason,
+            'residual_rms_rad_s': sync.residual_rms, 'speed_gain': sync.speed_gain,
+            'applied': bool(sync.ok)},
+        'time_spans_s': spans,
+        'decoder_counters': res.counters,
+        # reversing needs a standstill; the tooth sensors cannot tell the
+        # direction, so after one the estimates assume forward rotation
+        'standstills': int(res.counters.get('engine_restarts', 0) + res.counters.get('wheel_restarts', 0)),
+        'direction': 'forward assumed (direction-blind sensors)',
+        'units': SUMMARY_UNITS,
+    }
+    return verdict, summary
+
+
 def replay(ds, params_file=None, use_prefilter: bool = True, ecs_sync: bool = True,
-           progress=None, initial_alpha: Optional[float] = None) -> dict:
+           progress=None, initial_alpha: Optional[float] = None,
+           thresholds: Optional[QualityThresholds] = None) -> dict:
     """Run the estimators over a loaded data set (:func:`.dataset_io.load_dataset`).
 
-    Returns a dict with 'columns' (the estimates), 'summary', 'dataset',
-    'contacts' and 'vehicle'.
+    Returns a dict with 'columns' (the estimates), 'summary' (with the
+    quality verdict, :mod:`.quality`), 'verdict', 'dataset', 'contacts',
+    'vehicle', and for the plots 'truth' (or None), 'ecs_t' and 'ecs_u'.
+
+    Raises
+    ------
+    DatasetError
+        When the pulse and ECS logs share no time window.
     """
-    pfile = params_file or default_params_path()
-    sections = load_estimator_config(pfile)
-    try:
-        size_p = SizeParams.from_mapping(sections.get('size'), 'size')
-        state_p = StateParams.from_mapping(sections.get('state'), 'state')
-        EstimatorChain(ds.vehicle, size_p, state_p, sections.get('prefilter'), use_prefilter)
-    except ValueError as exc:
-        raise ValueError(f'{pfile}: {exc}') from exc
-    vehicle = ds.vehicle if initial_alpha is None else ds.vehicle.replace(alpha=initial_alpha)
+    setup = _Setup(ds.vehicle, params_file, use_prefilter, initial_alpha, thresholds)
+    vehicle = setup.vehicle
     ecs_t = np.asarray(ds.ecs['t'], dtype=float)
+    _check_common_window(ds.folder, _spans(ds, ecs_t))
     sync = None
     if ecs_sync and 'engine_speed' in ds.ecs and np.any(np.isfinite(ds.ecs['engine_speed'])):
         sync = estimate_ecs_offset(ds.engine_t, vehicle.engine_teeth, vehicle.engine_missing_teeth,
                                    ecs_t, np.asarray(ds.ecs['engine_speed'], dtype=float))
         if sync.ok:
             ecs_t = ecs_t + sync.offset
-    chain = EstimatorChain(vehicle, size_p, state_p, sections.get('prefilter'), use_prefilter)
-    res = chain.run(ds.engine_t, ds.wheel_t, ecs_t, np.asarray(ds.ecs['torque_request'], float),
-                    progress=progress)
+    spans = _spans(ds, ecs_t)
+    _check_common_window(ds.folder, spans)
+    chain = setup.chain()
+    ecs_u = np.asarray(ds.ecs['torque_request'], float)
+    res = chain.run(ds.engine_t, ds.wheel_t, ecs_t, ecs_u, progress=progress)
+    verdict, summary = _finish(ds.folder, setup, chain, res, spans, ecs_t, ecs_u, sync,
+                               ds.has_engine_speed and ecs_sync)
     cols = res.columns
-    summary = {
-        'input': str(ds.folder), 'alpha_hat': float(cols['alpha_hat'][-1]),
-        'alpha_hat_filtered': float(cols['alpha_hat_filtered'][-1]),
-        'alpha_initial_guess': vehicle.alpha, 'traverses_detected': res.traverses,
-        'estimator_contacts': len(res.contacts), 'samples': int(len(cols['t'])),
-        'rate_hz': state_p.rate, 'size_rate_hz': size_p.rate, 'prefilter': use_prefilter,
-        'ecs_sync': None if sync is None else {
-            'offset_s': sync.offset, 'ok': sync.ok, 'reason': sync.reason,
-            'residual_rms_rad_s': sync.residual_rms, 'applied': bool(sync.ok)},
-        'decoder_counters': res.counters,
-        # reversing needs a standstill; the tooth sensors cannot tell the
-        # direction, so after one the estimates assume forward rotation
-        'standstills': int(res.counters.get('engine_restarts', 0) + res.counters.get('wheel_restarts', 0)),
-        'direction': 'forward assumed (direction-blind sensors)',
-    }
     if ds.truth is not None:
         tr = ds.truth
         alpha_true = float(np.asarray(tr['alpha'])[0])
@@ -163,11 +291,101 @@ def replay(ds, params_file=None, use_prefilter: bool = True, ecs_sync: bool = Tr
         summary['alpha_true'] = alpha_true
         summary.update(m)
         summary.update(converged_metrics(tr, alpha_true, cols, res.contacts, m))
-    return {'columns': cols, 'summary': summary, 'dataset': ds, 'contacts': res.contacts,
-            'vehicle': vehicle}
+    return {'columns': cols, 'summary': summary, 'verdict': verdict, 'dataset': ds,
+            'contacts': res.contacts, 'vehicle': vehicle, 'truth': ds.truth,
+            'ecs_t': np.asarray(ds.ecs['t']), 'ecs_u': np.asarray(ds.ecs['torque_request'])}
 
 
-def _write_csv(path: Path, cols: dict) -> None:
+def replay_can(log: CanLog, params_file=None, use_prefilter: bool = True, progress=None,
+               initial_alpha: Optional[float] = None, thresholds: Optional[QualityThresholds] = None) -> dict:
+    """Run the estimators over a decoded CAN log (:func:`.can_replay.read_can_log`).
+
+    The chain runs on the edges the bridge's core decoded (:meth:`.EstimatorChain.run_angles`, with each
+    Edge's ``next_angle`` as the prefilter's bound) and on the ECS_TORQUE samples at their receive times
+    (the pulse frames' clock: no ECS clock alignment). Same outputs as :func:`replay`, with the decode in
+    ``summary['can_log']`` (see the module docstring); no truth.
+
+    Returns
+    -------
+    dict
+        As :func:`replay` ('columns', 'summary', 'verdict', 'contacts', 'vehicle', 'truth' None, 'ecs_t',
+        'ecs_u'), and 'can_log'.
+
+    Raises
+    ------
+    DatasetError
+        When the decoded streams share no time window.
+    """
+    setup = _Setup(log.vehicle, params_file, use_prefilter, initial_alpha, thresholds)
+    spans = log.spans()
+    _check_common_window(log.path, spans)
+    chain = setup.chain()
+    e, w = log.edges['engine'], log.edges['wheel']
+    res = chain.run_angles(e.t, e.angle, w.t, w.angle, log.ecs_t, log.ecs_u, engine_next=e.next_angle,
+                           wheel_next=w.next_angle, progress=progress, counters=log.chain_counters)
+    verdict, summary = _finish(log.path, setup, chain, res, spans, log.ecs_t, log.ecs_u, None, False, log)
+    summary['can_log'] = log.summary()
+    summary['ecs_clock'] = 'ECS_TORQUE receive times, the clock of the pulse frames (no alignment)'
+    summary['tooth_pattern'] = _pattern_note(log, setup.sections.get('prefilter') or {})
+    return {'columns': res.columns, 'summary': summary, 'verdict': verdict, 'contacts': res.contacts,
+            'vehicle': setup.vehicle, 'truth': None, 'ecs_t': log.ecs_t, 'ecs_u': log.ecs_u, 'can_log': log}
+
+
+def _pattern_note(log: CanLog, prefilter: dict) -> dict:
+    """Per sensor: is the tooth pattern learnt, and on which share of the edges (a CAN log stamps only some)."""
+    out = {}
+    for sensor in ('engine', 'wheel'):
+        learn = bool((prefilter.get(sensor) or {}).get('learn_pattern', False))
+        share = log.stamped_share(sensor)
+        if not learn:
+            text = 'not learnt (prefilter.%s.learn_pattern off)' % sensor
+        elif share >= 0.999:
+            text = 'learnt on every edge (each edge stamped)'
+        else:
+            text = (f'learnt on the stamped edges only, {100 * share:.0f} % of the edges (the others share a '
+                    '1 ms frame with a later edge and carry no time): the fit window spans more than a revolution')
+        out[sensor] = {'learn_pattern': learn, 'stamped_share': share, 'text': text}
+    return out
+
+
+def _can_verdict(verdict: Verdict, log: CanLog, th: QualityThresholds) -> Verdict:
+    """The gates of a CAN log: ``ecs_speed`` not applicable, ``can_frames`` added."""
+    na = Check('ecs_speed', OK, 'not applicable: the ECS_TORQUE frames are received on the clock of the pulse '
+                                'frames (no ECS clock to align) and carry no engine speed')
+    checks = [na if c.gate == 'ecs_speed' else c for c in verdict.checks] + [_can_frames_check(log, th)]
+    return Verdict(max((c.level for c in checks), key=LEVELS.index), checks)
+
+
+def _can_frames_check(log: CanLog, th: QualityThresholds) -> Check:
+    """Frames missing from the pulse and ECS streams (rejected or not in the log), re-bases and resets."""
+    h = log.health
+    names = ('ENGINE_PULSES', 'WHEEL_PULSES', 'ECS_TORQUE')
+    lost = sum(int(h.get(f'lost_{n}', 0)) for n in names)
+    accepted = sum(int(h.get(f'accepted_{n}', 0)) for n in names)
+    share = lost / (accepted + lost) if accepted + lost else 1.0
+    rejects = {k[len('rejected_'):]: v for k, v in h.items()
+               if k.startswith('rejected_') and v and k != 'rejected_unknown_id'}
+    resets = sum(int(h.get(f'{k}_{s}', 0)) for k in ('decoder_resets', 'timer_resets') for s in ('engine', 'wheel'))
+    text = (f'{log.frames} frames read; {lost} missing from the pulse and ECS streams ({100 * share:.3f} %, '
+            f'limits {100 * th.edge_share_degraded:g} / {100 * th.edge_share_invalid:g} %); rejected: '
+            + (', '.join(f'{v} {k}' for k, v in rejects.items()) or 'none'))
+    if h.get('rejected_unknown_id'):
+        text += f'; {h["rejected_unknown_id"]} frames of other ids ignored'
+    if log.rejected_frames:
+        r = log.rejected_frames[0]
+        text += f' (first: frame {r["frame"]} of the log, id {r["id"]}, t = {r["t_s"]:.6f} s, {r["reason"]})'
+    level = OK
+    if share > th.edge_share_invalid:
+        level = INVALID
+    elif share > th.edge_share_degraded:
+        level = DEGRADED
+    if resets:
+        text += f'; {resets} decoder or timer resets (stream re-based: the angle turned meanwhile is unknown)'
+        level = max(level, DEGRADED, key=LEVELS.index)
+    return Check('can_frames', level, text, share)
+
+
+def _write_csv(path: Path, cols: dict, quality: str = 'ok') -> None:
     n = len(cols['t'])
     size_mode = np.asarray(cols['size_mode'], dtype=int)
     state_mode = np.asarray(cols['state_mode'], dtype=int)
@@ -175,6 +393,11 @@ def _write_csv(path: Path, cols: dict) -> None:
     data = np.column_stack([cols[c] for c in num])
     fmt = ['%.6f'] + ['%.9g'] * (len(num) - 1)
     lines = [','.join(OUTPUT_COLUMNS)]
+    if quality == INVALID:
+        # marked where nobody can miss it (the data-set reader accepts '#' lines;
+        # pandas: read_csv(..., comment='#'))
+        lines.insert(0, '# quality: invalid (see summary.json quality_reasons); these estimates '
+                        'are not to be used as they are')
     idx = {c: k for k, c in enumerate(num)}
     for j in range(n):
         row = [fmt[idx[c]] % data[j, idx[c]] if c in idx else
@@ -189,15 +412,15 @@ def _write_csv(path: Path, cols: dict) -> None:
 def _plots(out: Path, result: dict, baseline: Optional[dict]) -> list:
     from . import plots
     cols = result['columns']
-    ds = result['dataset']
-    truth = ds.truth
+    truth = result['truth']
     alpha_true = float(truth['alpha'][0]) if truth is not None else None
     trav = result['summary'].get('traverses') or []
     t_contacts = [tv['t_contact'] for tv in trav] if trav else []
-    paths = [plots.plot_alpha(cols, out / 'alpha.png', alpha_true, t_contacts),
+    paths = [plots.plot_alpha(cols, out / 'alpha.png', alpha_true, t_contacts,
+                              result['summary']['alpha_uncertainty'], result['summary']['quality']),
              plots.plot_startup(cols, out / 'startup.png', alpha_true),
-             plots.plot_switching(cols, out / 'switching.png', np.asarray(ds.ecs['t']),
-                                  np.asarray(ds.ecs['torque_request']))]
+             plots.plot_switching(cols, out / 'switching.png', np.asarray(result['ecs_t']),
+                                  np.asarray(result['ecs_u']))]
     if truth is not None and trav:
         # a converged traverse late in the drive, as the thesis shows
         tv = trav[len(trav) * 3 // 4]
@@ -208,71 +431,157 @@ def _plots(out: Path, result: dict, baseline: Optional[dict]) -> list:
     return paths
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
-    """Entry point; returns the exit code."""
+def _print_result(s: dict, wall: float) -> None:
+    """Console lines: alpha with its uncertainty (or 'no estimate'), truth, verdict."""
+    u = s['alpha_uncertainty']
+    if s['alpha_is_estimate']:
+        a = s['alpha_hat']
+        spread = u['alpha_spread_rad']
+        shift = u['alpha_stiffness_shift_rad'] or {}
+        k_txt = ', '.join(f'{v:+.5f}' for v in shift.values()) or 'n/a'
+        print(f"alpha (half the backlash gap, load side) = {a:.5f} rad = {math.degrees(a):.3f} deg; "
+              f"filter sigma {u['alpha_sigma_filter_rad']:.5f} rad, spread of per-traverse "
+              f"estimates {'n/a' if spread is None else f'{spread:.5f} rad'}, "
+              f"{s['traverses_detected']} traverses, shift for k -/+10 %: {k_txt} rad "
+              f"(initial guess {s['alpha_initial_guess']:.5f} rad; {wall:.1f} s wall)")
+    else:
+        print(f"alpha: NO ESTIMATE - the size estimator never estimated both contact sides "
+              f"({s['traverses_detected']} traverses); the filter still holds the initial guess "
+              f"{s['alpha_initial_guess']:.5f} rad, which is not an estimate ({wall:.1f} s wall)")
+    if 'alpha_true' in s:
+        def pct(x):
+            return 'n/a' if x is None else f'{100 * x:.2f} %'
+
+        def ms(x):
+            return 'n/a' if x is None else f'{1e3 * x:.2f} ms'
+        print(f"truth: alpha = {s['alpha_true']:.5f} rad; alpha_error {pct(s.get('alpha_error'))}, "
+              f"converged after {s.get('traverses_to_converge')} traverses, theta_b RMS error "
+              f"{pct(s.get('theta_b_rms_error'))} of alpha, contact time error median "
+              f"{ms(s.get('contact_time_error_median'))} max {ms(s.get('contact_time_error_max'))}")
+        print(f"after convergence: theta_b RMS error {pct(s.get('theta_b_rms_error_converged'))}, "
+              f"contact time error median {ms(s.get('contact_time_error_median_converged'))} "
+              f"max {ms(s.get('contact_time_error_max_converged'))}")
+    print(f"quality: {s['quality'].upper()}" + ('' if s['quality'] == 'ok' else
+                                                 ' - ' + '; '.join(s['quality_reasons'][:1])))
+    for reason in s['quality_reasons'][1:]:
+        print(f'  also {reason}')
+
+
+def _print_can(log: CanLog) -> None:
+    """Console line of a CAN log's decode: frames, rejects by reason, lost frames, resets, stamped share."""
+    h = log.health
+    rejects = ', '.join(f'{v} {k[len("rejected_"):]}' for k, v in h.items() if k.startswith('rejected_') and v)
+    lost = sum(v for k, v in h.items() if k.startswith('lost_'))
+    resets = sum(v for k, v in h.items() if k.startswith(('decoder_resets_', 'timer_resets_')))
+    print(f'CAN log: {log.frames} frames; rejected: {rejects or "none"}; {lost} frames missing from the streams; '
+          f'{resets} decoder/timer resets; edges stamped: engine {100 * log.stamped_share("engine"):.0f} %, wheel '
+          f'{100 * log.stamped_share("wheel"):.0f} % ({log.wall_s:.1f} s wall)', file=sys.stderr, flush=True)
+    for r in log.rejected_frames[:3]:
+        print(f'  rejected frame {r["frame"]} of the log: id {r["id"]} at {r["t_s"]:.6f} s, {r["reason"]}',
+              file=sys.stderr)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Command-line interface."""
     p = argparse.ArgumentParser(prog='python -m backlash_estimator.replay', description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument('input', type=Path, help='raw pulse data set folder (SPEC section 3)')
-    p.add_argument('--out', type=Path, required=True, help='output folder')
-    p.add_argument('--vehicle', type=Path, default=None, help="vehicle file (default: the data set's)")
+    p.add_argument('input', type=Path, help='raw pulse data set folder (SPEC section 3), or a CAN log '
+                   '(FILE.log candump, FILE.asc, FILE.blf) of the frames of config/can/backlash.dbc')
+    p.add_argument('--out', type=Path, required=True,
+                   help='output folder (replaced as a whole; a folder not written by backlash '
+                        'needs --force)')
+    p.add_argument('--force', action='store_true',
+                   help='replace --out even when it holds files not written by backlash')
+    p.add_argument('--vehicle', type=Path, default=None,
+                   help="vehicle file (default: the data set's; required for a CAN log)")
+    p.add_argument('--dbc', type=Path, default=None,
+                   help='CAN log only: the DBC of the frames (default config/can/backlash.dbc)')
     p.add_argument('--params', type=Path, default=None, help='estimator parameters (config/estimator.yaml)')
-    p.add_argument('--initial-alpha', type=float, default=None, help='initial guess of alpha (rad)')
+    p.add_argument('--quality', type=Path, default=None,
+                   help='quality thresholds (default config/quality.yaml)')
+    p.add_argument('--initial-alpha', type=_alpha_arg, default=None,
+                   help='initial guess of alpha (rad, within [0.0005, 0.5])')
     p.add_argument('--no-prefilter', action='store_true', help='feed the raw count-based angles')
     p.add_argument('--no-ecs-sync', action='store_true', help='do not align the ECS clock')
     p.add_argument('--compare-no-prefilter', action='store_true',
                    help='also run without prefilter and draw it in the plots')
     p.add_argument('--no-plots', action='store_true')
     p.add_argument('--quiet', action='store_true')
-    args = p.parse_args(argv)
+    return p
+
+
+def _alpha_arg(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'--initial-alpha: {text!r} is not a number') from None
+    if not (math.isfinite(value) and 0.0005 <= value <= 0.5):
+        raise argparse.ArgumentTypeError(f'--initial-alpha must be within [0.0005, 0.5] rad, got '
+                                         f'{text!r}')
+    return value
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Entry point; returns the exit code (0 ok/degraded, 3 invalid, 2 bad input)."""
+    args = build_parser().parse_args(argv)
+    check_target(args.out, args.force)  # before any work: a file or a foreign folder is refused
     if args.vehicle is not None:
-        load_vehicle(args.vehicle)  # fail early, naming the file and key
+        load_vehicle(args.vehicle, purpose='offline')  # fail early, naming the file and key
+    can_input = is_can_log(args.input)
+    if can_input and args.vehicle is None:
+        raise ValueError(f'{args.input}: a CAN log carries no tooth counts nor model: give the vehicle file with '
+                         '--vehicle FILE (e.g. the vehicle.yaml of the data set the log was encoded from)')
+    if not can_input and args.dbc is not None:
+        raise ValueError(f'--dbc {args.dbc}: only for a CAN log input (a .log, .asc or .blf file); '
+                         f'{args.input} is read as a data set folder')
+    thresholds = load_thresholds(args.quality)
     wall = time.monotonic()
     prog = None
     if not args.quiet:
         print(f'replay: checking {args.input} ...', file=sys.stderr, flush=True)
-    ds = load_dataset(args.input, vehicle_file=args.vehicle)  # validates everything first
-    duration = float(ds.engine_t[-1] - ds.engine_t[0]) if len(ds.engine_t) else 0.0
-    if not args.quiet:
-        prog = Progress(float(ds.engine_t[-1]), 'replaying')
-    result = replay(ds, args.params, not args.no_prefilter, not args.no_ecs_sync, prog,
-                    args.initial_alpha)
+    if can_input:
+        log = read_can_log(args.input, load_vehicle(args.vehicle, purpose='offline'), args.dbc,
+                           progress=None if args.quiet else print_progress)
+        t_last = float(log.edges['engine'].t[-1])
+        duration = t_last - float(log.edges['engine'].t[0])
+        if not args.quiet:
+            _print_can(log)
+            prog = Progress(t_last, 'replaying')
+
+        def run(use_prefilter, progress):
+            return replay_can(log, args.params, use_prefilter, progress, args.initial_alpha, thresholds)
+    else:
+        ds = load_dataset(args.input, vehicle_file=args.vehicle)  # validates everything first
+        duration = float(ds.engine_t[-1] - ds.engine_t[0]) if len(ds.engine_t) else 0.0
+        if not args.quiet:
+            prog = Progress(float(ds.engine_t[-1]), 'replaying')
+
+        def run(use_prefilter, progress):
+            return replay(ds, args.params, use_prefilter, not args.no_ecs_sync, progress, args.initial_alpha,
+                          thresholds)
+    result = run(not args.no_prefilter, prog)
+    if prog is not None:
+        prog(prog.total)  # the last line (the chain reports whole seconds only)
     baseline = None
     if args.compare_no_prefilter:
-        baseline = replay(ds, args.params, False, not args.no_ecs_sync, None, args.initial_alpha)
+        baseline = run(False, None)
         result['summary']['without_prefilter'] = {
             k: baseline['summary'].get(k) for k in ('alpha_hat', 'alpha_error', 'theta_b_rms_error',
                                                     'contact_time_error_median',
-                                                    'contact_time_error_max')}
+                                                    'contact_time_error_max', 'quality')}
     wall = time.monotonic() - wall
-    result['summary']['wall_time_s'] = wall
-    result['summary']['speed_vs_realtime'] = duration / wall if wall > 0 else None
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    _write_csv(out / 'estimates.csv', result['columns'])
-    pngs = [] if args.no_plots else _plots(out, result, baseline['columns'] if baseline else None)
-    tmp = out / 'summary.json.part'
-    tmp.write_text(json.dumps(result['summary'], indent=2, default=float) + '\n')
-    os.replace(tmp, out / 'summary.json')
     s = result['summary']
+    s['wall_time_s'] = wall
+    s['speed_vs_realtime'] = duration / wall if wall > 0 else None
+    with ResultDir(args.out, 'replay', args.force) as tmp:
+        _write_csv(tmp / 'estimates.csv', result['columns'], s['quality'])
+        pngs = [] if args.no_plots else _plots(tmp, result, baseline['columns'] if baseline else None)
+        (tmp / 'summary.json').write_text(json.dumps(s, indent=2, default=float) + '\n')
     if not args.quiet:
-        print(f"alpha_hat = {s['alpha_hat']:.5f} rad (initial guess {s['alpha_initial_guess']:.5f}), "
-              f"{s['traverses_detected']} traverses, {wall:.1f} s wall")
-        if 'alpha_true' in s:
-            def pct(x):
-                return 'n/a' if x is None else f'{100 * x:.2f} %'
-
-            def ms(x):
-                return 'n/a' if x is None else f'{1e3 * x:.2f} ms'
-            print(f"truth: alpha = {s['alpha_true']:.5f} rad; alpha_error {pct(s.get('alpha_error'))}, "
-                  f"converged after {s.get('traverses_to_converge')} traverses, theta_b RMS error "
-                  f"{pct(s.get('theta_b_rms_error'))} of alpha, contact time error median "
-                  f"{ms(s.get('contact_time_error_median'))} max {ms(s.get('contact_time_error_max'))}")
-            print(f"after convergence: theta_b RMS error {pct(s.get('theta_b_rms_error_converged'))}, "
-                  f"contact time error median {ms(s.get('contact_time_error_median_converged'))} "
-                  f"max {ms(s.get('contact_time_error_max_converged'))}")
-        print(f'wrote {out / "estimates.csv"}, {out / "summary.json"}'
-              + (', ' + ', '.join(str(p) for p in pngs) if pngs else ''))
-    return 0
+        _print_result(s, wall)
+        print(f'wrote {args.out}: estimates.csv, summary.json'
+              + (', ' + ', '.join(p.name for p in pngs) if pngs else ''))
+    return EXIT_INVALID if s['quality'] == INVALID else EXIT_OK
 
 
 if __name__ == '__main__':

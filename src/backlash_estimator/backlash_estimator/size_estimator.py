@@ -78,21 +78,24 @@ class SizeParams(ValidatedParams):
 
     SOURCE = 'size'
     SPEC = {
-        'rate': ParamSpec('filter rate (Hz)', lambda v: 1.0 <= v <= 10000.0, 'within [1, 10000] Hz'),
-        'q_omega_m': ParamSpec('process noise on omega_m ((rad/s)^2/s)', lambda v: v >= 0, '>= 0'),
-        'q_omega_l': ParamSpec('process noise on omega_l ((rad/s)^2/s)', lambda v: v >= 0, '>= 0'),
-        'q_t_l': ParamSpec('random-walk intensity of T_l (Nm^2/s)', lambda v: v > 0, '> 0'),
-        'q_t_m': ParamSpec('process noise on T_m (Nm^2/s)', lambda v: v >= 0, '>= 0'),
-        'q_theta_o': ParamSpec('random-walk intensity of the offsets (rad^2/s)', lambda v: v > 0, '> 0'),
-        'r_theta_m': ParamSpec('engine angle measurement variance (rad^2)', lambda v: v > 0, '> 0'),
-        'r_theta_l': ParamSpec('wheel angle measurement variance (rad^2)', lambda v: v > 0, '> 0'),
-        'u_zero': ParamSpec('torque request separating the sides (Nm)'),
-        'u_margin': ParamSpec('|u - u_zero| that holds a contact (Nm)', lambda v: v >= 0, '>= 0'),
-        'min_wait': ParamSpec('shortest wait after a sign change (s)', lambda v: v >= 0, '>= 0'),
-        'settle_time': ParamSpec('settled twist-rate duration (s)', lambda v: v >= 0, '>= 0'),
-        'settle_rate': ParamSpec('settled twist-rate threshold (rad/s)', lambda v: v > 0, '> 0'),
-        'alpha_filter_tau': ParamSpec('alpha_hat low-pass time constant (s)', lambda v: v > 0, '> 0'),
-        'alpha_min': ParamSpec('lower clamp of the output alpha (rad)', lambda v: v >= 0, '>= 0'),
+        'rate': ParamSpec('filter rate (Hz)', lambda v: 1.0 <= v <= 10000.0, 'within [1, 10000] Hz',
+                          lo=1.0, hi=10000.0),
+        'q_omega_m': ParamSpec('process noise on omega_m ((rad/s)^2/s)', lambda v: v >= 0, '>= 0', lo=0.0, hi=1e6),
+        'q_omega_l': ParamSpec('process noise on omega_l ((rad/s)^2/s)', lambda v: v >= 0, '>= 0', lo=0.0, hi=1e6),
+        'q_t_l': ParamSpec('random-walk intensity of T_l (Nm^2/s)', lambda v: v > 0, '> 0', lo=0.0, hi=1e8),
+        'q_t_m': ParamSpec('process noise on T_m (Nm^2/s)', lambda v: v >= 0, '>= 0', lo=0.0, hi=1e8),
+        'q_theta_o': ParamSpec('random-walk intensity of the offsets (rad^2/s)', lambda v: v > 0, '> 0',
+                               lo=0.0, hi=1.0),
+        'r_theta_m': ParamSpec('engine angle measurement variance (rad^2)', lambda v: v > 0, '> 0', lo=0.0, hi=1.0),
+        'r_theta_l': ParamSpec('wheel angle measurement variance (rad^2)', lambda v: v > 0, '> 0', lo=0.0, hi=1.0),
+        'u_zero': ParamSpec('torque request separating the sides (Nm)', lo=-5000.0, hi=5000.0),
+        'u_margin': ParamSpec('|u - u_zero| that holds a contact (Nm)', lambda v: v >= 0, '>= 0', lo=0.0, hi=5000.0),
+        'min_wait': ParamSpec('shortest wait after a sign change (s)', lambda v: v >= 0, '>= 0', lo=0.0, hi=60.0),
+        'settle_time': ParamSpec('settled twist-rate duration (s)', lambda v: v >= 0, '>= 0', lo=0.0, hi=60.0),
+        'settle_rate': ParamSpec('settled twist-rate threshold (rad/s)', lambda v: v > 0, '> 0', lo=0.0, hi=100.0),
+        'alpha_filter_tau': ParamSpec('alpha_hat low-pass time constant (s)', lambda v: v > 0, '> 0',
+                                      lo=0.0, hi=3600.0),
+        'alpha_min': ParamSpec('lower clamp of the output alpha (rad)', lambda v: v >= 0, '>= 0', lo=0.0, hi=0.5),
     }
 
 
@@ -153,6 +156,9 @@ class SizeEstimator:
         self.skipped = 0  # steps before the first control signal
         self.missing_samples = 0  # samples predicted without a measurement
         self.innovation_sq = np.zeros(2)
+        self._isum = [0.0, 0.0, 0.0, 0.0]  # [i0^2, i1^2, i0 i1, n] over the est modes
+        # expected innovation covariance S = C P C' + R of the stationary filter
+        self._s_expected = self.C_pos @ self.P @ self.C_pos.T + self.R
 
     # ---------------------------------------------------------------- helpers
     @property
@@ -235,11 +241,36 @@ class SizeEstimator:
         innov = y - c @ self.x
         self.x = self.x + k @ innov                         # eq. 20, measurement update
         self.innovation_sq = 0.98 * self.innovation_sq + 0.02 * innov ** 2
+        if self.mode[0] == 'e':  # est+ / est-: the offset is estimated
+            i0, i1 = float(innov[0]), float(innov[1])
+            acc = self._isum
+            acc[0] += i0 * i0
+            acc[1] += i1 * i1
+            acc[2] += i0 * i1
+            acc[3] += 1.0
         self.updates += 1
         a = self.alpha_hat
         self.alpha_filtered += self._lp * (a - self.alpha_filtered)
         self.x = self.F @ self.x + self.B * u               # eq. 20, prediction to t + dt
         self.t = t
+
+    def innovation_consistency(self) -> dict:
+        """Normalised innovation squared over the estimation modes.
+
+        For the stationary filter of eq. 20 the innovation covariance is
+        S = C P C' + R (P the DARE prior covariance behind eqs. 30-32); a
+        consistent filter has mean i' S^-1 i = 2 (the measurement
+        dimension). Returns ``n`` (updates in est+/est-), ``nis_ratio`` =
+        mean NIS / 2 (1: innovations as the model expects; >> 1: the data
+        do not fit the model) and ``rms_rad`` per channel.
+        """
+        s00, s11, s01, n = self._isum
+        if n == 0:
+            return {'n': 0, 'nis_ratio': None, 'rms_rad': None}
+        m = np.array([[s00, s01], [s01, s11]]) / n
+        nis = float(np.trace(np.linalg.solve(self._s_expected, m)))
+        return {'n': int(n), 'nis_ratio': nis / 2.0,
+                'rms_rad': [math.sqrt(s00 / n), math.sqrt(s11 / n)]}
 
     def _twist_rate(self) -> float:
         return float(self.x[1] / self.vehicle.i - self.x[3])

@@ -58,14 +58,16 @@ class StateParams(ValidatedParams):
 
     SOURCE = 'state'
     SPEC = {
-        'rate': ParamSpec('filter rate (Hz)', lambda v: 10.0 <= v <= 20000.0, 'within [10, 20000] Hz'),
-        'q_omega_m': ParamSpec('process noise on omega_m ((rad/s)^2/s)', lambda v: v >= 0, '>= 0'),
-        'q_omega_l': ParamSpec('process noise on omega_l ((rad/s)^2/s)', lambda v: v >= 0, '>= 0'),
-        'q_t_l': ParamSpec('random-walk intensity of T_l (Nm^2/s)', lambda v: v > 0, '> 0'),
-        'q_t_m': ParamSpec('process noise on T_m (Nm^2/s)', lambda v: v > 0, '> 0'),
-        'r_theta_m': ParamSpec('engine angle measurement variance (rad^2)', lambda v: v > 0, '> 0'),
-        'r_theta_l': ParamSpec('wheel angle measurement variance (rad^2)', lambda v: v > 0, '> 0'),
-        'release_hysteresis': ParamSpec('hysteresis on leaving contact (rad/s)', lambda v: v >= 0, '>= 0'),
+        'rate': ParamSpec('filter rate (Hz)', lambda v: 10.0 <= v <= 20000.0, 'within [10, 20000] Hz',
+                          lo=10.0, hi=20000.0),
+        'q_omega_m': ParamSpec('process noise on omega_m ((rad/s)^2/s)', lambda v: v >= 0, '>= 0', lo=0.0, hi=1e6),
+        'q_omega_l': ParamSpec('process noise on omega_l ((rad/s)^2/s)', lambda v: v >= 0, '>= 0', lo=0.0, hi=1e6),
+        'q_t_l': ParamSpec('random-walk intensity of T_l (Nm^2/s)', lambda v: v > 0, '> 0', lo=0.0, hi=1e8),
+        'q_t_m': ParamSpec('process noise on T_m (Nm^2/s)', lambda v: v > 0, '> 0', lo=0.0, hi=1e8),
+        'r_theta_m': ParamSpec('engine angle measurement variance (rad^2)', lambda v: v > 0, '> 0', lo=0.0, hi=1.0),
+        'r_theta_l': ParamSpec('wheel angle measurement variance (rad^2)', lambda v: v > 0, '> 0', lo=0.0, hi=1.0),
+        'release_hysteresis': ParamSpec('hysteresis on leaving contact (rad/s)', lambda v: v >= 0, '>= 0',
+                                        lo=0.0, hi=100.0),
     }
 
 
@@ -115,6 +117,34 @@ class StateEstimator:
         self.skipped = 0  # steps before the first control signal
         self.missing_samples = 0  # samples predicted without a measurement
         self._isq0 = self._isq1 = 0.0
+        # sums of the innovation products [i0^2, i1^2, i0 i1, n] per mode
+        self._isum_co = [0.0, 0.0, 0.0, 0]
+        self._isum_bl = [0.0, 0.0, 0.0, 0]
+
+    def innovation_consistency(self) -> dict:
+        """Normalised innovation squared (NIS) per mode, against its expectation.
+
+        The expected innovation covariance of the stationary filter is
+        S = H P H' + R (P the stationary prior covariance of the mode, the
+        DARE solution behind eq. 36's gains); for a consistent filter the
+        mean of i' S^-1 i equals the measurement dimension, 2. Returned per
+        mode: ``n`` (steps), ``nis_ratio`` = mean NIS / 2 (1 when the
+        innovations are as large as the model expects, >> 1 when the data
+        do not fit the model), ``rms_rad`` (innovation RMS per channel).
+        """
+        out = {}
+        for mode, p6, acc in ((CONTACT, self.P_co, self._isum_co), (BACKLASH, self.P_bl, self._isum_bl)):
+            s00, s11, s01, n = acc
+            name = 'contact' if mode == CONTACT else 'backlash'
+            if n == 0:
+                out[name] = {'n': 0, 'nis_ratio': None, 'rms_rad': None}
+                continue
+            m = np.array([[s00, s01], [s01, s11]]) / n
+            s = p6[np.ix_([0, 2], [0, 2])] + self.R
+            nis = float(np.trace(np.linalg.solve(s, m)))
+            out[name] = {'n': int(n), 'nis_ratio': nis / 2.0,
+                         'rms_rad': [math.sqrt(s00 / n), math.sqrt(s11 / n)]}
+        return out
 
     @property
     def innovation_sq(self) -> np.ndarray:
@@ -246,6 +276,11 @@ class StateEstimator:
         i1 = theta_l - buf[2]
         self._isq0 = 0.99 * self._isq0 + 0.01 * i0 * i0
         self._isq1 = 0.99 * self._isq1 + 0.01 * i1 * i1
+        acc = self._isum_co if mode == CONTACT else self._isum_bl
+        acc[0] += i0 * i0
+        acc[1] += i1 * i1
+        acc[2] += i0 * i1
+        acc[3] += 1
         self.updates += 1
         h = out[14]
         x_next = out[7:14]

@@ -20,6 +20,16 @@ uint32 edge_count
 # as header.stamp, in integer nanoseconds (ns) so that a 2 us timer is exact.
 int64[] edge_stamps_ns
 
+# Tooth index of each edge of edge_stamps_ns (-), when the sender counts teeth
+# rather than stamping every edge: the CAN bridge (ENGINE_PULSES / WHEEL_PULSES
+# give the edge count every 1 ms and the time of its latest edge only, so one
+# edge per frame is stamped; the edges in between are counted, not stamped).
+# Cumulative from the sender's start, the missing teeth of a 60-2 wheel counted
+# (the angle is 2 pi edge_teeth / teeth, eq. 8); a jump of more than a
+# revolution marks a restart of the sender's decoder (angle turned unknown).
+# Empty: every edge is stamped and the receiver decodes the teeth from the timing.
+int64[] edge_teeth
+
 # Tooth geometry: teeth per revolution including the missing ones (-) and the
 # number of missing teeth (-). Engine 60 and 2, ABS wheel 48 and 0.
 uint16 teeth

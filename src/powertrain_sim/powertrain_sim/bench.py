@@ -13,11 +13,25 @@ Target >= 20 on the project's 2-core machine.
 
 Graph benchmark (``graph.json``, :mod:`backlash_controller.graph_bench`):
 the closed loop in real time, ``--graph-seconds`` (300) of it.
+
+CAN benchmark (``can.json``, :mod:`backlash_estimator.can_bench`): the
+``can_bridge`` node on python-can-remote and on the virtual bus -- the
+highest frame rate without loss, 60 s at 4000 frames/s, latency, CPU at
+the nominal load (about 5 minutes).
+
+``--out`` is written whole or not at all: the files go into a temporary
+folder beside it, renamed onto it at the end; an interrupted run (Ctrl-C,
+SIGTERM) leaves a previous result untouched. A finished run replaces the
+previous result as a whole, except that with ``--only`` the files of the
+benchmarks not run this time (``NAME.json``, ``control.png``) are carried
+over from it. A non-empty folder no backlash command wrote is refused
+unless ``--force``.
 """
 from __future__ import annotations
 
 import argparse
 import importlib
+import inspect
 import json
 import statistics
 import sys
@@ -25,7 +39,8 @@ import time
 from pathlib import Path
 from typing import Callable, Optional, Sequence
 
-from backlash_common.cli import run_main, single_threaded_blas
+from backlash_common.cli import bounded_float, run_main, single_threaded_blas
+from backlash_common.outdir import ResultDir, add_out_options, check_target
 
 single_threaded_blas()
 
@@ -45,7 +60,18 @@ BENCHMARKS = (
     ('estimation', 'backlash_estimator.bench:bench_estimation'),
     ('control', 'backlash_controller.bench:bench_control'),
     ('graph', 'backlash_controller.graph_bench:bench_graph'),
+    ('can', 'backlash_estimator.can_bench:bench_can'),
 )
+
+#: files a benchmark writes besides ``NAME.json`` (kept with it by ``--only``)
+EXTRA_FILES = {'control': ('control.png',)}
+
+GRAPH_SECONDS = bounded_float('--graph-seconds', 30, 3600, 's')
+
+
+def files_of(name: str) -> tuple:
+    """Names of the files benchmark ``name`` writes into ``--out``."""
+    return (f'{name}.json',) + EXTRA_FILES.get(name, ())
 
 
 def bench_plant(repeats: int = 3, seconds: float = 60.0) -> dict:
@@ -90,14 +116,27 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point; returns 1 if a target is missed."""
     p = argparse.ArgumentParser(prog='python -m powertrain_sim.bench', description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument('--out', type=Path, default=Path('results/bench'))
-    p.add_argument('--only', action='append', default=[], help='run only these benchmarks')
-    p.add_argument('--graph-seconds', type=float, default=300.0,
-                   help='length of the real-time graph run of the graph benchmark (s, >= 30)')
+    add_out_options(p, 'results/bench', 'see --only')
+    p.add_argument('--only', action='append', default=[], choices=[n for n, _ in BENCHMARKS],
+                   help='run only this benchmark (repeatable); the others\' files of the previous result are kept')
+    p.add_argument('--graph-seconds', type=GRAPH_SECONDS, default=300.0,
+                   help=f'length of the real-time graph run of the graph benchmark ({GRAPH_SECONDS.text})')
     args = p.parse_args(argv)
-    if not args.graph_seconds >= 30:
-        raise ValueError(f'--graph-seconds must be >= 30, got {args.graph_seconds}')
-    args.out.mkdir(parents=True, exist_ok=True)
+    out = check_target(args.out, args.force)   # before minutes of benchmarks
+    keep = [f for name, _ in BENCHMARKS if args.only and name not in args.only for f in files_of(name)]
+    with ResultDir(out, command='bench', force=args.force, keep=keep) as tmp:
+        results = _run(args, tmp)
+        kept = sorted(f.name for f in tmp.iterdir() if f.name in keep)
+    print()
+    print_table(results)
+    missed = [f for r in results for f in r.get('figures', []) if f['ok'] is False]
+    print(f'\nwrote {", ".join(str(out / (r["benchmark"] + ".json")) for r in results)}'
+          + (f'; kept {", ".join(kept)} of the previous run' if kept else ''))
+    return 1 if missed else 0
+
+
+def _run(args, tmp: Path) -> list:
+    """Run the selected benchmarks, their files into the temporary folder ``tmp``."""
     results = []
     for name, target in BENCHMARKS:
         if args.only and name not in args.only:
@@ -108,15 +147,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             continue
         print(f'bench: running {name} ...', flush=True)
         t = time.perf_counter()
-        res = fn(seconds=args.graph_seconds) if name == 'graph' else fn()
+        kwargs = {'seconds': args.graph_seconds} if name == 'graph' else {}
+        if 'out_dir' in inspect.signature(fn).parameters:
+            kwargs['out_dir'] = tmp
+        res = fn(**kwargs)
         res['wall_seconds'] = time.perf_counter() - t
-        (args.out / f'{name}.json').write_text(json.dumps(res, indent=2) + '\n')
+        (tmp / f'{name}.json').write_text(json.dumps(res, indent=2) + '\n')
         results.append(res)
-    print()
-    print_table(results)
-    missed = [f for r in results for f in r.get('figures', []) if f['ok'] is False]
-    print(f'\nwrote {", ".join(str(args.out / (r["benchmark"] + ".json")) for r in results)}')
-    return 1 if missed else 0
+    return results
 
 
 if __name__ == '__main__':

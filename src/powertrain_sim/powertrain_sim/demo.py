@@ -10,6 +10,13 @@ prints the SPEC section 5 metrics of the tip-in, and writes
 - ``OUT/tip_in.png`` -- acceleration with reference, requested and
   delivered torque, jerk (the three panels of Fig. 3.1);
 - ``OUT/truth.csv``, ``OUT/ecs.csv`` and ``OUT/logs/`` (node logs).
+
+``OUT`` is written whole or not at all: the run writes into a temporary
+folder beside it (node logs included), renamed onto ``OUT`` at the end; an
+interrupted run (Ctrl-C, SIGTERM) leaves a previous ``OUT`` untouched, a
+finished one replaces it as a whole. A folder no backlash command wrote is
+refused unless ``--force``. When the graph fails, ``OUT`` is left as it was
+and the node logs go to ``OUT.failed-logs/``.
 """
 from __future__ import annotations
 
@@ -17,12 +24,14 @@ import argparse
 import json
 import math
 import os
+import shutil
 import sys
 import time
 from pathlib import Path
 from typing import Optional, Sequence
 
-from backlash_common.cli import run_main, single_threaded_blas
+from backlash_common.cli import bounded_float, run_main, single_threaded_blas
+from backlash_common.outdir import ResultDir, add_out_options, check_target
 
 single_threaded_blas()
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -37,6 +46,13 @@ from .run_graph import GraphRunner  # noqa: E402
 from .scenarios import OpenLoopTorque, tip_in  # noqa: E402
 from .simulate import simulate  # noqa: E402
 from backlash_common.vehicle import default_vehicle  # noqa: E402
+
+__all__ = ['record_graph', 'format_metrics', 'GraphFailed', 'keep_failed_logs', 'main']
+
+#: option ranges (argparse types; ``.text`` is the range for the help)
+T0 = bounded_float('--t0', 0.1, 60, 's')
+SECONDS = bounded_float('--seconds', 1, 600, 's')            # a tip-in; a few wall s per simulated s
+TIMEOUT = bounded_float('--timeout', 0, 86400, 's', lo_open=True)
 
 UNITS = {'t0': 's', 't_enter': 's', 't_contact': 's', 'traverse_time': 's', 'time_to_contact': 's',
          'impact_speed': 'rad/s', 'contact_jerk': 'm/s^3', 'rise_time': 's', 'settling_time': 's',
@@ -119,6 +135,38 @@ def _sim_time(rec) -> float:
     return float(getattr(rec, 'sim_t', 0.0))
 
 
+class GraphFailed(Exception):
+    """A demo's graph failed: the result folder is not written (exit code ``code``)."""
+
+    def __init__(self, message: str, code: int = 1):
+        super().__init__(message)
+        self.code = code
+
+
+def keep_failed_logs(log_dir: Path, out: Path) -> Optional[Path]:
+    """Move the node logs of a failed run out of the temporary result folder.
+
+    They go to ``OUT.failed-logs/`` (replaced as a whole), so that ``OUT``
+    keeps the previous result and the logs of the failure can still be read.
+
+    Returns
+    -------
+    Path or None
+        The folder of the logs (None when there were none or it cannot be written).
+    """
+    if not log_dir.is_dir():
+        return None
+    dest = out.with_name(out.name + '.failed-logs')
+    try:
+        with ResultDir(dest, command='demo (node logs of a failed run)') as tmp:
+            for f in log_dir.iterdir():
+                shutil.move(str(f), str(tmp / f.name))
+    except (OSError, ValueError) as exc:
+        print(f'demo: could not keep the node logs in {dest} ({exc})', file=sys.stderr)
+        return None
+    return dest
+
+
 def format_metrics(m: dict) -> str:
     """The metrics as an aligned two-column table."""
     lines = []
@@ -133,31 +181,51 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point; returns the exit code."""
     p = argparse.ArgumentParser(prog='python -m powertrain_sim.demo', description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument('--out', type=Path, default=Path('results/demo'))
-    p.add_argument('--t0', type=float, default=1.0, help='instant of the tip-in (s)')
-    p.add_argument('--seconds', type=float, default=4.0, help='simulated time (s)')
-    p.add_argument('--timeout', type=float, default=120.0, help='wall-time limit (s)')
+    add_out_options(p, 'results/demo')
+    p.add_argument('--t0', type=T0, default=1.0, help=f'instant of the tip-in ({T0.text}, < --seconds)')
+    p.add_argument('--seconds', type=SECONDS, default=4.0, help=f'simulated time ({SECONDS.text})')
+    p.add_argument('--timeout', type=TIMEOUT, default=120.0, help=f'wall-time limit ({TIMEOUT.text})')
     p.add_argument('--quiet', action='store_true', help='do not echo the node logs')
     args = p.parse_args(argv)
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    if not args.t0 + 0.5 <= args.seconds:
+        raise ValueError(f'--t0 {args.t0:g} s: the tip-in must come at least 0.5 s before the end '
+                         f'(--seconds {args.seconds:g} s)')
+    out: Path = check_target(args.out, args.force)   # before the graph is started
+    try:
+        with ResultDir(out, command='demo', force=args.force) as tmp:
+            summary, png = _run(args, tmp, out)
+    except GraphFailed as exc:
+        print(f'demo: {exc}', file=sys.stderr)
+        return exc.code
+    print('\nSPEC section 5 metrics of the open-loop tip-in:')
+    print(format_metrics(summary))
+    print(f'\n  graph run vs ROS-free core: max |theta_b difference| = '
+          f'{summary["graph_vs_core_max_theta_b_diff_rad"]:.3g} rad ({summary["truth_samples"]} truth samples at '
+          f'{summary["truth_rate_hz"]:.0f} Hz, {summary["wall_time_s"]:.1f} s wall)')
+    print(f'\nwrote {out / "summary.json"}, {out / png.name}, {out / "truth.csv"}')
+    return 0
+
+
+def _run(args, tmp: Path, out: Path) -> tuple[dict, Path]:
+    """The graph run, the metrics and every file, into the temporary folder ``tmp``."""
     overrides = {
-        'plant': {'duration': args.seconds, 'wait_topics': ['powertrain/engine/torque', 'sim/truth']},
+        'plant': {'duration': args.seconds,
+                  'wait_topics': ['powertrain/engine/torque', 'sim/truth', 'sim/scenario_ready']},
         'scenario': {'t0': args.t0, 'seconds': args.seconds},
     }
     print(f'demo: open-loop tip-in at t0 = {args.t0} s through the ROS 2 graph '
           '(plant + scenario in lockstep) ...', flush=True)
     wall = time.monotonic()
-    rec, code = record_graph('sim_open_loop.yaml', overrides, args.timeout, out / 'logs',
+    rec, code = record_graph('sim_open_loop.yaml', overrides, args.timeout, tmp / 'logs',
                              echo=not args.quiet)
     wall = time.monotonic() - wall
     truth = rec.truth_arrays()
     n = len(truth['t'])
     if code != 0 or n == 0:
-        print(f'demo: the graph failed (exit code {code}, {n} truth samples); '
-              f'see {out / "logs"}', file=sys.stderr)
-        return 1
-    rec.out_dir = str(out)
+        logs = keep_failed_logs(tmp / 'logs', out)
+        raise GraphFailed(f'the graph failed (exit code {code}, {n} truth samples); {out} left as it was'
+                          + (f'; node logs in {logs}' if logs else ''))
+    rec.out_dir = str(tmp)
     rec.save()
     vehicle = default_vehicle()
     profile = tip_in(t0=args.t0, duration=args.seconds)
@@ -170,7 +238,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     same_t = np.allclose(truth['t'][:k], core.truth['t'][:k], atol=1e-9)
     diff = float(np.max(np.abs(truth['theta_b'][:k] - core.truth['theta_b'][:k]))) if same_t else math.inf
     req = np.array([(t, u) for t, _, u in rec.requests]).reshape(-1, 2)
-    png = plot_manoeuvre(truth, out / 'tip_in.png', args.t0, profile.a_ref,
+    png = plot_manoeuvre(truth, tmp / 'tip_in.png', args.t0, profile.a_ref,
                          (args.t0 - 0.2, args.t0 + 0.8), request=(req[:, 0], req[:, 1]),
                          title='Open-loop tip-in (step in requested torque), reference car',
                          metrics=m)
@@ -182,13 +250,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         'graph_vs_core_max_theta_b_diff_rad': diff,
         'jerk_window_s': 0.01, 'units': UNITS,
     })
-    (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
-    print('\nSPEC section 5 metrics of the open-loop tip-in:')
-    print(format_metrics(m))
-    print(f'\n  graph run vs ROS-free core: max |theta_b difference| = {diff:.3g} rad '
-          f'({n} truth samples at {summary["truth_rate_hz"]:.0f} Hz, {wall:.1f} s wall)')
-    print(f'\nwrote {out / "summary.json"}, {png}, {out / "truth.csv"}')
-    return 0
+    (tmp / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
+    return summary, Path(png)
 
 
 if __name__ == '__main__':

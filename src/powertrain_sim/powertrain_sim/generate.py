@@ -10,17 +10,22 @@ acceleration profile). ``--alpha`` sets the TRUE half gap of the plant; the
 ``vehicle.yaml`` written holds the vehicle file's values, its ``alpha``
 being only the estimator's initial guess (``--guess-alpha`` overrides it).
 The same arguments and seed give byte-identical files.
+
+``OUT_DIR`` is written whole or not at all: the data set goes into a
+temporary folder beside it, renamed onto it when complete; an interrupted
+run (Ctrl-C, SIGTERM) leaves a previous data set there untouched, and a
+new one replaces an older one as a whole. A folder that no backlash
+command wrote is refused unless ``--force``.
 """
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import sys
 from pathlib import Path
 from typing import Optional, Sequence
 
-from backlash_common.cli import Progress, run_main, single_threaded_blas
+from backlash_common.cli import Progress, bounded_float, run_main, seed_int, single_threaded_blas
+from backlash_common.outdir import check_target
 
 single_threaded_blas()
 
@@ -33,51 +38,58 @@ from .simulate import simulate  # noqa: E402
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
 
-def _nonneg(name):
-    def parse(text):
-        value = float(text)
-        if not (math.isfinite(value) and value >= 0):
-            raise argparse.ArgumentTypeError(f'{name} must be a finite number >= 0, got {text!r}')
-        return value
-    return parse
-
-
-def _positive(name):
-    def parse(text):
-        value = float(text)
-        if not (math.isfinite(value) and value > 0):
-            raise argparse.ArgumentTypeError(f'{name} must be a finite number > 0, got {text!r}')
-        return value
-    return parse
+#: option ranges (argparse types; ``.text`` is the range for the help)
+# measured for 300 s: 9 s wall, 0.44 GB of memory, 40 MB of files; 3600 s is about 12 times that
+SECONDS = bounded_float('--seconds', 0, 3600, 's', lo_open=True)
+ALPHA = bounded_float('--alpha', 0, 0.5, 'rad')                     # 17 x the reference car's 0.029
+GUESS_ALPHA = bounded_float('--guess-alpha', 0, 0.5, 'rad')
+TOOTH_ERROR = bounded_float('--tooth-error', 0, 0.01, 'rad')        # < 10 % of a pitch (0.11-0.13 rad)
+ENGINE_TOOTH_ERROR = bounded_float('--engine-tooth-error', 0, 0.01, 'rad')
+JITTER = bounded_float('--jitter', 0, 1e-3, 's')                    # edges 0.5-8 ms apart at 5 m/s
+ECS_CLOCK_OFFSET = bounded_float('--ecs-clock-offset', -1, 1, 's')
+ECS_JITTER = bounded_float('--ecs-jitter', 0, 5e-3, 's')            # half the 10 ms ECS period
+ECS_TORQUE_GAIN = bounded_float('--ecs-torque-gain', 0.5, 2)
+ECS_TORQUE_OFFSET = bounded_float('--ecs-torque-offset', -100, 100, 'Nm')   # half of T_m_max
+ECS_TORQUE_NOISE = bounded_float('--ecs-torque-noise', 0, 50, 'Nm')
+ROAD_RANDOM_WALK = bounded_float('--road-random-walk', 0, 1e4, 'Nm^2/s')   # 100 x the estimator's model
 
 
 def build_parser() -> argparse.ArgumentParser:
     """Command-line interface."""
     p = argparse.ArgumentParser(prog='python -m powertrain_sim.generate', description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument('out_dir', type=Path, help='folder to write the data set into')
+    p.add_argument('out_dir', type=Path, metavar='OUT_DIR',
+                   help='folder to write the data set into (replaced as a whole)')
+    p.add_argument('--force', action='store_true',
+                   help='replace OUT_DIR even if it is a non-empty folder no backlash command wrote')
     p.add_argument('--scenario', choices=SCENARIOS, default='estimation_drive')
-    p.add_argument('--seconds', type=_positive('--seconds'), default=None,
-                   help='simulated time (s); default 60 for estimation_drive, 4 otherwise')
-    p.add_argument('--seed', type=int, default=0, help='seed of the drive, sensor errors and noise')
+    p.add_argument('--seconds', type=SECONDS, default=None,
+                   help=f'simulated time (s, {SECONDS.text}); default 60 for estimation_drive, 4 otherwise')
+    p.add_argument('--seed', type=seed_int(), default=0,
+                   help='seed of the drive, sensor errors and noise (an integer within [0, 2^32-1])')
     p.add_argument('--vehicle', type=Path, default=None, help='vehicle parameter file (default: reference car)')
-    p.add_argument('--alpha', type=_nonneg('--alpha'), default=None,
-                   help='TRUE half backlash gap of the plant (rad); default the vehicle file\'s')
-    p.add_argument('--guess-alpha', type=_nonneg('--guess-alpha'), default=None,
-                   help='alpha written to vehicle.yaml as the estimator\'s initial guess (rad)')
-    p.add_argument('--tooth-error', type=_nonneg('--tooth-error'), default=0.0,
-                   help='std of the fixed per-tooth position error of the wheel sensor (rad)')
-    p.add_argument('--engine-tooth-error', type=_nonneg('--engine-tooth-error'), default=None,
-                   help='the same for the engine sensor (rad); default a third of --tooth-error')
-    p.add_argument('--jitter', type=_nonneg('--jitter'), default=0.0, help='edge time jitter std (s)')
-    p.add_argument('--ecs-clock-offset', type=float, default=0.0, help='ECS clock offset (s)')
-    p.add_argument('--ecs-jitter', type=_nonneg('--ecs-jitter'), default=0.0, help='ECS stamp jitter std (s)')
-    p.add_argument('--ecs-torque-gain', type=float, default=1.0, help='gain error of the ECS torque (-)')
-    p.add_argument('--ecs-torque-offset', type=float, default=0.0, help='offset of the ECS torque (Nm)')
-    p.add_argument('--ecs-torque-noise', type=_nonneg('--ecs-torque-noise'), default=0.0,
-                   help='noise std of the ECS torque (Nm)')
-    p.add_argument('--road-random-walk', type=_nonneg('--road-random-walk'), default=0.0,
-                   help='intensity of the random-walk road torque (Nm^2/s)')
+    p.add_argument('--alpha', type=ALPHA, default=None,
+                   help=f'TRUE half backlash gap of the plant ({ALPHA.text}); default the vehicle file\'s')
+    p.add_argument('--guess-alpha', type=GUESS_ALPHA, default=None,
+                   help=f'alpha written to vehicle.yaml as the estimator\'s initial guess ({GUESS_ALPHA.text})')
+    p.add_argument('--tooth-error', type=TOOTH_ERROR, default=0.0,
+                   help=f'std of the fixed per-tooth position error of the wheel sensor ({TOOTH_ERROR.text})')
+    p.add_argument('--engine-tooth-error', type=ENGINE_TOOTH_ERROR, default=None,
+                   help=f'the same for the engine sensor ({ENGINE_TOOTH_ERROR.text}); default a third of '
+                        '--tooth-error')
+    p.add_argument('--jitter', type=JITTER, default=0.0, help=f'edge time jitter std ({JITTER.text})')
+    p.add_argument('--ecs-clock-offset', type=ECS_CLOCK_OFFSET, default=0.0,
+                   help=f'ECS clock offset ({ECS_CLOCK_OFFSET.text})')
+    p.add_argument('--ecs-jitter', type=ECS_JITTER, default=0.0,
+                   help=f'ECS stamp jitter std ({ECS_JITTER.text})')
+    p.add_argument('--ecs-torque-gain', type=ECS_TORQUE_GAIN, default=1.0,
+                   help=f'gain error of the ECS torque (-, {ECS_TORQUE_GAIN.text})')
+    p.add_argument('--ecs-torque-offset', type=ECS_TORQUE_OFFSET, default=0.0,
+                   help=f'offset of the ECS torque ({ECS_TORQUE_OFFSET.text})')
+    p.add_argument('--ecs-torque-noise', type=ECS_TORQUE_NOISE, default=0.0,
+                   help=f'noise std of the ECS torque ({ECS_TORQUE_NOISE.text})')
+    p.add_argument('--road-random-walk', type=ROAD_RANDOM_WALK, default=0.0,
+                   help=f'intensity of the random-walk road torque ({ROAD_RANDOM_WALK.text})')
     p.add_argument('--backlash-model', choices=('physical', 'deadzone', 'deadzone_damped'),
                    default='physical')
     p.add_argument('--no-truth', action='store_true', help='do not write truth.csv')
@@ -88,6 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point; returns the exit code."""
     args = build_parser().parse_args(argv)
+    check_target(args.out_dir, args.force, 'OUT_DIR')   # before minutes of simulation
     vehicle_path = args.vehicle or reference_vehicle_path()
     file_vehicle = load_vehicle(vehicle_path)
     true_vehicle = file_vehicle if args.alpha is None else file_vehicle.replace(alpha=args.alpha)
@@ -98,6 +111,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     engine_err = args.tooth_error / 3 if args.engine_tooth_error is None else args.engine_tooth_error
     driver = OpenLoopTorque(file_vehicle, RoadParams(), profile)
     progress = None if args.quiet else Progress(profile.duration, 'simulating')
+    if not args.quiet:
+        print(f'generate: simulating {profile.duration:g} s ({args.scenario}, seed {args.seed}) for '
+              f'{args.out_dir} ...', file=sys.stderr, flush=True)
     rec = simulate(
         true_vehicle, lambda t, s: driver(t), profile.duration, progress=progress,
         plant_config=plant_cfg,
@@ -107,8 +123,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                       torque_noise_std=args.ecs_torque_noise, clock_offset=args.ecs_clock_offset,
                       stamp_jitter_std=args.ecs_jitter, seed=args.seed * 7 + 3),
         v0=profile.v0, a0=profile.accels[0], seed=args.seed * 7 + 4)
-    write_dataset(args.out_dir, rec.engine_edges_ns, rec.wheel_edges_ns, rec.ecs, written,
-                  None if args.no_truth else rec.truth)
+    if progress is not None:
+        progress(profile.duration)   # the final line
     meta = {
         'scenario': args.scenario, 'seconds': profile.duration, 'seed': args.seed,
         'vehicle_file': str(vehicle_path), 'alpha_true': true_vehicle.alpha,
@@ -117,7 +133,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         'manoeuvres': [m.__dict__ for m in profile.manoeuvres],
         'engine_edges': int(len(rec.engine_edges_ns)), 'wheel_edges': int(len(rec.wheel_edges_ns)),
     }
-    (args.out_dir / 'generation.json').write_text(json.dumps(meta, indent=2) + '\n')
+    write_dataset(args.out_dir, rec.engine_edges_ns, rec.wheel_edges_ns, rec.ecs, written,
+                  None if args.no_truth else rec.truth, meta=meta, force=args.force, option='OUT_DIR')
     if not args.quiet:
         print(f'wrote {args.out_dir}: {meta["engine_edges"]} engine edges, {meta["wheel_edges"]} '
               f'wheel edges, {len(rec.ecs["t"])} ECS samples, {len(profile.manoeuvres)} manoeuvres')

@@ -25,9 +25,7 @@ import re
 from pathlib import Path
 from typing import Any, Optional
 
-import yaml
-
-from backlash_common.yamlio import safe_load
+from backlash_common.yamlio import YamlError, load_yaml_file
 
 from backlash_common.vehicle import config_dir
 
@@ -99,9 +97,9 @@ def load_graph(path: str | Path, overrides: Optional[dict] = None) -> GraphSpec:
     """
     src = resolve_config_path(path)
     try:
-        data = safe_load(src.read_text())
-    except yaml.YAMLError as exc:
-        raise GraphError(f'{src}: not valid YAML ({exc})') from exc
+        data = load_yaml_file(src)
+    except YamlError as exc:  # names the file, line and column
+        raise GraphError(str(exc)) from None
     if not isinstance(data, dict) or not isinstance(data.get('nodes'), list) or not data['nodes']:
         raise GraphError(f'{src}: expected a mapping with a non-empty list under key \'nodes\'')
     unknown = set(data) - {'graph', 'namespace', 'nodes', 'description'}
@@ -126,6 +124,11 @@ def load_graph(path: str | Path, overrides: Optional[dict] = None) -> GraphSpec:
         if not isinstance(params, list):
             raise GraphError(f'{where}: key \'params\' must be a list of files')
         files = [resolve_config_path(p, src.parent) for p in params]
+        for f in files:  # a malformed parameter file: named here, not by rcl at node start
+            try:
+                load_yaml_file(f)
+            except YamlError as exc:
+                raise GraphError(f'{where}: parameter file {exc}') from None
         inline = dict(entry.get('parameters') or {})
         inline.update((overrides or {}).get(entry['name'], {}))
         for key, value in inline.items():

@@ -53,6 +53,15 @@ def node_ros_args(node: NodeSpec, namespace: str, inline_file: Optional[Path]) -
     return cmd
 
 
+def inline_params(node: NodeSpec, folder: Path) -> Optional[Path]:
+    """The node's graph-file parameters as a ROS parameter file ``folder/NAME.yaml`` (None: it has none)."""
+    if not node.parameters:
+        return None
+    path = Path(folder) / f'{node.name}.yaml'
+    path.write_text(yaml.safe_dump({'/**': {'ros__parameters': node.parameters}}))
+    return path
+
+
 def graph_env(extra: Optional[dict] = None) -> dict:
     """Environment of the node processes."""
     env = dict(os.environ)
@@ -113,10 +122,7 @@ class GraphRunner:
         priority = 0
         lock = False
         for node in self.spec.nodes:
-            inline = None
-            if node.parameters:
-                inline = Path(self._tmp.name) / f'{node.name}.yaml'
-                inline.write_text(yaml.safe_dump({'/**': {'ros__parameters': node.parameters}}))
+            inline = inline_params(node, Path(self._tmp.name))
             if self.composed and node.package != 'powertrain_sim':
                 composed.append({'name': node.name, 'module': node.module,
                                  'ros_args': node_ros_args(node, self.spec.namespace, inline)})
@@ -147,6 +153,11 @@ class GraphRunner:
                 print(f'run_graph: real-time priority (SCHED_FIFO {priority}) is not permitted here '
                       '(chrt failed): the nodes run at normal priority', flush=True)
         return ['chrt', '-f', str(priority)] if self._rt_ok else []
+
+    def spawn(self, name: str, cmd: list) -> None:
+        """Start one more process beside the graph's nodes (a vehicle side on CAN, a server):
+        logged, polled and stopped like a node."""
+        self._spawn(name, cmd)
 
     def _spawn(self, name: str, cmd: list) -> None:
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -242,7 +253,7 @@ def parse_set(items: Sequence[str]) -> dict:
         node, dot, param = key.partition('.')
         if not sep or not dot or not node or not param:
             raise ValueError(f'--set {item!r}: expected NODE.PARAM=VALUE')
-        out.setdefault(node, {})[param] = safe_load(value)
+        out.setdefault(node, {})[param] = safe_load(value, f'--set {item!r}')  # YamlError: a ValueError
     return out
 
 

@@ -10,7 +10,14 @@ iterations for each flank angle. The sensor is direction-blind, as Hall and
 variable-reluctance pick-ups are: edges are produced when the wheel turns
 backwards too. Stamps are quantised down to the timer resolution (the
 counter value latched at the edge), optionally after a seeded Gaussian time
-jitter (a jittered stamp never precedes the previous one nor t = 0); a fixed per-tooth position error pattern (seeded) shifts each flank.
+jitter (a jittered stamp never precedes the previous one nor t = 0); a fixed
+per-tooth position error pattern (seeded) shifts each flank.
+
+The edge search is bounded: a segment whose state is not finite, or in
+which the wheel would turn faster than :data:`MAX_SENSOR_SPEED` (the plant
+has diverged, e.g. on absurd vehicle parameters), raises
+:class:`SensorError` instead of looping over billions of flanks; each
+flank's root is found in at most :data:`MAX_ROOT_ITERATIONS` steps.
 """
 from __future__ import annotations
 
@@ -24,9 +31,22 @@ from .plant import NS, Segment
 from backlash_common.vehicle import Vehicle
 
 __all__ = ['ToothWheel', 'ToothWheelConfig', 'Ecs', 'EcsConfig', 'EcsSample',
-           'engine_wheel', 'abs_wheel']
+           'engine_wheel', 'abs_wheel', 'SensorError', 'MAX_SENSOR_SPEED', 'MAX_ROOT_ITERATIONS']
 
 TWO_PI = 2.0 * math.pi
+#: fastest a tooth wheel may turn (rad/s): 10x an engine at 19 000 rpm. A plant state
+#: beyond it has diverged; the edge search refuses it (SensorError) instead of looping
+#: over every flank passed.
+MAX_SENSOR_SPEED = 2.0e4
+#: iterations of the Newton-bisection search of one flank instant (converges in < 10)
+MAX_ROOT_ITERATIONS = 30
+
+
+class SensorError(ValueError):
+    """The plant trajectory a sensor is given is not physical (non-finite or far too fast).
+
+    The message names the sensor, the instant and what went wrong.
+    """
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,6 +132,11 @@ class ToothWheel:
         emax = self._emax
         m0 = x0[i + 1] * sc * seg.dt  # dz/dtau at the ends, tau in [0, 1]
         m1 = x1[i + 1] * sc * seg.dt
+        if not (math.isfinite(z0) and math.isfinite(z1) and math.isfinite(m0) and math.isfinite(m1)):
+            raise SensorError(f'{self.name} sensor: the plant state is not finite at t = '
+                              f'{seg.t0_ns / NS:.6g} s (angle {x0[i]!r} -> {x1[i]!r} rad, speed '
+                              f'{x0[i + 1]!r} -> {x1[i + 1]!r} rad/s): the simulation has diverged '
+                              '(non-physical vehicle or plant parameters?)')
         if m0 > 0 and m1 > 0 and math.floor(z1 + emax) < math.ceil(z0 - emax):
             return  # turning forward and no flank in reach (common on the wheel)
         # cubic z(tau) = c0 + c1 tau + c2 tau^2 + c3 tau^3
@@ -136,9 +161,19 @@ class ToothWheel:
         teeth = self.teeth
         present = teeth - self.missing
         offset = self._offset
+        pieces = []
+        span = 0.0  # flanks (in teeth) the monotone pieces pass
         for a, b in zip(cuts[:-1], cuts[1:]):
             za = ((c3 * a + c2) * a + c1) * a + c0
             zb = ((c3 * b + c2) * b + c1) * b + c0
+            pieces.append((a, b, za, zb))
+            span += abs(zb - za)
+        if not span <= MAX_SENSOR_SPEED * seg.dt * sc + 4.0:
+            raise SensorError(f'{self.name} sensor: the wheel turns {span / sc:.3g} rad in {seg.dt:g} s '
+                              f'at t = {seg.t0_ns / NS:.6g} s (speed {x0[i + 1]:.3g} -> {x1[i + 1]:.3g} '
+                              f'rad/s), faster than {MAX_SENSOR_SPEED:g} rad/s: the simulation has '
+                              'diverged (non-physical vehicle or plant parameters?)')
+        for a, b, za, zb in pieces:
             rising = za <= zb
             plo, phi_ = (za, zb) if rising else (zb, za)
             for m in range(math.ceil(plo - emax), math.floor(phi_ + emax) + 1):
@@ -183,11 +218,18 @@ class ToothWheel:
 
 
 def _solve_cubic(c0, c1, c2, c3, target, a, b, za, zb) -> float:
-    """tau in [a, b] where the monotone cubic equals target (Newton + bisection)."""
+    """tau in [a, b] where the monotone cubic equals target (Newton + bisection).
+
+    At most :data:`MAX_ROOT_ITERATIONS` steps; each keeps tau inside the
+    bracket [lo, hi], so the result is in [a, b] even when it has not
+    converged (non-finite coefficients give the bracket's midpoint).
+    """
     lo, hi = a, b
     tau = a + (b - a) * ((target - za) / (zb - za)) if zb != za else 0.5 * (a + b)
+    if tau != tau:  # nan (non-finite coefficients)
+        tau = 0.5 * (a + b)
     increasing = zb >= za
-    for _ in range(30):
+    for _ in range(MAX_ROOT_ITERATIONS):
         f = ((c3 * tau + c2) * tau + c1) * tau + c0 - target
         if (f < 0) == increasing:
             lo = tau

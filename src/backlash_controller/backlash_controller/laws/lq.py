@@ -80,7 +80,8 @@ class LQParams(ValidatedParams):
         'landing_offset_out': ParamSpec('aim beyond the contact on tip-outs (rad)', lambda v: 0 <= v <= 0.2,
                                         'within [0, 0.2] rad'),
         'contact_lead': ParamSpec('lead of the contact mode (s)', lambda v: 0 <= v <= 0.1, 'within [0, 0.1] s'),
-        'steady_after': ParamSpec('time before the steady-driving gain (s)', lambda v: 0 <= v <= 60, 'within [0, 60] s'),
+        'steady_after': ParamSpec('time before the steady-driving gain (s)', lambda v: 0 <= v <= 60,
+                                  'within [0, 60] s'),
         'r_du_steady': ParamSpec('weight', lambda v: v >= 0, '>= 0'),
         'steady_blend': ParamSpec('blend time (s)', lambda v: 0 <= v <= 10, 'within [0, 10] s'),
     }

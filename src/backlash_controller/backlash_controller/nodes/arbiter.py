@@ -73,7 +73,7 @@ from ..signals import ControlInput, from_estimate  # noqa: E402
 
 _PARAMS = ('controller', 'rate', 'a_released', 'a_full', 'tip_hysteresis', 'mode_hysteresis', 'min_dwell',
            'stale_after', 'recover_time', 'min_traverses', 'max_gap_time', 'max_gap_attempts',
-           'switch_rate', 'bumpless_time')
+           'switch_rate', 'bumpless_time', 'alpha_band')
 _NONNEG = (lambda v: v >= 0, 'must be >= 0')
 _POS = (lambda v: v > 0, 'must be > 0')
 
@@ -89,26 +89,30 @@ class ArbiterNode(Node):
         values = {}
         for key in _PARAMS:
             s = spec[key]
-            values[key] = d(key, getattr(defaults, key), s.description, s.check, f'must be {s.must}')
+            # the law, its rate and the tuning build the arbiter at start: read-only
+            values[key] = d(key, getattr(defaults, key), s.description, s.check, f'must be {s.must}',
+                            lo=s.lo, hi=s.hi, read_only=True)
         self.inputs = d('inputs', 'estimated', "'estimated' (state and size estimators) or 'truth' "
-                        '(sim/truth)', lambda v: v in ('estimated', 'truth'), "must be 'estimated' or 'truth'")
+                        '(sim/truth)', lambda v: v in ('estimated', 'truth'), "must be 'estimated' or 'truth'",
+                        read_only=True)
         self.pedal_input = d('pedal_input', 'pedal', "'pedal' (DriverDemand.pedal) or 'acceleration' "
                              '(DriverDemand.acceleration_request)', lambda v: v in ('pedal', 'acceleration'),
-                             "must be 'pedal' or 'acceleration'")
-        vehicle_file = d('vehicle_file', '', "the controllers' vehicle file; empty: reference car")
-        params_file = d('params_file', '', 'tuned law parameters (file or folder); empty: shipped')
+                             "must be 'pedal' or 'acceleration'", read_only=True)
+        vehicle_file = d('vehicle_file', '', "the controllers' vehicle file; empty: reference car", read_only=True)
+        params_file = d('params_file', '', 'tuned law parameters (file or folder); empty: shipped', read_only=True)
         self.max_lag = d('max_input_lag', 0.002, 'inputs this much older than the tick are waited for (s)',
-                         *_NONNEG)
+                         *_NONNEG, lo=0.0, hi=1.0)
         self.input_timeout = d('input_timeout', 1.0, 'wall s after a tick arrived at which it runs with '
-                               'the inputs it has (real time: a deadline of half a period)', *_POS)
+                               'the inputs it has (real time: a deadline of half a period)', *_POS,
+                               lo=0.0, hi=3600.0, read_only=True)
         self.size_timeout = d('size_timeout', 0.015, 'a size estimate older than this at the tick is gone '
-                              '(s): the fallback runs', *_POS)
+                              '(s): the fallback runs', *_POS, lo=0.0, hi=10.0)
         self.pedal_timeout = d('pedal_timeout', 0.1, 'a pedal older than this at the tick is taken as '
-                               'released (s)', *_POS)
+                               'released (s)', *_POS, lo=0.0, hi=60.0)
         tolerance = d('stamp_tolerance', 0.5, "how far (s) an input stamp may lie ahead of the node's "
-                      'clock before it is rejected', *_NONNEG)
+                      'clock before it is rejected', *_NONNEG, lo=0.0, hi=3600.0, read_only=True)
         timing_dir = d('timing_log', '', 'folder for arbiter_timing.npz (tick arrival and request '
-                       'publish wall times); empty: none')
+                       'publish wall times); empty: none', read_only=True)
         self.vehicle = load_vehicle(vehicle_file or reference_vehicle_path())
         law_params = load_law_params(params_file or None)
         self.params = ArbiterParams.from_mapping(values)
@@ -129,7 +133,8 @@ class ArbiterNode(Node):
         self.ticks = deque()       # pending (counter, stamp_ns, wall arrival)
         self.last_tick_ns = None
         self.last_out = None
-        self.has_pedal = False     # a driver/pedal publisher exists (refreshed once a second)
+        self.has_pedal = False     # a driver/pedal publisher exists (refreshed once a second, set by a pedal)
+        self._pedal_query = 0.0    # monotonic s of the last graph query while no pedal publisher is known
         self.create_subscription(DriverDemand, 'driver/pedal', self._on_pedal, COMMAND_QOS)
         self.create_subscription(EngineTorque, 'powertrain/engine/torque', self._on_tick, SENSOR_QOS)
         if self.inputs == 'estimated':
@@ -153,6 +158,7 @@ class ArbiterNode(Node):
     # ---------------------------------------------------------------- inputs
     def _on_pedal(self, msg: DriverDemand) -> None:
         self.counters['pedal_msgs'] += 1
+        self.has_pedal = True      # (not only at the next refresh: from now on the ticks wait for the pedal)
         stamp = time_to_ns(msg.header.stamp)
         if not self.gates['pedal'].accept(stamp, stamp_reference_ns(self)):
             return
@@ -221,7 +227,13 @@ class ArbiterNode(Node):
                 (stamp - self.last_tick_ns) * 1e-9 * self.params.rate - 1.0) > 0.01:
             self.counters['rate_mismatch'] += 1
         self.last_tick_ns = stamp
-        self.ticks.append((msg.counter, stamp, time.monotonic()))
+        now = time.monotonic()
+        if not self.has_pedal and now - self._pedal_query > 0.05:
+            # no pedal publisher known yet: ask the graph now and then (at most 20 times a second), not
+            # only once a second, so that a lockstep run waits for the driver's pedal from its start
+            self._pedal_query = now
+            self._refresh_publishers()
+        self.ticks.append((msg.counter, stamp, now))
         self._serve()
 
     # ---------------------------------------------------------------- control
@@ -315,7 +327,8 @@ class ArbiterNode(Node):
         rejected = sum(g.rejected for g in self.gates.values())
         bad = [k for k, n in (('pedal rejected', self.arbiter.counters['pedal_rejected']),
                               ('bad state estimates', self.counters['bad_state']),
-                              ('stamps rejected', rejected), ('input deadlines missed', self.counters['input_timeouts']),
+                              ('stamps rejected', rejected),
+                              ('input deadlines missed', self.counters['input_timeouts']),
                               ('pedal timeouts', self.counters['pedal_timeouts'])) if n]
         fallback = out is not None and out.fallback
         level = 1 if (bad or fallback) else 0

@@ -29,7 +29,7 @@ from backlash_common.inputs import SeqCounter, StampGate, check_torque
 from backlash_common.ros import GC_WATCH, declare, stamp_reference_ns, time_to_ns
 from backlash_common.timing import Budget, TimingLog
 
-from ..align import StreamAligner
+from ..align import RequestHorizon, StreamAligner
 
 __all__ = ['declare_dataclass', 'EstimatorInputs']
 
@@ -38,12 +38,21 @@ def declare_dataclass(node, cls, prefix: str):
     """Declare every field of a parameter dataclass as ``prefix.field``.
 
     Returns the validated dataclass (ValueError names ``prefix.field``).
+    Each parameter gets its :class:`~backlash_estimator.params.ParamSpec`'s
+    description, check and range (in its descriptor) and is read-only: the
+    filter is built from it at start.
     """
     values = {}
     for f in dataclasses.fields(cls):
         spec = cls.SPEC.get(f.name)
-        desc = spec.description if spec else f.name
-        values[f.name] = declare(node, f'{prefix}.{f.name}', f.default, desc)
+        if spec is None:
+            values[f.name] = declare(node, f'{prefix}.{f.name}', f.default, f.name, read_only=True)
+            continue
+        must = f'must be {spec.must}' if spec.must else ''
+        lo, hi = (spec.lo, spec.hi) if isinstance(f.default, (int, float)) and not isinstance(f.default, bool) \
+            else (None, None)
+        values[f.name] = declare(node, f'{prefix}.{f.name}', f.default, spec.description, spec.check, must,
+                                 lo=lo, hi=hi, read_only=True)
     return cls.from_mapping(values, source=f'parameters {prefix}.*')
 
 
@@ -59,21 +68,22 @@ class EstimatorInputs:
     def declare_inputs(self) -> None:
         """Declare the input parameters (``stale_after``, tolerances, ``timing_log``)."""
         self.stale_after = declare(self, 'stale_after', 0.5, 'input age (wall s) reported as stale',
-                                   lambda v: v > 0, 'must be > 0')
+                                   lambda v: v > 0, 'must be > 0', lo=0.0, hi=3600.0)
         self.stamp_tolerance = declare(self, 'stamp_tolerance', 0.5, 'how far (s) an input stamp may '
                                        "lie ahead of the node's clock before it is rejected",
-                                       lambda v: v >= 0, 'must be >= 0')
+                                       lambda v: v >= 0, 'must be >= 0', lo=0.0, hi=3600.0, read_only=True)
         self.request_margin = declare(self, 'request_margin', 50.0, 'torque requests up to this far '
                                       'outside [u_min, T_m_max] (Nm) are clamped, further ones rejected',
-                                      lambda v: v >= 0, 'must be >= 0')
+                                      lambda v: v >= 0, 'must be >= 0', lo=0.0, hi=5000.0, read_only=True)
         self.max_gap = declare(self, 'max_gap', 0.05, 'longest gap in an angle stream bridged by '
-                               'interpolation (s)', lambda v: v > 0, 'must be > 0')
+                               'interpolation (s)', lambda v: v > 0, 'must be > 0', lo=0.0, hi=10.0,
+                               read_only=True)
         self.max_skew = declare(self, 'max_skew', 60.0, 'how far (s) one angle stream may run ahead of the '
                                 'other before its oldest samples are dropped (a lockstep run lets a slow '
                                 'prefilter fall seconds behind); bounds the buffers', lambda v: 0.01 <= v <= 600,
-                                'within [0.01, 600] s')
+                                'within [0.01, 600] s', lo=0.01, hi=600.0, read_only=True)
         self.timing_dir = declare(self, 'timing_log', '', 'folder for <node>_timing.npz (publish '
-                                  'times, for the graph benchmark); empty: none')
+                                  'times, for the graph benchmark); empty: none', read_only=True)
 
     def setup_inputs(self, est, vehicle, period: float, phased: bool = False) -> None:
         """Create the subscriptions, checks, counters and the diagnostics timer.
@@ -91,6 +101,11 @@ class EstimatorInputs:
         # the prefilters sample at 1 kHz: max_skew seconds of samples per stream
         self.aligner = StreamAligner(period, self.max_gap, phased=phased,
                                      max_buffer=int(self.max_skew * 1000) + 100)
+        # pairs wait for the request they depend on: in real time at most
+        # stale_after / 10 of wall time, in lockstep (sim time) until it comes
+        sim_time = bool(getattr(self.get_clock(), 'ros_time_is_active', False))
+        self.horizon = RequestHorizon(vehicle.L_e, math.inf if sim_time else min(0.05, self.stale_after / 10),
+                                      max_held=int(self.max_skew * 1000) + 100)
         tol = self.stamp_tolerance
         self.gates = {'engine': StampGate('engine_angle', tol), 'wheel': StampGate('wheel_angle', tol),
                       'request': StampGate('request', tol, allow_equal=True)}
@@ -133,6 +148,11 @@ class EstimatorInputs:
         self.aligner.set_phase(stamp)
         if not self.est.delay.push(self.seconds(stamp), chk.value):
             c['requests_out_of_order'] += 1
+            return
+        self.horizon.request(stamp)
+        ready = self.horizon.release(time.monotonic())
+        if ready:
+            self._on_pairs(ready)
 
     def _on_angle(self, which: str, msg) -> None:
         with self.budget:
@@ -162,7 +182,9 @@ class EstimatorInputs:
                 return
         self.last_input = time.monotonic()
         self.aligner.add(0 if which == 'engine' else 1, stamps, theta, omega)
-        self._on_pairs(self.aligner.pairs())
+        ready = self.horizon.offer(self.aligner.pairs(), time.monotonic())
+        if ready:
+            self._on_pairs(ready)
 
     def input_health(self) -> tuple[dict, list]:
         """Input counters for /diagnostics and the names of the problems seen."""
@@ -172,6 +194,7 @@ class EstimatorInputs:
         for s in self.seqs.values():
             values.update(s.counters)
         values.update({f'pairs_{k}': v for k, v in self.aligner.counters.items()})
+        values.update({f'pairs_{k}_for_request': v for k, v in self.horizon.counters.items()})
         problems = [k for k, v in values.items() if v and (
             k.startswith('requests_rejected') or k.endswith(('_future', '_backwards', '_lost'))
             or k == 'angles_rejected_nonfinite')]
@@ -179,6 +202,9 @@ class EstimatorInputs:
 
     def _diag(self) -> None:
         from backlash_common.ros import diag_array, diag_status
+        ready = self.horizon.release(time.monotonic())  # requests stopped and no angle since
+        if ready:
+            self._on_pairs(ready)
         age = time.monotonic() - self.last_input
         stale = age > self.stale_after
         innov = [math.sqrt(v) for v in self.est.innovation_sq]
@@ -200,4 +226,9 @@ class EstimatorInputs:
 
     def close(self) -> None:
         """Called on shutdown: write the timing log (if asked for)."""
+        c = self.horizon.counters
+        if c['waited']:
+            self.get_logger().info(f"{c['waited']} angle pairs waited for their torque request "
+                                   f"({c['released_on_timeout']} released by the timeout, at most "
+                                   f"{c['held_max']} held)")
         self.timing.save()

@@ -3,6 +3,8 @@
 Parameter ``sensor`` (engine | wheel) picks the wheel: subscribes
 ``powertrain/<sensor>/pulses`` (backlash_msgs/PulseEvents), decodes the
 edges (60-2 gap, lost and spurious edges, :mod:`backlash_estimator.pulses`),
+or takes the sender's tooth index of each edge (``edge_teeth``: the CAN
+bridge, which stamps one edge per 1 ms frame and counts the rest),
 optionally corrects each edge for the learnt flank error of its tooth
 (``prefilter.<sensor>.learn_pattern``, :mod:`backlash_estimator.tooth_pattern`),
 runs the event-based prefilter of Paper IV section 3.2 at every edge and
@@ -59,32 +61,38 @@ class PulsePrefilterNode(Node):
     def __init__(self, **node_kwargs):
         super().__init__('pulse_prefilter', **node_kwargs)
         self.sensor = declare(self, 'sensor', 'engine', "tooth wheel: 'engine' (60-2) or 'wheel' (ABS)",
-                              lambda v: v in ('engine', 'wheel'), "must be 'engine' or 'wheel'")
+                              lambda v: v in ('engine', 'wheel'), "must be 'engine' or 'wheel'", read_only=True)
         vehicle_file = declare(self, 'vehicle_file', '', 'vehicle file (tooth counts, timer); '
-                               'empty: reference car')
+                               'empty: reference car', read_only=True)
         s = self.sensor
         err = declare(self, f'prefilter.{s}.tooth_error_std', 0.0,
-                      'std of the per-tooth flank position error (rad)', lambda v: v >= 0, 'must be >= 0')
+                      'std of the per-tooth flank position error (rad)', lambda v: v >= 0, 'must be >= 0',
+                      lo=0.0, hi=0.1, read_only=True)
         q = declare(self, f'prefilter.{s}.q_jerk', float(DEFAULTS[s]['q_jerk']),
-                    'intensity of the white jerk of the triple integrator (rad^2/s^5)', *_POS)
+                    'intensity of the white jerk of the triple integrator (rad^2/s^5)', *_POS,
+                    lo=0.0, hi=1e12, read_only=True)
         learn = declare(self, f'prefilter.{s}.learn_pattern', False,
                         'learn the per-tooth flank errors online and correct the edge angles '
-                        '(backlash_estimator.tooth_pattern)')
+                        '(backlash_estimator.tooth_pattern)', read_only=True)
         memory = declare(self, f'prefilter.{s}.pattern_memory', 30,
                          'revolutions the learnt tooth pattern remembers (-)', lambda v: v >= 1,
-                         'must be >= 1')
+                         'must be >= 1', lo=1, hi=100000, read_only=True)
         min_edges = declare(self, 'min_edges', 5, 'edges before the first estimate is published '
-                            '(the filter converges on the first edges)', lambda v: v >= 1, 'must be >= 1')
+                            '(the filter converges on the first edges)', lambda v: v >= 1, 'must be >= 1',
+                            lo=1, hi=100000, read_only=True)
         period = declare(self, 'output_period', 0.001, 'spacing of the output grid (s): the state '
-                         "estimator's step", lambda v: 1e-5 <= v <= 0.1, 'within [1e-5, 0.1] s')
+                         "estimator's step", lambda v: 1e-5 <= v <= 0.1, 'within [1e-5, 0.1] s',
+                         lo=1e-5, hi=0.1, read_only=True)
         max_lost = declare(self, 'max_lost_edges', 3, 'consecutive lost edges the decoder bridges from '
                            'the edge timing alone (-); edges lost with a whole message are bridged by the '
-                           'cumulative edge count instead', lambda v: 1 <= v <= 1000, 'within [1, 1000]')
+                           'cumulative edge count instead', lambda v: 1 <= v <= 1000, 'within [1, 1000]',
+                           lo=1, hi=1000, read_only=True)
         self.stale_after = declare(self, 'stale_after', 0.5,
                                    'wall s without pulse batches before stale predictions are published',
-                                   *_POS)
+                                   *_POS, lo=0.0, hi=3600.0)
         tolerance = declare(self, 'stamp_tolerance', 0.5, 'how far (s) a batch stamp may lie ahead of '
-                            "the node's clock before it is rejected", lambda v: v >= 0, 'must be >= 0')
+                            "the node's clock before it is rejected", lambda v: v >= 0, 'must be >= 0',
+                            lo=0.0, hi=3600.0, read_only=True)
         v = load_vehicle(vehicle_file or reference_vehicle_path())
         self.teeth = v.engine_teeth if s == 'engine' else v.wheel_teeth
         self.missing = v.engine_missing_teeth if s == 'engine' else 0
@@ -97,6 +105,7 @@ class PulsePrefilterNode(Node):
         self.budget = Budget('batch_callback', 2.0)   # ms per pulse batch (one per 10 ms)
         self.seq = SeqCounter('batches')
         self.count = None
+        self.counted = False
         self.out_seq = 0
         self.counters = {'batches': 0, 'edges': 0, 'count_jumps': 0, 'edges_lost_in_transport': 0,
                          'bad_geometry': 0, 'stale_published': 0, 'standstills': 0}
@@ -134,17 +143,24 @@ class PulsePrefilterNode(Node):
         c['batches'] += 1
         self.seq.push(msg.seq)
         edges = msg.edge_stamps_ns.tolist()
+        teeth = msg.edge_teeth.tolist() if len(msg.edge_teeth) else None
+        # a sender that gives tooth indexes stamps only some of its edges (the CAN bridge: the latest
+        # of each frame): its count is not a loss check. A batch without edges is not checked and
+        # leaves the count (the bridge's batches carry none while its 60-2 decoder synchronises; after
+        # a lost message the next batch with edges still shows the loss)
+        self.counted = self.counted or teeth is not None
         lost = 0
-        if self.count is not None:
-            delta = count_delta(self.count, msg.edge_count)
-            if delta != len(edges):
-                c['count_jumps'] += 1
-                if len(edges) < delta < len(edges) + 10_000:   # more is not a loss: a restarted sender
-                    lost = delta - len(edges)
-                    c['edges_lost_in_transport'] += lost
-        self.count = msg.edge_count
+        if not self.counted and edges:
+            if self.count is not None:
+                delta = count_delta(self.count, msg.edge_count)
+                if delta != len(edges):
+                    c['count_jumps'] += 1
+                    if len(edges) < delta < len(edges) + 10_000:   # more is not a loss: a restarted sender
+                        lost = delta - len(edges)
+                        c['edges_lost_in_transport'] += lost
+            self.count = msg.edge_count
         used = self.pf.counters['edges']
-        out = self.channel.push(edges, stamp, lost)
+        out = self.channel.push(edges, stamp, lost, teeth)
         c['edges'] += self.pf.counters['edges'] - used
         self.last_wall = time.monotonic()
         at_rest = self.pf.initialised and self.pf.stale(self.channel.seconds(stamp))

@@ -37,9 +37,10 @@ class SizeEstimatorNode(EstimatorInputs, Node):
     def __init__(self, **node_kwargs):
         super().__init__('size_estimator', **node_kwargs)
         vehicle_file = declare(self, 'vehicle_file', '', "the estimator's vehicle model; its alpha "
-                               'is the initial guess; empty: reference car')
-        initial_alpha = declare(self, 'initial_alpha', -1.0, 'initial guess of alpha (rad); < 0: the '
-                                "vehicle file's")
+                               'is the initial guess; empty: reference car', read_only=True)
+        initial_alpha = declare(self, 'initial_alpha', -1.0, 'initial guess of alpha (rad, load side); < 0: '
+                                "the vehicle file's (a vehicle file allows [0, 0.5] rad)", lo=-1.0, hi=0.5,
+                                read_only=True)
         self.declare_inputs()
         params = declare_dataclass(self, SizeParams, 'size')
         vehicle = load_vehicle(vehicle_file or reference_vehicle_path())

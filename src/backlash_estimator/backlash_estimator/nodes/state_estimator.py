@@ -44,14 +44,15 @@ class StateEstimatorNode(EstimatorInputs, Node):
 
     def __init__(self, **node_kwargs):
         super().__init__('state_estimator', **node_kwargs)
-        vehicle_file = declare(self, 'vehicle_file', '', "the estimator's vehicle model; empty: reference car")
+        vehicle_file = declare(self, 'vehicle_file', '', "the estimator's vehicle model; empty: reference car",
+                               read_only=True)
         self.wait_for_size = declare(self, 'wait_for_size', True,
                                      'wait for the size estimate of each instant (reproducible lockstep '
-                                     'runs; off in real time)')
+                                     'runs; off in real time)', read_only=True)
         self.size_period = declare(self, 'size_period', 0.01, 'period of the size estimates (s)',
-                                   lambda v: v > 0, 'must be > 0')
+                                   lambda v: v > 0, 'must be > 0', lo=0.0, hi=1.0, read_only=True)
         self.max_queue = declare(self, 'max_queue', 20000, 'pairs kept while waiting for size estimates (-)',
-                                 lambda v: v >= 1, 'must be >= 1')
+                                 lambda v: v >= 1, 'must be >= 1', lo=1, hi=10_000_000, read_only=True)
         self.declare_inputs()
         params = declare_dataclass(self, StateParams, 'state')
         vehicle = load_vehicle(vehicle_file or reference_vehicle_path())

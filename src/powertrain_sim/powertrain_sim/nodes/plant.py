@@ -32,6 +32,16 @@ Modes (parameter ``mode``):
   system clock, so nodes without ``use_sim_time`` check the stamps against
   their own clock, as they would on the car.
 
+Actuation timing. Either way period k applies the request answering sample k
+from t_k on: no delay in simulated time. A real ECS (and the CAN plant) applies
+a request from its next ECS period on; ``request_delay_periods: 1`` does the same
+here (the answer to sample k acts from t_{k+1}; the ECS samples' ``torque_request``
+keep the request of the period before), with ``ecs_request_topic`` publishing the
+request in force from each sample on (backlash_msgs/TorqueRequest, the ECS counter, the sample's
+stamp) for estimators whose delay model needs the applied request, as the CAN
+bridge's ``echo_ecs_request`` does. ``sim_closed_loop_ecs_hold.yaml`` is that
+loop (the HIL's like-for-like reference).
+
 Bad input: a non-finite request is ignored and counted (in lockstep the
 plant keeps waiting for a valid reply of the period); a request outside
 [u_min, T_m_max] is saturated and counted; requests answering another
@@ -44,6 +54,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 
 from backlash_common.cli import single_threaded_blas
 
@@ -52,10 +63,12 @@ single_threaded_blas()
 from backlash_msgs.msg import EngineTorque, PlantTruth, PulseEvents, TorqueRequest  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.clock import Clock, ClockType  # noqa: E402
+from rclpy.duration import Duration  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.task import Future  # noqa: E402
 from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: E402
 
+from backlash_common.cli import SEED_MAX  # noqa: E402
 from backlash_common.road import RoadParams  # noqa: E402
 from backlash_common.ros import (GC_WATCH, CLOCK_QOS, COMMAND_QOS, DIAG_QOS, SENSOR_QOS, declare,  # noqa: E402
                                  diag_array, diag_status, ns_to_time, run_node)
@@ -80,63 +93,92 @@ class PlantNode(Node):
     def __init__(self, **node_kwargs):
         super().__init__('plant', **node_kwargs)
         d = lambda *a, **k: declare(self, *a, **k)  # noqa: E731
-        vehicle_file = d('vehicle_file', '', 'vehicle parameter file (SPEC section 2); empty: reference car')
+        vehicle_file = d('vehicle_file', '', 'vehicle parameter file (SPEC section 2); empty: reference car',
+                         read_only=True)
         self.mode = d('mode', 'lockstep', "'lockstep' (wait for each period's command) or 'realtime'",
-                      lambda v: v in ('lockstep', 'realtime'), "must be 'lockstep' or 'realtime'")
+                      lambda v: v in ('lockstep', 'realtime'), "must be 'lockstep' or 'realtime'", read_only=True)
         self.rt_factor = d('realtime_factor', 1.0, 'realtime mode: simulated seconds per wall second',
-                           *_POS)
+                           *_POS, lo=0.0, hi=1000.0, read_only=True)
         stamps = d('stamps', 'auto', "'sim' (simulated time), 'wall' (system clock: epoch + t; real time "
                    "at factor 1 only) or 'auto' (wall in real time at factor 1, else sim)",
-                   lambda v: v in ('auto', 'sim', 'wall'), "must be 'auto', 'sim' or 'wall'")
+                   lambda v: v in ('auto', 'sim', 'wall'), "must be 'auto', 'sim' or 'wall'", read_only=True)
         self.timeout = d('lockstep_timeout', 2.0,
-                         'lockstep: wall seconds to wait for a command before holding the last one', *_POS)
+                         'lockstep: wall seconds to wait for a command before holding the last one', *_POS,
+                         lo=0.0, hi=3600.0)
         self.start_timeout = d('start_timeout', 30.0,
-                               'wall seconds to wait for the subscribers and the controller at start', *_POS)
+                               'wall seconds to wait for the subscribers and the controller at start', *_POS,
+                               lo=0.0, hi=3600.0)
         self.wait_topics = d('wait_topics', ['powertrain/engine/torque'],
                              "topics that must have subscribers before the simulation starts; "
-                             "'topic:N' asks for N of them")
+                             "'topic:N' asks for N of them", read_only=True)
         self.start_delay = d('start_delay', 0.5, 'wall s between all subscribers seen and the start '
-                             '(lets the other nodes finish matching each other)', *_NONNEG)
-        self.duration = d('duration', 0.0, 'simulated seconds to run, then exit; 0 runs forever', *_NONNEG)
-        step = d('step', 0.001, 'integration and truth sampling step (s)', *_POS)
-        period = d('control_period', 0.01, 'ECS sample and control period (s), a multiple of step', *_POS)
+                             '(lets the other nodes finish matching each other)', *_NONNEG, lo=0.0, hi=600.0)
+        self.duration = d('duration', 0.0, 'simulated seconds to run, then exit; 0 runs forever', *_NONNEG,
+                          lo=0.0, hi=1e7, read_only=True)
+        step = d('step', 0.001, 'integration and truth sampling step (s)', *_POS, lo=1e-6, hi=0.1, read_only=True)
+        period = d('control_period', 0.01, 'ECS sample and control period (s), a multiple of step', *_POS,
+                   lo=1e-4, hi=1.0, read_only=True)
         self.batch = d('pulse_batch_period', 0.01,
-                       'pulse batch period (s), a multiple of step dividing control_period', *_POS)
+                       'pulse batch period (s), a multiple of step dividing control_period', *_POS,
+                       lo=1e-4, hi=1.0, read_only=True)
         offset = d('wheel_stamp_offset', 0.0, "wheel sensor's batch stamps relative to the engine "
                    "sensor's (s): two ECUs' timers", lambda v: abs(v) < self.batch,
-                   'smaller than pulse_batch_period')
+                   'smaller than pulse_batch_period', lo=-1.0, hi=1.0, read_only=True)
         jitter = d('pulse_stamp_jitter', 0.0, 'half-width of the uniform jitter of each pulse batch '
-                   'stamp (s)', lambda v: 0 <= v < 0.5 * self.batch, 'in [0, pulse_batch_period / 2)')
+                   'stamp (s)', lambda v: 0 <= v < 0.5 * self.batch, 'in [0, pulse_batch_period / 2)',
+                   lo=0.0, hi=0.5, read_only=True)
         drop = d('pulse_drop_rate', 0.0, 'probability that a pulse batch message is lost (-)',
-                 lambda v: 0 <= v < 1, 'in [0, 1)')
+                 lambda v: 0 <= v < 1, 'in [0, 1)', lo=0.0, hi=1.0, read_only=True)
         model = d('backlash_model', 'physical', "'physical' (eqs. 2.3-2.4), 'deadzone' (2.1) or "
-                  "'deadzone_damped' (2.2)")
-        true_alpha = d('true_alpha', -1.0, 'true half backlash gap (rad); < 0: the vehicle file\'s')
-        v0 = d('initial_speed', 5.0, 'initial vehicle speed (m/s)')
-        a0 = d('initial_accel', -0.5, 'initial steady acceleration (m/s^2)')
+                  "'deadzone_damped' (2.2)", read_only=True)
+        true_alpha = d('true_alpha', -1.0, 'true half backlash gap (rad, load side); < 0: the vehicle file\'s '
+                       '(a vehicle file allows [0, 0.5] rad)', lo=-1.0, hi=0.5, read_only=True)
+        v0 = d('initial_speed', 5.0, 'initial vehicle speed (m/s)', lo=0.0, hi=100.0, read_only=True)
+        a0 = d('initial_accel', -0.5, 'initial steady acceleration (m/s^2)', lo=-15.0, hi=15.0, read_only=True)
         e_err = d('engine_tooth_error', 0.0, 'std of the per-tooth position error, engine wheel (rad)',
-                  *_NONNEG)
+                  *_NONNEG, lo=0.0, hi=0.1, read_only=True)
         w_err = d('wheel_tooth_error', 0.0, 'std of the per-tooth position error, ABS wheel (rad)',
-                  *_NONNEG)
-        jitter_e = d('edge_jitter', 0.0, 'std of the edge time jitter (s)', *_NONNEG)
-        seed = d('seed', 0, 'seed of the sensor errors, ECS noise, road random walk and batch stamps')
-        gain = d('ecs_torque_gain', 1.0, 'gain error of the ECS calculated torque (-)')
-        ecs_offset = d('ecs_torque_offset', 0.0, 'offset of the ECS calculated torque (Nm)')
-        noise = d('ecs_torque_noise', 0.0, 'noise std of the ECS calculated torque (Nm)', *_NONNEG)
+                  *_NONNEG, lo=0.0, hi=0.1, read_only=True)
+        jitter_e = d('edge_jitter', 0.0, 'std of the edge time jitter (s)', *_NONNEG, lo=0.0, hi=0.01,
+                     read_only=True)
+        seed = d('seed', 0, 'seed of the sensor errors, ECS noise, road random walk and batch stamps',
+                 lo=0, hi=SEED_MAX, read_only=True)
+        gain = d('ecs_torque_gain', 1.0, 'gain error of the ECS calculated torque (-)', lo=0.0, hi=10.0,
+                 read_only=True)
+        ecs_offset = d('ecs_torque_offset', 0.0, 'offset of the ECS calculated torque (Nm)', lo=-1000.0, hi=1000.0,
+                       read_only=True)
+        noise = d('ecs_torque_noise', 0.0, 'noise std of the ECS calculated torque (Nm)', *_NONNEG, lo=0.0,
+                  hi=1000.0, read_only=True)
         road = RoadParams(
-            mass=d('road_mass', 0.0, 'vehicle mass for the road load (kg); 0: J_l / r_wheel^2', *_NONNEG),
-            c_rr=d('road_c_rr', 0.010, 'rolling resistance coefficient (-)', *_NONNEG),
-            cd_a=d('road_cd_a', 0.65, 'drag coefficient times frontal area (m^2)', *_NONNEG),
-            grade=d('road_grade', 0.0, 'road grade (rad, uphill positive)'),
+            mass=d('road_mass', 0.0, 'vehicle mass for the road load (kg); 0: J_l / r_wheel^2', *_NONNEG,
+                   lo=0.0, hi=1e5, read_only=True),
+            c_rr=d('road_c_rr', 0.010, 'rolling resistance coefficient (-)', *_NONNEG, lo=0.0, hi=1.0,
+                   read_only=True),
+            cd_a=d('road_cd_a', 0.65, 'drag coefficient times frontal area (m^2)', *_NONNEG, lo=0.0, hi=20.0,
+                   read_only=True),
+            grade=d('road_grade', 0.0, 'road grade (rad, uphill positive)', lo=-0.5, hi=0.5, read_only=True),
             random_walk_intensity=d('road_random_walk', 0.0,
-                                    'intensity of the random-walk road torque (Nm^2/s)', *_NONNEG))
-        self.publish_clock = d('publish_clock', True, 'publish /clock (simulated time) once per period')
+                                    'intensity of the random-walk road torque (Nm^2/s)', *_NONNEG,
+                                    lo=0.0, hi=1e9, read_only=True))
+        self.publish_clock = d('publish_clock', True, 'publish /clock (simulated time) once per period',
+                               read_only=True)
         self.exit_linger = d('exit_linger', 1.0, 'wall s to keep running after the duration so that '
                              'reliable messages in flight are delivered before the process exits',
-                             *_NONNEG)
-        self.diag_period = d('diagnostics_period', 1.0, 'wall seconds between /diagnostics messages', *_POS)
+                             *_NONNEG, lo=0.0, hi=600.0)
+        self.exit_ack_timeout = d('exit_ack_timeout', 10.0, 'after exit_linger, wall s to wait at most '
+                                  'until every reader has acknowledged the reliable messages (a message '
+                                  'lost in transport is repaired only while the publisher lives)',
+                                  *_NONNEG, lo=0.0, hi=600.0)
+        self._linger = None
+        self.diag_period = d('diagnostics_period', 1.0, 'wall seconds between /diagnostics messages', *_POS,
+                             lo=0.0, hi=3600.0, read_only=True)
+        self.request_delay = d('request_delay_periods', 0, 'control periods between the ECS sample a request '
+                               'answers and the period it is applied from (0: from that sample; 1: as an ECS, '
+                               'from the next one)', lo=0, hi=10, read_only=True)
+        ecs_request_topic = d('ecs_request_topic', '', 'publish the request in force at each ECS sample '
+                              '(backlash_msgs/TorqueRequest) on this topic; empty: not', read_only=True)
         timing_dir = d('timing_log', '', 'folder for plant_timing.npz (ECS sample, request and pulse '
-                       'batch wall times, for the graph benchmark); empty: none')
+                       'batch wall times, for the graph benchmark); empty: none', read_only=True)
 
         if stamps == 'wall' and (self.mode != 'realtime' or self.rt_factor != 1.0):
             raise ValueError("parameter 'stamps': 'wall' needs mode 'realtime' at realtime_factor 1")
@@ -171,6 +213,9 @@ class PlantNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', DIAG_QOS)
         self.sub = self.create_subscription(TorqueRequest, 'powertrain/torque_request',
                                             self._on_request, COMMAND_QOS)
+        self.pub_ecs_request = (self.create_publisher(TorqueRequest, ecs_request_topic, COMMAND_QOS)
+                                if ecs_request_topic else None)
+        self._held = deque()     # requests waiting for their period (request_delay_periods)
         self.done = Future()
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.timing = TimingLog(timing_dir, 'plant')
@@ -270,6 +315,9 @@ class PlantNode(Node):
             self._advance(None)
 
     def _advance(self, u) -> None:
+        if self.request_delay:
+            self._held.append(u)
+            u = self._held.popleft() if len(self._held) > self.request_delay else None   # None: hold the last
         with self.budget:
             self._simulate_period(u)
 
@@ -295,6 +343,17 @@ class PlantNode(Node):
         self._publish_ecs()
 
     def _finish(self) -> None:
+        if self._linger is not None:
+            self._linger.cancel()
+        if self.exit_ack_timeout > 0 and not self.done.done():
+            t0 = time.monotonic()
+            pubs = (self.pub_engine, self.pub_wheel, self.pub_ecs, self.pub_truth, self.pub_clock)
+            left = [p.topic_name for p in pubs
+                    if not p.wait_for_all_acked(Duration(seconds=max(
+                        self.exit_ack_timeout - (time.monotonic() - t0), 0.0)))]
+            if left:
+                self.get_logger().warn(f'readers of {", ".join(left)} did not acknowledge every message '
+                                       f'within {self.exit_ack_timeout} s: they may miss the last ones')
         if not self.done.done():
             self.done.set_result(0)
 
@@ -310,6 +369,13 @@ class PlantNode(Node):
         if self.mode == 'realtime':
             self.lag.add((time.monotonic_ns() - self.mono0) * self.rt_factor - self.sim.plant.t_ns)
         self.pub_ecs.publish(msg)
+        if self.pub_ecs_request is not None:
+            # in force from this sample on (as the CAN plant's ECS_TORQUE.TorqueRequest): the next held
+            # request, or the one acting now when none is held (a late reply in real time holds it)
+            nxt = self._held[0] if self._held else None
+            echo = TorqueRequest(torque=float(s.torque_request if nxt is None else nxt), counter=s.counter)
+            echo.header.stamp = msg.header.stamp
+            self.pub_ecs_request.publish(echo)
         self.replies.on_publish(s.counter, stamp)
 
     def _publish_period(self, steps) -> None:

@@ -3,7 +3,8 @@
 Subscribes ``sim/truth``, ``powertrain/torque_request`` and
 ``powertrain/engine/torque`` and keeps them in memory, on simulated time
 (after :meth:`Recorder.finish`: the stamps minus the plant's stamping
-epoch, see backlash_msgs/PlantTruth.epoch_ns); on shutdown (or ``save()``) writes ``truth.csv`` (SPEC section 3 columns plus shaft torque,
+epoch, see backlash_msgs/PlantTruth.epoch_ns); on shutdown (or ``save()``) writes
+``truth.csv`` (SPEC section 3 columns plus shaft torque,
 road torque and acceleration) and ``torque.csv`` to ``out_dir``. The demo
 and the integration tests embed the same class in their own process.
 """

@@ -13,6 +13,15 @@ Being tick-driven it is reproducible in lockstep and follows the plant's
 pace in real time. With a plant that stamps on the wall clock the profile's
 time is ``counter x ecs_period`` (``time_base: counter``); the messages
 carry the tick's stamp either way. ``/diagnostics`` reports ticks and the current request.
+
+Start. A message published before its subscriber is matched is lost (DDS
+discovery: on this machine the scenario's pedal reached the arbiter only
+1.0-1.5 s of simulated time into a lockstep demo in 4 of 6 runs, so the tip-in at
+1 s was seen at 1.2-1.5 s, and once 6 s late). Once its output publisher has a
+matched subscriber (``wait_matched``, polled every 20 ms) the node subscribes
+``sim/scenario_ready`` (std_msgs/Empty, nothing is ever published there): the
+plant's ``wait_topics`` lists it, so the plant starts only when the driver's
+output reaches someone.
 """
 from __future__ import annotations
 
@@ -24,6 +33,7 @@ single_threaded_blas()
 
 from backlash_msgs.msg import DriverDemand, EngineTorque, TorqueRequest  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from std_msgs.msg import Empty  # noqa: E402
 from rclpy.clock import Clock, ClockType  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
@@ -31,6 +41,7 @@ from backlash_common.pedal import PedalMap  # noqa: E402
 from backlash_common.road import RoadParams  # noqa: E402
 from ..scenarios import SCENARIOS, OpenLoopTorque, make_profile  # noqa: E402
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
+from backlash_common.cli import SEED_MAX  # noqa: E402
 from backlash_common.ros import (COMMAND_QOS, DIAG_QOS, SENSOR_QOS, declare, diag_array, diag_status,  # noqa: E402
                      run_node, time_to_ns)
 
@@ -42,27 +53,34 @@ class ScenarioNode(Node):
         super().__init__('scenario', **node_kwargs)
         d = lambda *a, **k: declare(self, *a, **k)  # noqa: E731
         name = d('scenario', 'tip_in', f'driving scenario, one of {", ".join(SCENARIOS)}',
-                 lambda v: v in SCENARIOS, f'must be one of {SCENARIOS}')
+                 lambda v: v in SCENARIOS, f'must be one of {SCENARIOS}', read_only=True)
         seconds = d('seconds', 0.0, 'length of the scenario (s); 0: its default', lambda v: v >= 0,
-                    'must be >= 0')
-        seed = d('seed', 0, 'seed of the estimation drive')
-        t0 = d('t0', 1.0, 'instant of the tip-in/tip-out step (s)', lambda v: v > 0, 'must be > 0')
+                    'must be >= 0', lo=0.0, hi=1e6, read_only=True)
+        seed = d('seed', 0, 'seed of the estimation drive', lo=0, hi=SEED_MAX, read_only=True)
+        t0 = d('t0', 1.0, 'instant of the tip-in/tip-out step (s)', lambda v: v > 0, 'must be > 0',
+               lo=0.0, hi=1e6, read_only=True)
         self.output = d('output', 'torque', "'torque' (open-loop torque requests) or 'pedal' "
                         '(driver/pedal for the arbiter)', lambda v: v in ('torque', 'pedal'),
-                        "must be 'torque' or 'pedal'")
+                        "must be 'torque' or 'pedal'", read_only=True)
         vehicle_file = d('vehicle_file', '', "vehicle file of the driver's feed-forward model; "
-                         'empty: reference car')
+                         'empty: reference car', read_only=True)
         self.time_base = d('time_base', 'stamp', "time of a tick for the profile: 'stamp' (its stamp is "
                            "simulated time) or 'counter' (counter x ecs_period: a plant stamping on the "
-                           'wall clock)', lambda v: v in ('stamp', 'counter'), "must be 'stamp' or 'counter'")
+                           'wall clock)', lambda v: v in ('stamp', 'counter'), "must be 'stamp' or 'counter'",
+                           read_only=True)
         self.ecs_period = d('ecs_period', 0.01, 'ECS period (s), for time_base counter', lambda v: v > 0,
-                            'must be > 0')
+                            'must be > 0', lo=0.0, hi=1.0, read_only=True)
         rate = d('torque_rate_limit', 0.0, 'open loop: largest change of the request (Nm/s); '
-                 '0: steps as in thesis Fig. 3.1', lambda v: v >= 0, 'must be >= 0')
+                 '0: steps as in thesis Fig. 3.1', lambda v: v >= 0, 'must be >= 0', lo=0.0, hi=1e7,
+                 read_only=True)
         a_rel = d('pedal_a_released', PedalMap().a_released,
-                  'pedal map: acceleration request at released pedal (m/s^2)')
-        a_full = d('pedal_a_full', PedalMap().a_full, 'pedal map: acceleration request at full pedal (m/s^2)')
+                  'pedal map: acceleration request at released pedal (m/s^2)', lo=-10.0, hi=10.0,
+                  read_only=True)
+        a_full = d('pedal_a_full', PedalMap().a_full, 'pedal map: acceleration request at full pedal (m/s^2)',
+                   lo=-10.0, hi=10.0, read_only=True)
         self.pedal_map = PedalMap(a_rel, a_full)
+        wait_matched = d('wait_matched', True, 'subscribe sim/scenario_ready (the plant waits for it) only once '
+                         'the output topic has a matched subscriber', read_only=True)
         vehicle = load_vehicle(vehicle_file or reference_vehicle_path())
         self.profile = make_profile(name, seconds or None, seed=seed, t0=t0)
         self.driver = OpenLoopTorque(vehicle, RoadParams(), self.profile,
@@ -74,10 +92,25 @@ class ScenarioNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', DIAG_QOS)
         self.ticks = 0
         self.last = (0.0, 0.0, 0.0)
-        self.diag_timer = self.create_timer(1.0, self._publish_diag,
-                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.diag_timer = self.create_timer(1.0, self._publish_diag, clock=steady)
+        self.ready_sub = None
+        self._out = self.pub_pedal if self.output == 'pedal' else self.pub_u
+        self.match_timer = self.create_timer(0.02, self._check_matched, clock=steady) if wait_matched else None
+        if not wait_matched:
+            self._ready()
         self.get_logger().info(f'scenario {name}: {len(self.profile.manoeuvres)} manoeuvres in '
                                f'{self.profile.duration:.1f} s, output={self.output}')
+
+    def _check_matched(self) -> None:
+        if self._out.get_subscription_count() >= 1:
+            self.match_timer.cancel()
+            self._ready()
+
+    def _ready(self) -> None:
+        """The output reaches a subscriber: tell the plant (``sim/scenario_ready``)."""
+        if self.ready_sub is None:
+            self.ready_sub = self.create_subscription(Empty, 'sim/scenario_ready', lambda _msg: None, 1)
 
     def _on_tick(self, msg: EngineTorque) -> None:
         t = (msg.counter * self.ecs_period if self.time_base == 'counter'

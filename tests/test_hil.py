@@ -1,0 +1,244 @@
+"""HIL (issue 11, section 4): the closed loop on a CAN bus in real time, every node its own process.
+
+``python -m backlash_controller.hil`` starts a python-can-remote server on
+127.0.0.1 (what CI runs), the vehicle side (``can_plant``) and the in-vehicle
+graph (``can_bridge`` -> prefilters -> estimators -> arbiter -> ``can_bridge``)
+as separate processes; the test reads what it wrote. On a bench with
+``vcan0`` the same run goes through SocketCAN (skipped here with the reason).
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip('rclpy')
+import can  # noqa: E402
+
+from graph_util import next_domain  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+SECONDS = 12.0
+
+
+def _hil(out: Path, *args: str, timeout: float = 240) -> subprocess.CompletedProcess:
+    # a DDS domain of this module's block (graph_util.BLOCKS), inherited by every node of the run
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(next_domain('hil')))
+    return subprocess.run([sys.executable, '-m', 'backlash_controller.hil', '--out', str(out), '--seconds',
+                           str(SECONDS), *args], capture_output=True, text=True, timeout=timeout, env=env, cwd=REPO)
+
+
+@pytest.fixture(scope='module')
+def hil_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp('hil') / 'out'
+    res = _hil(out, '--bus', 'remote', '--no-reference')
+    return out, res
+
+
+def test_hil_through_python_can_remote_closes_the_loop(hil_run):
+    out, res = hil_run
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    s = json.loads((out / 'summary.json').read_text())
+    assert s['bus']['kind'] == 'remote' and s['bus']['channel'].startswith('ws://127.0.0.1:')
+    rt = s['realtime']
+    # every ECS period was answered on the bus: the plant sent 1 + 100 per second ECS frames
+    # and the monitor matched a TORQUE_REQUEST to (nearly) every one of them by its AliveCounter
+    ecs = rt['ecs_frames']
+    assert abs(ecs - (1 + 100 * SECONDS)) <= 2, ecs
+    assert rt['requests_matched'] >= 0.95 * ecs and rt['requests_unmatched'] <= 0.02 * ecs, rt
+    assert 0 < rt['request_latency_p50_ms'] <= rt['request_latency_p99_ms'] < 50
+    # the plant applied the requests (the loop is closed through CAN); a reply later than one ECS
+    # period is not applied: on this 2-core machine with another benchmark running 0.85-0.99 were
+    plant = json.loads((out / 'can_plant.json').read_text())
+    assert plant['requests_applied'] >= 0.8 * plant['ecs_periods'] and plant['frames_rejected'] == 0
+    # within the limits (the law's takeover needs alpha_hat learnt: test_hil_alpha_hat_converges)
+    lo, hi = s['torque_limits']
+    assert lo <= s['torque_request_range'][0] <= s['torque_request_range'][1] <= hi
+    # the bridge saw no bad frame; CPU was measured per process
+    bridge = rt['bridge']
+    assert all(int(bridge[k]) == 0 for k in bridge if k.startswith('rejected_')), bridge
+    assert {'can_bridge', 'engine_prefilter', 'arbiter', 'can_plant', 'can_remote'} <= set(rt['cpu_cores'])
+    # the manoeuvre table came from the vehicle side's truth
+    assert len(s['manoeuvres']) >= 4 and all(m['rise_time'] is not None for m in s['manoeuvres'][:4])
+    assert (out / 'drive.png').stat().st_size > 10_000 and (out / 'truth.csv').is_file()
+
+
+def test_hil_bus_log_holds_every_frame_and_replays(hil_run):
+    """bus.blf: the frames of the run (python-can's BLF logger); it replays like any CAN log."""
+    out, res = hil_run
+    assert res.returncode == 0
+    ids = {}
+    with can.LogReader(str(out / 'bus.blf')) as reader:
+        for msg in reader:
+            ids[msg.arbitration_id] = ids.get(msg.arbitration_id, 0) + 1
+    plant = json.loads((out / 'can_plant.json').read_text())
+    # the monitor joined before the plant started: it logged every frame the plant sent
+    assert ids.get(0x100) == plant['sent_ENGINE_PULSES'] and ids.get(0x110) == plant['sent_ECS_TORQUE']
+    assert ids.get(0x130) == plant['sent_DRIVER_PEDAL'] and ids.get(0x120, 0) >= 0.95 * ids[0x110]
+    rep = subprocess.run([sys.executable, '-m', 'backlash_estimator.replay', str(out / 'bus.blf'), '--vehicle',
+                          str(REPO / 'config' / 'vehicles' / 'reference_car.yaml'), '--out', str(out.parent / 'rep'),
+                          '--quiet'], capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert rep.returncode in (0, 3), rep.stderr[-2000:]
+    r = json.loads((out.parent / 'rep' / 'summary.json').read_text())
+    d = r['can_log']['decode']
+    assert r['input_kind'] == 'can_log' and all(v == 0 for k, v in d.items() if k.startswith('rejected_'))
+    assert d['accepted_ENGINE_PULSES'] == plant['sent_ENGINE_PULSES'] and d['lost_ECS_TORQUE'] == 0
+
+
+def test_hil_in_one_process_on_the_virtual_bus(tmp_path):
+    """--bus virtual: the nodes built in this one process (backlash_common.container.build_node, the
+    graph's parameters as run_graph writes them), the vehicle side in a thread: every ECS period is
+    answered on the bus."""
+    out = tmp_path / 'out'
+    res = _hil(out, '--bus', 'virtual', '--no-reference')
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    s = json.loads((out / 'summary.json').read_text())
+    assert s['bus']['kind'] == 'virtual' and s['bus']['interface'] == 'virtual'
+    rt = s['realtime']
+    assert abs(rt['ecs_frames'] - (1 + 100 * SECONDS)) <= 2, rt['ecs_frames']
+    assert rt['requests_matched'] >= 0.95 * rt['ecs_frames'], rt
+    assert rt['cpu_cores_vehicle'] is None and rt['cpu_cores']['hil_process'] > 0   # one process: not told apart
+    assert (out / 'bus.blf').stat().st_size > 0
+
+
+def test_hil_refuses_a_missing_vcan_interface(tmp_path):
+    res = _hil(tmp_path / 'out', '--bus', 'vcan', '--channel', 'vcan_nonexistent9', timeout=60)
+    assert res.returncode == 2 and 'vcan_nonexistent9' in res.stderr
+    assert not (tmp_path / 'out').exists()
+
+
+@pytest.mark.skipif(not Path('/sys/class/net/vcan0').exists(),
+                    reason='no vcan0 here (needs the vcan kernel module: sudo modprobe vcan; '
+                           'sudo ip link add dev vcan0 type vcan; sudo ip link set up vcan0)')
+def test_hil_on_vcan0(tmp_path):
+    res = _hil(tmp_path / 'out', '--bus', 'vcan', '--no-reference')
+    assert res.returncode == 0, res.stderr[-3000:]
+    s = json.loads((tmp_path / 'out' / 'summary.json').read_text())
+    assert s['bus']['interface'] == 'socketcan' and s['realtime']['requests_matched'] > 0
+
+
+def test_agreement_marks_each_metric():
+    from backlash_controller.hil import TOLERANCES, agreement
+    ref = [{'k': 1, 'controller': 'lq', 'rise_time': 0.20, 'time_to_contact': 0.10, 'impact_speed': 1.0,
+            'contact_jerk': 40.0},
+           {'k': 2, 'controller': 'industrial', 'rise_time': 0.5}]
+    hil = [{'k': 1, 'controller': 'lq', 'rise_time': 0.23, 'time_to_contact': 0.20, 'impact_speed': 1.2,
+            'contact_jerk': 50.0},
+           {'k': 2, 'controller': 'lq', 'rise_time': 9.0}]           # not the law alone in both: not compared
+    a = agreement(hil, ref, 0.0290, 0.0300, 'lq')
+    assert a['manoeuvres_compared'] == [1]
+    assert a['rise_time']['max_difference'] == pytest.approx(0.03) and a['rise_time']['ok']
+    assert a['time_to_contact']['max_difference'] == pytest.approx(0.10) and a['time_to_contact']['ok'] is False
+    assert a['contact_jerk']['max_difference'] == pytest.approx(0.25) and a['contact_jerk']['ok']
+    assert a['alpha_hat_final']['max_difference'] == pytest.approx(1 / 30) and a['alpha_hat_final']['ok']
+    assert a['ok'] is False and set(TOLERANCES) <= set(a)
+
+
+def test_bus_monitor_matches_requests_by_alive_counter():
+    from backlash_controller.hil import BusMonitor
+
+    def frame(ident, counter, t):
+        data = bytearray(8)
+        data[6] = counter & 0x0F
+        return can.Message(arbitration_id=ident, data=bytes(data), timestamp=t, is_extended_id=False)
+    m = BusMonitor()
+    for k in range(20):
+        m.on_message_received(frame(0x110, k, 0.01 * k))
+        if k != 5:                                  # sample 5 unanswered
+            m.on_message_received(frame(0x120, k, 0.01 * k + 0.002 + 0.0001 * k))
+    m.on_message_received(frame(0x120, 3, 0.5))     # answers nothing recent: unmatched
+    f = m.figures()
+    assert f['requests_matched'] == 19 and f['requests_unmatched'] == 1 and f['ecs_frames'] == 20
+    lat = np.array(m.latency_ms)
+    assert lat.min() == pytest.approx(2.0) and lat.max() == pytest.approx(3.9)
+    assert f['request_latency_p50_ms'] == pytest.approx(np.percentile(lat, 50))
+
+
+def test_can_player_drives_the_live_bridge(hil_run, tmp_path):
+    """``python -m can.player`` plays the run's bus.blf onto a python-can-remote bus; a listen-only bridge
+    (its own process) publishes the ECS samples and pulse batches of the log, in order, with tooth indexes."""
+    import time
+
+    import rclpy
+    from backlash_msgs.msg import EngineTorque, PulseEvents
+
+    from backlash_common.can_remote import RemoteCanServer
+    from backlash_common.ros import SENSOR_QOS
+    from graph_util import use_domain
+    out, res = hil_run
+    assert res.returncode == 0
+    use_domain('hil')
+    env = dict(os.environ)
+    node = rclpy.create_node('test_player_watch')
+    ecs, pulses = [], []
+    node.create_subscription(EngineTorque, 'powertrain/engine/torque', ecs.append, SENSOR_QOS)
+    node.create_subscription(PulseEvents, 'powertrain/engine/pulses', pulses.append, SENSOR_QOS)
+    with RemoteCanServer(log_file=tmp_path / 'server.log') as server:
+        bridge = subprocess.Popen([sys.executable, '-m', 'backlash_estimator.nodes.can_bridge', '--ros-args',
+                                   '-p', 'interface:=remote', '-p', f'channel:={server.url}', '-p', 'autostart:=true',
+                                   '-p', 'send_requests:=false'], env=env, stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL, cwd=REPO)
+        try:
+            end = time.monotonic() + 30
+            while node.count_publishers('powertrain/engine/torque') < 1 and time.monotonic() < end:
+                rclpy.spin_once(node, timeout_sec=0.1)
+            assert node.count_publishers('powertrain/engine/torque') >= 1, 'the bridge did not come up'
+            time.sleep(1.0)                      # the bridge's bus client joined the server
+            player = subprocess.Popen([sys.executable, '-m', 'can.player', '-i', 'remote', '-c', server.url,
+                                       str(out / 'bus.blf')], env=env, stdout=subprocess.DEVNULL,
+                                      stderr=subprocess.PIPE, text=True)
+            end = time.monotonic() + SECONDS + 60
+            while player.poll() is None and time.monotonic() < end:
+                rclpy.spin_once(node, timeout_sec=0.05)
+            assert player.returncode == 0, player.stderr.read()[-2000:]
+            quiet = time.monotonic() + 2.0
+            while time.monotonic() < quiet:
+                rclpy.spin_once(node, timeout_sec=0.05)
+        finally:
+            bridge.send_signal(2)
+            bridge.wait(timeout=20)
+            node.destroy_node()
+    plant = json.loads((out / 'can_plant.json').read_text())
+    assert len(ecs) >= 0.98 * plant['sent_ECS_TORQUE'], (len(ecs), plant['sent_ECS_TORQUE'])
+    counters = [m.counter for m in ecs]
+    assert counters == list(range(counters[0], counters[0] + len(counters))), 'every ECS sample, in order'
+    teeth = [t for m in pulses for t in m.edge_teeth]
+    assert len(teeth) > 1000 and all(b > a for a, b in zip(teeth, teeth[1:]))
+
+
+def test_hil_runs_a_switching_law_only_on_a_plausible_alpha_hat(hil_run):
+    """Safety, whatever the size estimate did: the configured LQ law (backlash aware) ran only in
+    manoeuvres whose alpha_hat lay within the vehicle file's alpha x/÷ alpha_band (4); a diverged
+    estimate (seen live in one of nine 30 s HIL runs on a quiet machine, 0.002 rad) leaves the car
+    on the industrial law. The live alpha_hat itself is printed, not asserted (the eight others ended
+    at 0.0253-0.0288 rad, true 0.029, with several settings of the bridge); the offline replay of the
+    bus log is asserted instead (below)."""
+    out, res = hil_run
+    assert res.returncode == 0
+    s = json.loads((out / 'summary.json').read_text())
+    nominal = s['alpha_true']                          # the reference car's alpha (vehicle file = truth here)
+    print(f"\nHIL alpha_hat {s['alpha_hat_final']:.5f} rad (true {nominal}), takeover {s['realtime']['takeover_s']}")
+    ran = [m for m in s['manoeuvres'] if 'lq' in (m['controller'] or '')]
+    for m in ran:
+        assert nominal / 4 <= m['alpha_hat'] <= nominal * 4, m
+    diag = s['realtime']['diagnostics']['arbiter']['values']
+    assert 'arbiter_implausible_alpha' in diag
+
+
+def test_hil_bus_log_replay_learns_alpha(hil_run):
+    """The offline replay of the HIL bus log, from the HIL's initial guess (half the true alpha):
+    alpha_hat within 15 % after the 12 s drive (three tip-ins and tip-outs)."""
+    out, res = hil_run
+    assert res.returncode == 0
+    rep = subprocess.run([sys.executable, '-m', 'backlash_estimator.replay', str(out / 'bus.blf'), '--vehicle',
+                          str(REPO / 'config' / 'vehicles' / 'reference_car.yaml'), '--initial-alpha', '0.0145',
+                          '--out', str(out.parent / 'rep_guess'), '--quiet'],
+                         capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert rep.returncode in (0, 3), rep.stderr[-2000:]
+    r = json.loads((out.parent / 'rep_guess' / 'summary.json').read_text())
+    assert abs(r['alpha_hat_filtered'] - 0.029) / 0.029 < 0.15, r['alpha_hat_filtered']

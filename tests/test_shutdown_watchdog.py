@@ -1,0 +1,64 @@
+"""A node process that hangs after its ROS context stopped ends anyway (rclpy 7.1.6 teardown hangs)."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+
+HANG = '''
+import time, rclpy
+from backlash_common import ros
+rclpy.init()
+ros.start_shutdown_watchdog(grace=1.0)
+ros.WATCHDOG_EXIT_CODE[0] = {code}
+rclpy.try_shutdown()
+time.sleep(60)   # a teardown that never returns
+'''
+
+
+def _run(code: int):
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    t0 = time.monotonic()
+    p = subprocess.run([sys.executable, '-c', HANG.format(code=code)], capture_output=True, text=True,
+                       timeout=30, env=env)
+    return p, time.monotonic() - t0
+
+
+def test_watchdog_ends_a_hung_teardown_with_the_nodes_exit_code():
+    p, wall = _run(0)
+    assert p.returncode == 0, p.stderr
+    assert 'shutdown watchdog' in p.stderr and 'line 8 in <module>' in p.stderr  # where it hung: the sleep
+    assert wall < 20  # 1 s grace, not the 60 s sleep
+    p, _ = _run(2)
+    assert p.returncode == 2
+
+
+def test_watchdog_does_not_fire_while_the_context_is_alive():
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    code = ('import time, rclpy\nfrom backlash_common import ros\nrclpy.init()\n'
+            'ros.start_shutdown_watchdog(grace=0.2)\ntime.sleep(1.5)\nprint("alive")\n')
+    p = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=30, env=env)
+    assert p.returncode == 0 and 'alive' in p.stdout and 'watchdog' not in p.stderr
+
+
+def test_watchdog_fires_after_sigint_when_the_main_thread_hangs():
+    """SIGINT shuts the context down (rclpy's handler); a main thread that ignores it still ends."""
+    import signal
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    code = ('import sys, time, rclpy\nfrom backlash_common import ros\nrclpy.init()\n'
+            'ros.start_shutdown_watchdog(grace=1.0)\n'
+            'while True:\n    try:\n        print("ready", flush=True)\n        time.sleep(60)\n'
+            '    except KeyboardInterrupt:\n        pass\n')
+    # ("ready" inside the try: a SIGINT right after it, outside, ended the process by
+    # SIGINT on a loaded machine -- Python re-raises an uncaught KeyboardInterrupt so)
+    proc = subprocess.Popen([sys.executable, '-c', code], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=env)
+    try:
+        assert proc.stdout.readline().strip() == 'ready'
+        proc.send_signal(signal.SIGINT)
+        rc = proc.wait(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert rc == 0 and 'shutdown watchdog' in proc.stderr.read()

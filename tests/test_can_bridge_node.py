@@ -391,8 +391,10 @@ def test_ecs_samples_and_requests_saturated_on_the_bus(loop):
     assert np.allclose([m.torque_request for m in ecs[1:]], want[:-1], atol=0.051)
     assert ecs[HIGH_K + 1].torque_request == pytest.approx(vehicle.T_m_max)
     assert ecs[LOW_K + 1].torque_request == pytest.approx(vehicle.u_min)
-    # the frames on the bus: checked by a fresh decoder (CRC, AliveCounter +1 each), saturated, mode 1
-    dec = FrameDecoder(load_dbc())
+    # the frames on the bus: checked by a fresh decoder (CRC, AliveCounter +1 each), saturated, mode 1;
+    # the sniffer stamps them on the wall clock of this test-paced loop, where a stall of the machine
+    # (170 ms seen on CI) is no silence of the bridge: no re-sync on time, the counters alone judge
+    dec = FrameDecoder(load_dbc(), resync_cycles=math.inf)
     frames = [dec.decode(m) for m in loop['sent']]
     assert len(frames) == n and all(f is not None and f.name == 'TORQUE_REQUEST' for f in frames)
     assert sum(dec.counters.values()) == 0 and dec.lost_frames['TORQUE_REQUEST'] == 0

@@ -25,7 +25,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Optional
+from typing import Optional, Sequence
 
 __all__ = ['RemoteCanServer', 'free_port', 'HOST']
 
@@ -57,10 +57,12 @@ class RemoteCanServer:
         Where the server's output goes (default discarded).
     start_timeout : float
         Wall seconds to wait for the server to accept connections.
+    prefix : sequence of str
+        Put before the command (e.g. ``['chrt', '-f', '60']``: the bus above the nodes that use it).
     """
 
     def __init__(self, channel: str = 'hil', interface: str = 'virtual', port: Optional[int] = None,
-                 log_file: Optional[Path] = None, start_timeout: float = 20.0):
+                 log_file: Optional[Path] = None, start_timeout: float = 20.0, prefix: Sequence[str] = ()):
         self.channel = channel
         self.interface = interface
         self.port = int(port) if port else free_port()
@@ -68,6 +70,7 @@ class RemoteCanServer:
             raise ValueError(f'can_remote: port must be within 1..65535, got {port!r}')
         self.log_file = Path(log_file) if log_file else None
         self.start_timeout = float(start_timeout)
+        self.prefix = [str(a) for a in prefix]
         self.proc: Optional[subprocess.Popen] = None
         self._log = None
 
@@ -78,7 +81,7 @@ class RemoteCanServer:
 
     def command(self) -> list:
         """The server's command line."""
-        return [sys.executable, '-m', 'can_remote', '-i', self.interface, '-c', self.channel,
+        return self.prefix + [sys.executable, '-m', 'can_remote', '-i', self.interface, '-c', self.channel,
                 '-H', HOST, '-p', str(self.port)]
 
     def start(self) -> 'RemoteCanServer':

@@ -5,8 +5,10 @@
 ``config/can/backlash.dbc`` from its own sensor-ECU timers) against the
 in-vehicle graph ``config/graphs/can_closed_loop.yaml`` (``can_bridge`` ->
 prefilters -> size and state estimators -> arbiter -> ``can_bridge`` ->
-``TORQUE_REQUEST``), every one its own process, on the same drive as
-``make demo`` (estimation drive, seed, true and initial alpha), and writes
+``TORQUE_REQUEST``), every one its own process (``--composed``: the six
+in-vehicle nodes in one process on one executor, as a component container in
+the car would run them), on the same drive as ``make demo`` (estimation drive,
+seed, true and initial alpha), and writes
 
 - ``OUT/summary.json`` -- the demo's per-manoeuvre table and totals, the
   real-time figures of Step 4 (``plant_lag_max_ms``,
@@ -65,7 +67,13 @@ __all__ = ['main', 'BusMonitor', 'TOLERANCES', 'agreement', 'choose_bus']
 GRAPH = 'can_closed_loop.yaml'
 #: the nodes that run in the car (their CPU is the budget)
 VEHICLE_NODES = ('can_bridge', 'engine_prefilter', 'wheel_prefilter', 'size_estimator', 'state_estimator',
-                 'arbiter')
+                 'arbiter', 'vehicle')          # 'vehicle': the one process of --composed
+#: SCHED_FIFO priority of the vehicle side and the bus (the server) where chrt is permitted: above
+#: the in-vehicle nodes' 50 (can_closed_loop.yaml). On a bench they are other hardware and never wait
+#: for the controller's CPU; sharing this machine at normal priority, a busy moment of the nodes
+#: starved the python-can-remote server and its relay fell up to 1 s behind (measured: a 12 s run
+#: after 3.5 min of tests, 88 % of both cores busy), which no controller could survive.
+VEHICLE_SIDE_PRIORITY = 60
 #: ECS_TORQUE and TORQUE_REQUEST frame ids (config/can/backlash.dbc)
 ECS_ID, REQUEST_ID = 0x110, 0x120
 
@@ -196,15 +204,17 @@ def run_hil(args, tmp: Path, bus: str) -> dict:
     from backlash_common.ros import drain, make_executor
     from powertrain_sim.graph import load_graph
     from powertrain_sim.procstat import CpuMeter
-    from powertrain_sim.run_graph import GraphRunner
+    from powertrain_sim.run_graph import GraphRunner, realtime_permitted
 
     from .demo import _recorder
     from .observer import Observer
     logs = tmp / 'logs'
     logs.mkdir(parents=True, exist_ok=True)
     server = None
+    prio = VEHICLE_SIDE_PRIORITY if args.vehicle_priority and realtime_permitted() else 0
     if bus == 'remote':
-        server = RemoteCanServer(channel='hil', log_file=logs / 'can_remote.log').start()
+        server = RemoteCanServer(channel='hil', log_file=logs / 'can_remote.log',
+                                 prefix=['chrt', '-f', str(prio)] if prio else ()).start()
         iface, channel = 'remote', server.url
     else:
         iface, channel = 'socketcan', args.channel
@@ -231,12 +241,12 @@ def run_hil(args, tmp: Path, bus: str) -> dict:
         mon_bus = can.Bus(interface=iface, channel=channel)
         logger = can.Logger(str(tmp / 'bus.blf'))
         notifier = can.Notifier(mon_bus, [monitor, logger])
-        with GraphRunner(spec, log_dir=logs, echo=args.echo) as runner:
+        with GraphRunner(spec, log_dir=logs, echo=args.echo, composed=args.composed) as runner:
             _wait_ready(rec, executor, runner, timeout=60.0)
             pids = {}
             if server is not None:
                 pids['can_remote'] = server.proc.pid
-            runner.spawn('can_plant', plant_cmd)
+            runner.spawn('can_plant', plant_cmd, priority=prio)
             end = time.monotonic() + args.seconds * 1.5 + 60
             first = None
             sampled = shown = time.monotonic()
@@ -275,7 +285,7 @@ def run_hil(args, tmp: Path, bus: str) -> dict:
         if server is not None:
             server.stop()
     return {'rec': rec, 'obs': obs, 'monitor': monitor, 'meter': meter, 'code': code, 'plant_out': plant_out,
-            'iface': iface, 'channel': channel}
+            'iface': iface, 'channel': channel, 'vehicle_priority': prio}
 
 
 def run_in_process(args, tmp: Path) -> dict:
@@ -454,6 +464,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument('--alpha', type=ALPHA, default=0.029, help=f'true half gap of the plant ({ALPHA.text})')
     p.add_argument('--initial-alpha', type=INITIAL_ALPHA, default=0.0145,
                    help=f"the size estimator's initial guess ({INITIAL_ALPHA.text})")
+    p.add_argument('--composed', action='store_true',
+                   help='the in-vehicle nodes in one process (as a component container), not one process each')
+    p.add_argument('--no-vehicle-priority', dest='vehicle_priority', action='store_false',
+                   help='run the vehicle side and the bus at normal priority (default: SCHED_FIFO '
+                   f'{VEHICLE_SIDE_PRIORITY}, above the nodes, where permitted)')
     p.add_argument('--no-reference', action='store_true', help='skip the lockstep reference run')
     p.add_argument('--echo', action='store_true', help='echo the node logs')
     args = p.parse_args(argv)
@@ -548,6 +563,9 @@ def _run(args, tmp: Path, out: Path, bus: str) -> bool:
         'torque_request_range': [float(u.min()), float(u.max())], 'torque_limits': [v.u_min, v.T_m_max],
         'bus': {'kind': bus, 'interface': run['iface'], 'channel': run['channel'], 'log': 'bus.blf',
                 'frames_seen_by_monitor': run['monitor'].frames},
+        'vehicle_side_sched_fifo': run.get('vehicle_priority') or None,
+        'in_vehicle_processes': 'one (composed)' if getattr(args, 'composed', False) and bus != 'virtual'
+        else ('one with the vehicle side' if bus == 'virtual' else 'one per node'),
         'realtime': rt, 'wall_time_s': wall,
         'reference': None if not ref_rows else {'mode': f'lockstep ({REFERENCE_GRAPH})', 'manoeuvres': ref_rows,
                                                 'alpha_hat_final': ref_alpha, 'wall_time_s': ref_wall},

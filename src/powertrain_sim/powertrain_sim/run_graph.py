@@ -31,7 +31,21 @@ from backlash_common.cli import run_main
 from .graph import GraphSpec, NodeSpec, load_graph
 from backlash_common.yamlio import safe_load
 
-__all__ = ['GraphRunner', 'node_command', 'node_ros_args', 'parse_set', 'main']
+__all__ = ['GraphRunner', 'realtime_permitted', 'node_command', 'node_ros_args', 'parse_set', 'main']
+
+
+_RT_PERMITTED: list = []     # realtime_permitted(), checked once per process
+
+
+def realtime_permitted() -> bool:
+    """Whether ``chrt -f`` (SCHED_FIFO) may be used here (checked once, with ``chrt -f 1 true``)."""
+    if not _RT_PERMITTED:
+        try:
+            ok = subprocess.run(['chrt', '-f', '1', 'true'], capture_output=True, timeout=10).returncode == 0
+        except (OSError, subprocess.SubprocessError):
+            ok = False
+        _RT_PERMITTED.append(ok)
+    return _RT_PERMITTED[0]
 
 
 def node_command(node: NodeSpec, namespace: str, inline_file: Optional[Path]) -> list:
@@ -143,21 +157,16 @@ class GraphRunner:
         if priority <= 0:
             return []
         if self._rt_ok is None:
-            try:
-                ok = subprocess.run(['chrt', '-f', str(priority), 'true'], capture_output=True,
-                                    timeout=10).returncode == 0
-            except (OSError, subprocess.SubprocessError):
-                ok = False
-            self._rt_ok = ok
-            if not ok:
+            self._rt_ok = realtime_permitted()
+            if not self._rt_ok:
                 print(f'run_graph: real-time priority (SCHED_FIFO {priority}) is not permitted here '
                       '(chrt failed): the nodes run at normal priority', flush=True)
         return ['chrt', '-f', str(priority)] if self._rt_ok else []
 
-    def spawn(self, name: str, cmd: list) -> None:
+    def spawn(self, name: str, cmd: list, priority: int = 0) -> None:
         """Start one more process beside the graph's nodes (a vehicle side on CAN, a server):
-        logged, polled and stopped like a node."""
-        self._spawn(name, cmd)
+        logged, polled and stopped like a node; ``priority`` > 0: under ``chrt -f`` where permitted."""
+        self._spawn(name, self._prefix(priority) + list(cmd))
 
     def _spawn(self, name: str, cmd: list) -> None:
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,

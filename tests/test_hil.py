@@ -132,21 +132,34 @@ def test_hil_on_vcan0(tmp_path):
     assert s['bus']['interface'] == 'socketcan' and s['realtime']['requests_matched'] > 0
 
 
-def test_agreement_marks_each_metric():
+def test_agreement_judges_hil_against_the_range_of_the_reference_runs():
     from backlash_controller.hil import TOLERANCES, agreement
-    ref = [{'k': 1, 'controller': 'lq', 'rise_time': 0.20, 'time_to_contact': 0.10, 'impact_speed': 1.0,
-            'contact_jerk': 40.0},
-           {'k': 2, 'controller': 'industrial', 'rise_time': 0.5}]
-    hil = [{'k': 1, 'controller': 'lq', 'rise_time': 0.23, 'time_to_contact': 0.20, 'impact_speed': 1.2,
-            'contact_jerk': 50.0},
-           {'k': 2, 'controller': 'lq', 'rise_time': 9.0}]           # not the law alone in both: not compared
-    a = agreement(hil, ref, 0.0290, 0.0300, 'lq')
-    assert a['manoeuvres_compared'] == [1]
-    assert a['rise_time']['max_difference'] == pytest.approx(0.03) and a['rise_time']['ok']
-    assert a['time_to_contact']['max_difference'] == pytest.approx(0.10) and a['time_to_contact']['ok'] is False
-    assert a['contact_jerk']['max_difference'] == pytest.approx(0.25) and a['contact_jerk']['ok']
-    assert a['alpha_hat_final']['max_difference'] == pytest.approx(1 / 30) and a['alpha_hat_final']['ok']
+    run1 = [{'k': 1, 'controller': 'lq', 'rise_time': 0.20, 'time_to_contact': 0.10, 'impact_speed': 1.0,
+             'contact_jerk': 40.0},
+            {'k': 2, 'controller': 'industrial', 'rise_time': 0.5},
+            {'k': 3, 'controller': 'lq', 'rise_time': 0.3}]
+    run2 = [{'k': 1, 'controller': 'lq', 'rise_time': 0.25, 'time_to_contact': 0.12, 'impact_speed': 1.3,
+             'contact_jerk': 44.0},
+            {'k': 2, 'controller': 'lq', 'rise_time': 0.5}]             # k3 missing in run 2
+    hil = [{'k': 1, 'controller': 'lq', 'rise_time': 0.23, 'time_to_contact': 0.20, 'impact_speed': 1.9,
+            'contact_jerk': 30.0},
+           {'k': 2, 'controller': 'lq', 'rise_time': 9.0},             # industrial in a reference run: not compared
+           {'k': 3, 'controller': 'lq', 'rise_time': 9.0}]             # not in every reference run: not compared
+    a = agreement(hil, [run1, run2], 0.0290, [0.0300, 0.0305], 'lq')
+    assert a['manoeuvres_compared'] == [1] and a['reference_runs'] == 2
+    rt, ttc, imp, jerk, al = (a[m] for m in ('rise_time', 'time_to_contact', 'impact_speed', 'contact_jerk',
+                                             'alpha_hat_final'))
+    assert rt['max_excess'] == 0.0 and rt['ok'] and rt['reference_spread'] == pytest.approx(0.05)   # inside
+    assert ttc['max_excess'] == pytest.approx(0.08) and ttc['ok'] is False             # 0.20 - 0.12 > 0.03
+    assert imp['max_excess'] == pytest.approx(0.6) and imp['ok'] is False              # 1.9 - 1.3 > 0.5
+    assert jerk['max_excess'] == pytest.approx(0.25) and jerk['ok']                    # (40 - 30) / 40
+    assert al['max_excess'] == pytest.approx(1 / 30) and al['ok']                      # (0.030 - 0.029) / 0.030
     assert a['ok'] is False and set(TOLERANCES) <= set(a)
+    # one reference run, as before: its values are the range
+    one = agreement(hil, run1, 0.0290, 0.0300, 'lq')
+    assert one['reference_runs'] == 1 and one['manoeuvres_compared'] == [1, 3]     # k3: in the one run
+    assert one['rise_time']['max_excess'] == pytest.approx(8.7) and one['rise_time']['reference_spread'] == 0.0
+    assert one['time_to_contact']['max_excess'] == pytest.approx(0.10)                 # 0.20 - 0.10
 
 
 def test_bus_monitor_matches_requests_by_alive_counter():
@@ -273,3 +286,25 @@ def test_vehicle_side_runs_above_the_nodes_where_permitted():
     runner.spawn('other', ['python'], priority=60)
     assert spawned == [('can_plant', ['chrt', '-f', '60', 'python', '-m', 'powertrain_sim.can_plant']),
                        ('other', ['python'])]
+
+
+def test_hil_with_a_lockstep_reference_run_in_its_own_process(tmp_path):
+    """--reference-runs 1 on a 6 s drive: the lockstep reference runs in a spawned process (its own ROS
+    context), its rows and alpha_hat come back into the summary, and the agreement is judged against it
+    (6 s: the law has not taken over yet, so only alpha_hat is compared)."""
+    out = tmp_path / 'out'
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(next_domain('hil')))
+    res = subprocess.run([sys.executable, '-m', 'backlash_controller.hil', '--out', str(out), '--seconds', '6',
+                          '--bus', 'remote', '--reference-runs', '1'], capture_output=True, text=True, timeout=300,
+                         env=env, cwd=REPO)
+    assert res.returncode in (0, 3), res.stdout[-3000:] + res.stderr[-3000:]
+    s = json.loads((out / 'summary.json').read_text())
+    ref = s['reference']
+    assert ref['runs'] == 1 and len(ref['all_runs']) == 1 and ref['manoeuvres'] == ref['all_runs'][0]['manoeuvres']
+    assert len(ref['manoeuvres']) >= 2 and ref['manoeuvres'][0]['kind'] == 'tip_in'
+    a = s['agreement']
+    assert a['reference_runs'] == 1 and a['alpha_hat_final']['compared'] == 1
+    assert a['alpha_hat_final']['max_excess'] == pytest.approx(
+        abs(s['alpha_hat_final'] - ref['alpha_hat_final']) / ref['alpha_hat_final'], rel=1e-9)
+    assert (res.returncode == 0) == a['ok']
+    assert 'lockstep reference 1 of 1' in res.stdout and (out / 'logs' / 'lockstep_0').is_dir()

@@ -34,12 +34,15 @@ The bus (``--bus``):
   here; every process is a ``remote`` client of it) -- what CI runs;
 - ``auto`` (default): ``vcan`` if ``vcan0`` exists, else ``remote``.
 
-The lockstep reference (``--no-reference`` skips it) is the topic graph of
+The lockstep reference (``--reference-runs``, 3; ``--no-reference`` skips it) is the topic graph of
 ``make demo`` on the same drive, run first, with the actuation timing of the
 vehicle side (``sim_closed_loop_ecs_hold.yaml``: a request acts from the ECS
 period after the sample it answers, and the estimators take the request in
 force, as over CAN; ``make demo``'s plant applies it from that sample, which in
-the ROS-free loop halves the impact speed). ``OUT`` is written whole or not
+the ROS-free loop halves the impact speed). The lockstep runs differ among
+themselves (the order in which messages meet moves a tip-out), so HIL is
+judged against the range the reference runs span, per manoeuvre, widened by
+the tolerance (:func:`agreement`). ``OUT`` is written whole or not
 at all. Exit code 0; 3 when a figure disagrees with the lockstep demo beyond
 its tolerance (the result is written and says which); 2 on bad options; 1
 when the graph failed (``OUT`` untouched, logs in ``OUT.failed-logs``).
@@ -54,7 +57,7 @@ import time
 from pathlib import Path
 from typing import Optional, Sequence
 
-from backlash_common.cli import EXIT_INVALID, run_main, seed_int, single_threaded_blas
+from backlash_common.cli import EXIT_INVALID, bounded_int, run_main, seed_int, single_threaded_blas
 from backlash_common.outdir import ResultDir, add_out_options, check_target
 
 single_threaded_blas()
@@ -77,8 +80,9 @@ VEHICLE_SIDE_PRIORITY = 60
 #: ECS_TORQUE and TORQUE_REQUEST frame ids (config/can/backlash.dbc)
 ECS_ID, REQUEST_ID = 0x110, 0x120
 
-#: HIL vs the lockstep demo, per manoeuvre the configured law ran alone (both runs):
-#: metric -> (kind, tolerance); 'abs' in the metric's unit, 'rel' a fraction of the lockstep value.
+#: HIL vs the lockstep demo, per manoeuvre the configured law ran alone (in HIL and every reference run):
+#: metric -> (kind, tolerance) beyond the range of the reference runs; 'abs' in the metric's unit,
+#: 'rel' a fraction of the range's nearer edge.
 TOLERANCES = {
     'alpha_hat_final': ('rel', 0.05),
     'rise_time': ('abs', 0.05),             # s
@@ -148,28 +152,72 @@ class BusMonitor:
         return out
 
 
-def agreement(hil_rows: list, ref_rows: list, hil_alpha: Optional[float], ref_alpha: Optional[float],
-              law: str) -> dict:
-    """Per metric of :data:`TOLERANCES`: the largest HIL - lockstep difference and whether it is within.
+def _excess(h: float, lo: float, hi: float, kind: str) -> float:
+    """How far ``h`` lies outside ``[lo, hi]``: in the metric's unit ('abs') or as a fraction of the
+    nearer edge's magnitude ('rel'); 0 inside."""
+    below, above = max(lo - h, 0.0), max(h - hi, 0.0)
+    if kind == 'rel':
+        below = below / abs(lo) if below and lo else below
+        above = above / abs(hi) if above and hi else above
+    return float(max(below, above))
 
-    Compared are the manoeuvres the configured ``law`` ran alone in both runs (same index k).
+
+def agreement(hil_rows: list, ref_runs: list, hil_alpha: Optional[float], ref_alphas: list,
+              law: str) -> dict:
+    """Per metric of :data:`TOLERANCES`: how far HIL lies outside the lockstep runs' own range.
+
+    The lockstep demo is not repeatable to the last digit (its tip-outs are sensitive to the
+    order in which messages meet: over five runs of the 30 s demo drive one tip-out's rise time
+    spanned 0.147-0.332 s and its impact speed 0.40-1.01 m/s), so one HIL run is compared with the
+    band the reference runs span, per manoeuvre: ``[min, max]`` over ``ref_runs``, widened by the
+    tolerance. Compared are the manoeuvres the configured ``law`` ran alone in HIL and in every
+    reference run (same index k).
+
+    Parameters
+    ----------
+    hil_rows : list of dict
+        The HIL run's manoeuvre rows (``demo.manoeuvre_table``).
+    ref_runs : list of list of dict
+        The rows of each reference run (one list per run; a single run's list of dicts is taken
+        as one run).
+    hil_alpha : float or None
+        HIL's final alpha_hat (rad).
+    ref_alphas : list of float or None
+        Each reference run's final alpha_hat (a single float is one run).
+    law : str
+        The configured law.
+
+    Returns
+    -------
+    dict
+        ``manoeuvres_compared``, ``reference_runs``, per metric ``{kind, tolerance, max_excess,
+        max_difference, reference_spread, ok, compared}`` (``max_excess``: beyond the band, the
+        figure judged; ``max_difference``: to the nearest reference value (the same, kept for
+        readers of earlier summaries); ``reference_spread``: the widest band of the reference
+        runs' own, in the metric's unit), and ``ok`` over all.
     """
-    ref = {r['k']: r for r in ref_rows if r.get('controller') == law}
-    pairs = [(r, ref[r['k']]) for r in hil_rows if r.get('controller') == law and r['k'] in ref]
-    out = {'manoeuvres_compared': [r['k'] for r, _ in pairs]}
+    if ref_runs and isinstance(ref_runs[0], dict):
+        ref_runs = [ref_runs]
+    if not isinstance(ref_alphas, (list, tuple)):
+        ref_alphas = [ref_alphas]
+    refs = [{r['k']: r for r in rows if r.get('controller') == law} for rows in ref_runs]
+    rows = [r for r in hil_rows if r.get('controller') == law and refs and all(r['k'] in ref for ref in refs)]
+    out = {'manoeuvres_compared': [r['k'] for r in rows], 'reference_runs': len(refs)}
     for metric, (kind, tol) in TOLERANCES.items():
         if metric == 'alpha_hat_final':
-            diffs = [] if hil_alpha is None or ref_alpha is None else [(hil_alpha, ref_alpha)]
+            alphas = [a for a in ref_alphas if a is not None]
+            cases = [] if hil_alpha is None or not alphas else [(hil_alpha, alphas)]
         else:
-            diffs = [(h.get(metric), r.get(metric)) for h, r in pairs
-                     if h.get(metric) is not None and r.get(metric) is not None]
-        if not diffs:
-            out[metric] = {'kind': kind, 'tolerance': tol, 'max_difference': None, 'ok': None, 'compared': 0}
+            cases = [(h.get(metric), [ref[h['k']].get(metric) for ref in refs]) for h in rows]
+            cases = [(h, v) for h, v in cases if h is not None and v and all(x is not None for x in v)]
+        if not cases:
+            out[metric] = {'kind': kind, 'tolerance': tol, 'max_excess': None, 'max_difference': None,
+                           'reference_spread': None, 'ok': None, 'compared': 0}
             continue
-        d = [abs(h - r) / abs(r) if kind == 'rel' and r else abs(h - r) for h, r in diffs]
-        worst = float(max(d))
-        out[metric] = {'kind': kind, 'tolerance': tol, 'max_difference': worst, 'ok': worst <= tol,
-                       'compared': len(d)}
+        worst = max(_excess(h, min(v), max(v), kind) for h, v in cases)
+        spread = max(max(v) - min(v) for _, v in cases)
+        out[metric] = {'kind': kind, 'tolerance': tol, 'max_excess': worst, 'max_difference': worst,
+                       'reference_spread': float(spread), 'ok': worst <= tol, 'compared': len(cases)}
     out['ok'] = all(v['ok'] is not False for k, v in out.items() if isinstance(v, dict))
     return out
 
@@ -437,13 +485,14 @@ def format_realtime(f: dict) -> str:
 def format_agreement(a: dict) -> str:
     """The comparison with the lockstep demo as lines."""
     from .report import fmt
-    lines = [f'\nAgreement with the lockstep demo (manoeuvres {a["manoeuvres_compared"]}):']
+    lines = [f'\nAgreement with the lockstep demo ({a["reference_runs"]} reference runs; manoeuvres '
+             f'{a["manoeuvres_compared"]}): how far HIL lies outside the range of the reference runs']
     for metric, (kind, tol) in TOLERANCES.items():
         v = a[metric]
         unit = ' (relative)' if kind == 'rel' else ''
         state = 'n/a' if v['ok'] is None else ('ok' if v['ok'] else 'OUTSIDE')
-        lines.append(f'  {metric:<16} max difference {fmt(v["max_difference"], 4)}{unit}, tolerance {tol:g}: '
-                     f'{state}')
+        lines.append(f'  {metric:<16} beyond the range {fmt(v["max_excess"], 4)}{unit}, tolerance {tol:g}: '
+                     f'{state}   (widest range of the reference runs: {fmt(v["reference_spread"], 4)})')
     return '\n'.join(lines)
 
 
@@ -469,7 +518,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument('--no-vehicle-priority', dest='vehicle_priority', action='store_false',
                    help='run the vehicle side and the bus at normal priority (default: SCHED_FIFO '
                    f'{VEHICLE_SIDE_PRIORITY}, above the nodes, where permitted)')
-    p.add_argument('--no-reference', action='store_true', help='skip the lockstep reference run')
+    p.add_argument('--reference-runs', type=bounded_int('--reference-runs', 1, 10), default=3,
+                   help='lockstep reference runs (1-10; default 3): HIL is judged against the range they span')
+    p.add_argument('--no-reference', action='store_true', help='skip the lockstep reference runs')
     p.add_argument('--echo', action='store_true', help='echo the node logs')
     args = p.parse_args(argv)
     out: Path = check_target(args.out, args.force)
@@ -493,22 +544,34 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 REFERENCE_GRAPH = 'sim_closed_loop_ecs_hold.yaml'
 
 
-def _reference(args, tmp: Path) -> tuple[list, Optional[float], float]:
-    """The lockstep demo on the same drive: its manoeuvre rows, final alpha_hat, wall time."""
+def _reference(args, tmp: Path, i: int = 0) -> tuple[list, Optional[float], float]:
+    """Lockstep run ``i`` of the demo on the same drive: its manoeuvre rows, final alpha_hat, wall time."""
     from backlash_common.vehicle import default_vehicle
     from powertrain_sim.demo import GraphFailed
     from powertrain_sim.scenarios import make_profile
 
     from .demo import drive_overrides, manoeuvre_table, run_graph
     wall = time.monotonic()
-    rec, code = run_graph(drive_overrides(args), args.seconds * 10 + 120, tmp / 'logs' / 'lockstep', echo=args.echo,
-                          config=REFERENCE_GRAPH)
+    rec, code = run_graph(drive_overrides(args), args.seconds * 10 + 120, tmp / 'logs' / f'lockstep_{i}',
+                          echo=args.echo, config=REFERENCE_GRAPH)
     truth = rec.truth_arrays()
     if code != 0 or not len(truth['t']):
         raise GraphFailed(f'the lockstep reference failed (exit code {code})')
     profile = make_profile('estimation_drive', args.seconds, seed=args.seed)
     rows = manoeuvre_table(truth, profile, rec.status, rec.size, rec.state, default_vehicle().i)
     return rows, (rec.size[-1][2] if rec.size else None), time.monotonic() - wall
+
+
+def _isolated(fn, *args):
+    """``fn(*args)`` in a fresh (spawned) process: every lockstep reference gets its own ROS context.
+
+    Run one after the other in this process, the fourth context (the HIL's own recorder, after three
+    references) once discovered none of the graph's topics within 60 s (1 of 3 runs).
+    """
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context('spawn')) as pool:
+        return pool.submit(fn, *args).result()
 
 
 def _run(args, tmp: Path, out: Path, bus: str) -> bool:
@@ -519,11 +582,11 @@ def _run(args, tmp: Path, out: Path, bus: str) -> bool:
 
     from .closed_loop import drive_summary
     from .demo import _plots, format_table, manoeuvre_table
-    ref_rows, ref_alpha, ref_wall = [], None, None
-    if not args.no_reference:
-        print(f'hil: lockstep reference ({args.controller}, {args.seconds:g} s estimation drive, topic graph) ...',
-              flush=True)
-        ref_rows, ref_alpha, ref_wall = _reference(args, tmp)
+    refs = []                        # (rows, alpha_hat_final, wall s) per reference run
+    for i in range(0 if args.no_reference else args.reference_runs):
+        print(f'hil: lockstep reference {i + 1} of {args.reference_runs} ({args.controller}, {args.seconds:g} s '
+              'estimation drive, topic graph) ...', flush=True)
+        refs.append(_isolated(_reference, args, tmp, i))
     where = {'remote': 'python-can-remote server on 127.0.0.1 (virtual bus)', 'vcan': f'SocketCAN {args.channel}',
              'virtual': "python-can's virtual bus, one process"}[bus]
     print(f'hil: closed loop on CAN ({where}): can_plant <-> can_bridge, 2 prefilters, size and state '
@@ -554,7 +617,8 @@ def _run(args, tmp: Path, out: Path, bus: str) -> bool:
     totals = drive_summary(rows, {'t': np.array([s[0] for s in rec.status]), 'u': u}, profile,
                            law=args.controller)
     alpha_final = rec.size[-1][2] if rec.size else None
-    agree = agreement(rows, ref_rows, alpha_final, ref_alpha, args.controller) if ref_rows else None
+    agree = agreement(rows, [r[0] for r in refs], alpha_final, [r[1] for r in refs], args.controller) \
+        if refs else None
     summary = {
         'controller': args.controller, 'inputs': 'estimated, from CAN frames', 'seconds': args.seconds,
         'seed': args.seed, 'alpha_true': args.alpha, 'alpha_initial_guess': args.initial_alpha,
@@ -567,8 +631,10 @@ def _run(args, tmp: Path, out: Path, bus: str) -> bool:
         'in_vehicle_processes': 'one (composed)' if getattr(args, 'composed', False) and bus != 'virtual'
         else ('one with the vehicle side' if bus == 'virtual' else 'one per node'),
         'realtime': rt, 'wall_time_s': wall,
-        'reference': None if not ref_rows else {'mode': f'lockstep ({REFERENCE_GRAPH})', 'manoeuvres': ref_rows,
-                                                'alpha_hat_final': ref_alpha, 'wall_time_s': ref_wall},
+        'reference': None if not refs else {
+            'mode': f'lockstep ({REFERENCE_GRAPH})', 'runs': len(refs),
+            'manoeuvres': refs[0][0], 'alpha_hat_final': refs[0][1], 'wall_time_s': refs[0][2],   # the first run
+            'all_runs': [{'manoeuvres': r[0], 'alpha_hat_final': r[1], 'wall_time_s': r[2]} for r in refs]},
         'agreement': agree, 'tolerances': {k: {'kind': a, 'tolerance': b} for k, (a, b) in TOLERANCES.items()},
         'decisions': [(s[0], s[6]) for s in rec.status if s[6]][:200],
     }

@@ -308,3 +308,6 @@ def test_hil_with_a_lockstep_reference_run_in_its_own_process(tmp_path):
         abs(s['alpha_hat_final'] - ref['alpha_hat_final']) / ref['alpha_hat_final'], rel=1e-9)
     assert (res.returncode == 0) == a['ok']
     assert 'lockstep reference 1 of 1' in res.stdout and (out / 'logs' / 'lockstep_0').is_dir()
+    # the reference's truth is kept beside HIL's, with the acceleration the control metrics use
+    ref_truth = np.genfromtxt(out / 'reference' / 'run_0' / 'truth.csv', delimiter=',', names=True)
+    assert 'accel' in ref_truth.dtype.names and ref_truth['t'][-1] == pytest.approx(6.0, abs=0.02)

@@ -22,7 +22,8 @@ seed, true and initial alpha), and writes
   ``python -m backlash_estimator.replay OUT/bus.blf --vehicle ...`` replays
   it, ``python -m can.player`` plays it onto a bus again;
 - ``OUT/truth.csv``, ``OUT/ecs.csv``, ``OUT/can_plant.json`` (the vehicle
-  side) and ``OUT/logs/`` (every process's log).
+  side), ``OUT/reference/run_I/truth.csv`` and ``ecs.csv`` (each lockstep
+  reference run's) and ``OUT/logs/`` (every process's log).
 
 The bus (``--bus``):
 
@@ -559,6 +560,8 @@ def _reference(args, tmp: Path, i: int = 0) -> tuple[list, Optional[float], floa
         raise GraphFailed(f'the lockstep reference failed (exit code {code})')
     profile = make_profile('estimation_drive', args.seconds, seed=args.seed)
     rows = manoeuvre_table(truth, profile, rec.status, rec.size, rec.state, default_vehicle().i)
+    rec.out_dir = str(tmp / 'reference' / f'run_{i}')     # its truth beside HIL's: where a manoeuvre parts
+    rec.save()
     return rows, (rec.size[-1][2] if rec.size else None), time.monotonic() - wall
 
 

@@ -155,8 +155,8 @@ def test_agreement_judges_hil_against_the_range_of_the_reference_runs():
     assert jerk['max_excess'] == pytest.approx(0.25) and jerk['ok']                    # (40 - 30) / 40
     assert al['max_excess'] == pytest.approx(1 / 30) and al['ok']                      # (0.030 - 0.029) / 0.030
     assert a['ok'] is False and set(TOLERANCES) <= set(a)
-    # one reference run, as before: its values are the range
-    one = agreement(hil, run1, 0.0290, 0.0300, 'lq')
+    # one reference run: its values are the range
+    one = agreement(hil, [run1], 0.0290, [0.0300], 'lq')
     assert one['reference_runs'] == 1 and one['manoeuvres_compared'] == [1, 3]     # k3: in the one run
     assert one['rise_time']['max_excess'] == pytest.approx(8.7) and one['rise_time']['reference_spread'] == 0.0
     assert one['time_to_contact']['max_excess'] == pytest.approx(0.10)                 # 0.20 - 0.10

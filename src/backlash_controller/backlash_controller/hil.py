@@ -179,12 +179,11 @@ def agreement(hil_rows: list, ref_runs: list, hil_alpha: Optional[float], ref_al
     hil_rows : list of dict
         The HIL run's manoeuvre rows (``demo.manoeuvre_table``).
     ref_runs : list of list of dict
-        The rows of each reference run (one list per run; a single run's list of dicts is taken
-        as one run).
+        The rows of each reference run (one list per run).
     hil_alpha : float or None
         HIL's final alpha_hat (rad).
     ref_alphas : list of float or None
-        Each reference run's final alpha_hat (a single float is one run).
+        Each reference run's final alpha_hat (rad).
     law : str
         The configured law.
 
@@ -192,15 +191,10 @@ def agreement(hil_rows: list, ref_runs: list, hil_alpha: Optional[float], ref_al
     -------
     dict
         ``manoeuvres_compared``, ``reference_runs``, per metric ``{kind, tolerance, max_excess,
-        max_difference, reference_spread, ok, compared}`` (``max_excess``: beyond the band, the
-        figure judged; ``max_difference``: to the nearest reference value (the same, kept for
-        readers of earlier summaries); ``reference_spread``: the widest band of the reference
-        runs' own, in the metric's unit), and ``ok`` over all.
+        reference_spread, ok, compared}`` (``max_excess``: beyond the band, the figure judged;
+        ``reference_spread``: the widest band of the reference runs' own, in the metric's unit),
+        and ``ok`` over all.
     """
-    if ref_runs and isinstance(ref_runs[0], dict):
-        ref_runs = [ref_runs]
-    if not isinstance(ref_alphas, (list, tuple)):
-        ref_alphas = [ref_alphas]
     refs = [{r['k']: r for r in rows if r.get('controller') == law} for rows in ref_runs]
     rows = [r for r in hil_rows if r.get('controller') == law and refs and all(r['k'] in ref for ref in refs)]
     out = {'manoeuvres_compared': [r['k'] for r in rows], 'reference_runs': len(refs)}
@@ -212,13 +206,13 @@ def agreement(hil_rows: list, ref_runs: list, hil_alpha: Optional[float], ref_al
             cases = [(h.get(metric), [ref[h['k']].get(metric) for ref in refs]) for h in rows]
             cases = [(h, v) for h, v in cases if h is not None and v and all(x is not None for x in v)]
         if not cases:
-            out[metric] = {'kind': kind, 'tolerance': tol, 'max_excess': None, 'max_difference': None,
-                           'reference_spread': None, 'ok': None, 'compared': 0}
+            out[metric] = {'kind': kind, 'tolerance': tol, 'max_excess': None, 'reference_spread': None,
+                           'ok': None, 'compared': 0}
             continue
         worst = max(_excess(h, min(v), max(v), kind) for h, v in cases)
         spread = max(max(v) - min(v) for _, v in cases)
-        out[metric] = {'kind': kind, 'tolerance': tol, 'max_excess': worst, 'max_difference': worst,
-                       'reference_spread': float(spread), 'ok': worst <= tol, 'compared': len(cases)}
+        out[metric] = {'kind': kind, 'tolerance': tol, 'max_excess': worst, 'reference_spread': float(spread),
+                       'ok': worst <= tol, 'compared': len(cases)}
     out['ok'] = all(v['ok'] is not False for k, v in out.items() if isinstance(v, dict))
     return out
 
@@ -631,8 +625,8 @@ def _run(args, tmp: Path, out: Path, bus: str) -> bool:
         'bus': {'kind': bus, 'interface': run['iface'], 'channel': run['channel'], 'log': 'bus.blf',
                 'frames_seen_by_monitor': run['monitor'].frames},
         'vehicle_side_sched_fifo': run.get('vehicle_priority') or None,
-        'in_vehicle_processes': 'one (composed)' if getattr(args, 'composed', False) and bus != 'virtual'
-        else ('one with the vehicle side' if bus == 'virtual' else 'one per node'),
+        'in_vehicle_processes': ('one with the vehicle side' if bus == 'virtual' else
+                                 'one (composed)' if args.composed else 'one per node'),
         'realtime': rt, 'wall_time_s': wall,
         'reference': None if not refs else {
             'mode': f'lockstep ({REFERENCE_GRAPH})', 'runs': len(refs),

@@ -14,6 +14,7 @@ caller set it, so DDS traffic stays on this machine.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import signal
@@ -34,18 +35,13 @@ from backlash_common.yamlio import safe_load
 __all__ = ['GraphRunner', 'realtime_permitted', 'node_command', 'node_ros_args', 'parse_set', 'main']
 
 
-_RT_PERMITTED: list = []     # realtime_permitted(), checked once per process
-
-
+@functools.cache
 def realtime_permitted() -> bool:
-    """Whether ``chrt -f`` (SCHED_FIFO) may be used here (checked once, with ``chrt -f 1 true``)."""
-    if not _RT_PERMITTED:
-        try:
-            ok = subprocess.run(['chrt', '-f', '1', 'true'], capture_output=True, timeout=10).returncode == 0
-        except (OSError, subprocess.SubprocessError):
-            ok = False
-        _RT_PERMITTED.append(ok)
-    return _RT_PERMITTED[0]
+    """Whether ``chrt -f`` (SCHED_FIFO) may be used here (checked once per process, with ``chrt -f 1 true``)."""
+    try:
+        return subprocess.run(['chrt', '-f', '1', 'true'], capture_output=True, timeout=10).returncode == 0
+    except (OSError, subprocess.SubprocessError):
+        return False
 
 
 def node_command(node: NodeSpec, namespace: str, inline_file: Optional[Path]) -> list:

@@ -132,34 +132,63 @@ def test_hil_on_vcan0(tmp_path):
     assert s['bus']['interface'] == 'socketcan' and s['realtime']['requests_matched'] > 0
 
 
-def test_agreement_judges_hil_against_the_range_of_the_reference_runs():
+def _rows(*rows):
+    keys = ('k', 'kind', 'controller', 'rise_time', 'time_to_contact', 'impact_speed', 'contact_jerk')
+    return [dict(zip(keys, r)) for r in rows]
+
+
+def test_agreement_judges_the_median_per_kind_against_the_range_of_the_reference_runs():
     from backlash_controller.hil import TOLERANCES, agreement
-    run1 = [{'k': 1, 'controller': 'lq', 'rise_time': 0.20, 'time_to_contact': 0.10, 'impact_speed': 1.0,
-             'contact_jerk': 40.0},
-            {'k': 2, 'controller': 'industrial', 'rise_time': 0.5},
-            {'k': 3, 'controller': 'lq', 'rise_time': 0.3}]
-    run2 = [{'k': 1, 'controller': 'lq', 'rise_time': 0.25, 'time_to_contact': 0.12, 'impact_speed': 1.3,
-             'contact_jerk': 44.0},
-            {'k': 2, 'controller': 'lq', 'rise_time': 0.5}]             # k3 missing in run 2
-    hil = [{'k': 1, 'controller': 'lq', 'rise_time': 0.23, 'time_to_contact': 0.20, 'impact_speed': 1.9,
-            'contact_jerk': 30.0},
-           {'k': 2, 'controller': 'lq', 'rise_time': 9.0},             # industrial in a reference run: not compared
-           {'k': 3, 'controller': 'lq', 'rise_time': 9.0}]             # not in every reference run: not compared
+    run1 = _rows((1, 'tip_in', 'lq', 0.20, 0.10, 1.0, 40.0), (4, 'tip_in', 'lq', 0.30, 0.14, 1.2, 50.0),
+                 (6, 'tip_in', 'lq', 0.22, 0.11, 1.1, 45.0), (5, 'tip_out', 'lq', 0.15, 0.20, -0.8, 20.0),
+                 (2, 'tip_in', 'industrial', 0.5), (3, 'tip_in', 'lq', 0.3))
+    run2 = _rows((1, 'tip_in', 'lq', 0.25, 0.12, 1.3, 44.0), (4, 'tip_in', 'lq', 0.28, 0.16, 1.1, 48.0),
+                 (6, 'tip_in', 'lq', 0.21, 0.13, 1.2, 46.0), (5, 'tip_out', 'lq', 0.17, 0.22, -0.9, 22.0),
+                 (2, 'tip_in', 'lq', 0.5))                                      # k3 missing in run 2
+    hil = _rows((1, 'tip_in', 'lq', 0.23, 0.20, 1.9, 28.0),
+                (4, 'tip_in', 'lq', 0.90, 0.15, 1.2, 46.0),                     # one manoeuvre rises late
+                (6, 'tip_in', 'lq', 0.24, 0.19, 1.3, 40.0), (5, 'tip_out', 'lq', 0.16, 0.21, -0.85, 21.0),
+                (2, 'tip_in', 'lq', 9.0),              # industrial in a reference run: not compared
+                (3, 'tip_in', 'lq', 9.0))              # not in every reference run: not compared
     a = agreement(hil, [run1, run2], 0.0290, [0.0300, 0.0305], 'lq')
-    assert a['manoeuvres_compared'] == [1] and a['reference_runs'] == 2
+    assert a['manoeuvres_compared'] == [1, 4, 6, 5] and a['reference_runs'] == 2
     rt, ttc, imp, jerk, al = (a[m] for m in ('rise_time', 'time_to_contact', 'impact_speed', 'contact_jerk',
                                              'alpha_hat_final'))
-    assert rt['max_excess'] == 0.0 and rt['ok'] and rt['reference_spread'] == pytest.approx(0.05)   # inside
-    assert ttc['max_excess'] == pytest.approx(0.08) and ttc['ok'] is False             # 0.20 - 0.12 > 0.03
-    assert imp['max_excess'] == pytest.approx(0.6) and imp['ok'] is False              # 1.9 - 1.3 > 0.5
-    assert jerk['max_excess'] == pytest.approx(0.25) and jerk['ok']                    # (40 - 30) / 40
+    # tip-in rise time: medians 0.22 and 0.25 in the references, 0.24 in HIL (k4's 0.90 does not move it)
+    assert rt['per_kind']['tip_in'] == {'hil': pytest.approx(0.24), 'reference_min': pytest.approx(0.22),
+                                        'reference_max': pytest.approx(0.25), 'excess': 0.0, 'manoeuvres': 3}
+    assert rt['max_excess'] == 0.0 and rt['ok'] and rt['reference_spread'] == pytest.approx(0.03)
+    # every HIL tip-in reaches contact later: median 0.19 against 0.11-0.13 -> 0.06 > 0.05
+    assert ttc['max_excess'] == pytest.approx(0.06) and ttc['ok'] is False
+    assert imp['max_excess'] == pytest.approx(0.1) and imp['ok']                       # 1.3 - 1.2
+    assert jerk['max_excess'] == pytest.approx(5 / 45) and jerk['ok']                  # (45 - 40) / 45
+    assert jerk['per_kind']['tip_out']['excess'] == 0.0 and jerk['compared'] == 2
     assert al['max_excess'] == pytest.approx(1 / 30) and al['ok']                      # (0.030 - 0.029) / 0.030
     assert a['ok'] is False and set(TOLERANCES) <= set(a)
-    # one reference run: its values are the range
+    # the single manoeuvres outside their own range by more than the tolerance: listed, not judged
+    assert {(m['k'], m['metric']) for m in a['manoeuvres_outside']} == {
+        (4, 'rise_time'), (1, 'time_to_contact'), (6, 'time_to_contact'), (1, 'impact_speed'), (1, 'contact_jerk')}
+    k4 = next(m for m in a['manoeuvres_outside'] if m['k'] == 4)
+    assert k4['excess'] == pytest.approx(0.60) and k4['reference_range'] == [0.28, 0.30]
+    # later contact in k1 only (k4, k6 moved back inside): the median stays inside, k1 is listed
+    hil_one_late = [dict(r, time_to_contact=r['time_to_contact'] - 0.07 * (r['k'] in (4, 6))) for r in hil[:4]]
+    b = agreement(hil_one_late, [run1, run2], 0.0290, [0.0300, 0.0305], 'lq')
+    assert b['time_to_contact']['ok'] and b['ok']
+    assert (1, 'time_to_contact') in {(m['k'], m['metric']) for m in b['manoeuvres_outside']}
+    assert a['law_not_run'] == {'manoeuvres': [], 'tolerance': 1, 'ok': True}
+    # HIL never let the law take over (a loop too slow): nothing compared, and that disagrees
+    never = [dict(r, controller='industrial') for r in hil]
+    c = agreement(never, [run1, run2], 0.0290, [0.0300, 0.0305], 'lq')
+    assert c['manoeuvres_compared'] == [] and c['rise_time']['ok'] is None
+    assert c['law_not_run'] == {'manoeuvres': [1, 4, 5, 6], 'tolerance': 1, 'ok': False} and c['ok'] is False
+    late = [dict(r, controller='industrial') if r['k'] == 1 else r for r in hil]   # one manoeuvre later
+    assert agreement(late, [run1, run2], 0.0290, [0.0300, 0.0305], 'lq')['law_not_run']['ok']
+    # one reference run: its medians are the range
     one = agreement(hil, [run1], 0.0290, [0.0300], 'lq')
-    assert one['reference_runs'] == 1 and one['manoeuvres_compared'] == [1, 3]     # k3: in the one run
-    assert one['rise_time']['max_excess'] == pytest.approx(8.7) and one['rise_time']['reference_spread'] == 0.0
-    assert one['time_to_contact']['max_excess'] == pytest.approx(0.10)                 # 0.20 - 0.10
+    assert one['reference_runs'] == 1 and one['manoeuvres_compared'] == [1, 4, 6, 5, 3]   # k3: in the one run
+    assert one['rise_time']['per_kind']['tip_in']['hil'] == pytest.approx((0.24 + 0.90) / 2)
+    assert one['rise_time']['max_excess'] == pytest.approx(0.57 - 0.26)
+    assert one['rise_time']['reference_spread'] == 0.0
 
 
 def test_bus_monitor_matches_requests_by_alive_counter():

@@ -42,8 +42,9 @@ period after the sample it answers, and the estimators take the request in
 force, as over CAN; ``make demo``'s plant applies it from that sample, which in
 the ROS-free loop halves the impact speed). The lockstep runs differ among
 themselves (the order in which messages meet moves a tip-out), so HIL is
-judged against the range the reference runs span, per manoeuvre, widened by
-the tolerance (:func:`agreement`). ``OUT`` is written whole or not
+judged against the range the reference runs span, widened by the tolerance,
+on each control metric's median per manoeuvre kind (:func:`agreement`; single
+manoeuvres outside their own range are listed, not judged). ``OUT`` is written whole or not
 at all. Exit code 0; 3 when a figure disagrees with the lockstep demo beyond
 its tolerance (the result is written and says which); 2 on bad options; 1
 when the graph failed (``OUT`` untouched, logs in ``OUT.failed-logs``).
@@ -81,16 +82,30 @@ VEHICLE_SIDE_PRIORITY = 60
 #: ECS_TORQUE and TORQUE_REQUEST frame ids (config/can/backlash.dbc)
 ECS_ID, REQUEST_ID = 0x110, 0x120
 
-#: HIL vs the lockstep demo, per manoeuvre the configured law ran alone (in HIL and every reference run):
-#: metric -> (kind, tolerance) beyond the range of the reference runs; 'abs' in the metric's unit,
-#: 'rel' a fraction of the range's nearer edge.
+#: HIL vs the lockstep demo: metric -> (kind, tolerance) beyond the range the reference runs span; 'abs'
+#: in the metric's unit, 'rel' a fraction of the range's nearer edge. The control metrics are judged on
+#: their median per manoeuvre kind (tip-in, tip-out) over the manoeuvres the configured law ran alone in
+#: HIL and in every reference run (:func:`agreement`); alpha_hat on its final value.
+#: Measured (2026-12-23, 30 s demo drive, lq; BENCHMARKS.md "HIL agreement"): four lockstep reference
+#: runs, each judged against the other three, lie at most 0.013 s (rise time), 0.032 s (time to
+#: contact), 0.10 m/s (impact speed), 0.154 (contact jerk, relative) and 0.003 (alpha_hat, relative)
+#: outside; the demo's loop with the request acting one ECS period earlier (``make demo``'s plant, a
+#: real change of the actuation timing) lies 0.13-0.14 s, 0.015 s, 0.42 m/s, 0.34-0.36 and 0.01
+#: outside. Each tolerance sits above the first (the lockstep demo agrees with itself) and, where the
+#: metric sees a one-period change at all, below the second (that change is caught).
 TOLERANCES = {
     'alpha_hat_final': ('rel', 0.05),
     'rise_time': ('abs', 0.05),             # s
-    'time_to_contact': ('abs', 0.03),       # s
-    'impact_speed': ('abs', 0.5),           # rad/s
-    'contact_jerk': ('rel', 0.5),
+    'time_to_contact': ('abs', 0.05),       # s (blind to the one-period change: 0.015 s)
+    'impact_speed': ('abs', 0.2),           # m/s, wheel speed relative to the engine's at contact
+    'contact_jerk': ('rel', 0.25),
 }
+#: manoeuvres the reference runs ran the law alone in and HIL did not (it took over later, or fell
+#: back), at most: the takeover may come one manoeuvre later in real time (the lockstep references
+#: of 2026-12-23 ran it in the same 11 manoeuvres, 3-13, all four)
+LAW_NOT_RUN_TOLERANCE = 1
+#: manoeuvre kinds the control metrics are judged per (their signs and scales differ)
+KINDS = ('tip_in', 'tip_out')
 
 
 def choose_bus(bus: str, channel: str) -> str:
@@ -163,16 +178,26 @@ def _excess(h: float, lo: float, hi: float, kind: str) -> float:
     return float(max(below, above))
 
 
+def _values(rows: list, metric: str, kind: str, ks: list) -> list:
+    by_k = {r['k']: r for r in rows}
+    out = [by_k[k].get(metric) for k in ks if by_k[k].get('kind') == kind]
+    return [v for v in out if v is not None]
+
+
 def agreement(hil_rows: list, ref_runs: list, hil_alpha: Optional[float], ref_alphas: list,
               law: str) -> dict:
     """Per metric of :data:`TOLERANCES`: how far HIL lies outside the lockstep runs' own range.
 
-    The lockstep demo is not repeatable to the last digit (its tip-outs are sensitive to the
-    order in which messages meet: over five runs of the 30 s demo drive one tip-out's rise time
-    spanned 0.147-0.332 s and its impact speed 0.40-1.01 m/s), so one HIL run is compared with the
-    band the reference runs span, per manoeuvre: ``[min, max]`` over ``ref_runs``, widened by the
-    tolerance. Compared are the manoeuvres the configured ``law`` ran alone in HIL and in every
-    reference run (same index k).
+    The closed loop bifurcates at single manoeuvres, in lockstep as in HIL: over the five
+    references of 2026-12-21 one tip-out's rise time spanned 0.147-0.332 s and its impact speed
+    0.40-1.01 m/s; a tip-in whose first push after contact peaks 2 % under 0.9 a_ref rises 0.3 s
+    later (the rise time's threshold). One manoeuvre's value is therefore no verdict on the loop:
+    each control metric is judged on its **median per manoeuvre kind** over the manoeuvres compared
+    (those the configured ``law`` ran alone in HIL and in every reference run, same index k),
+    against ``[min, max]`` of the reference runs' medians, widened by the tolerance. A loop that is
+    systematically slower, harder or later (the request one period late doubles the impact speed)
+    moves the median; one bifurcated manoeuvre is listed in ``manoeuvres_outside`` (the manoeuvres
+    outside the per-manoeuvre range by more than the tolerance), not judged.
 
     Parameters
     ----------
@@ -190,29 +215,62 @@ def agreement(hil_rows: list, ref_runs: list, hil_alpha: Optional[float], ref_al
     Returns
     -------
     dict
-        ``manoeuvres_compared``, ``reference_runs``, per metric ``{kind, tolerance, max_excess,
-        reference_spread, ok, compared}`` (``max_excess``: beyond the band, the figure judged;
-        ``reference_spread``: the widest band of the reference runs' own, in the metric's unit),
-        and ``ok`` over all.
+        ``manoeuvres_compared``, ``reference_runs``, ``statistic``; per metric ``{kind, tolerance,
+        max_excess, reference_spread, ok, compared, per_kind}`` (``max_excess``: beyond the band,
+        the figure judged, the worse kind; ``reference_spread``: the widest band of the reference
+        medians, in the metric's unit; ``per_kind``: ``{hil, reference_min, reference_max,
+        excess, manoeuvres}`` per kind), ``manoeuvres_outside``, ``law_not_run`` (the manoeuvres every
+        reference ran the law in and HIL did not, judged against :data:`LAW_NOT_RUN_TOLERANCE`) and
+        ``ok`` over all.
     """
     refs = [{r['k']: r for r in rows if r.get('controller') == law} for rows in ref_runs]
     rows = [r for r in hil_rows if r.get('controller') == law and refs and all(r['k'] in ref for ref in refs)]
-    out = {'manoeuvres_compared': [r['k'] for r in rows], 'reference_runs': len(refs)}
+    ks = [r['k'] for r in rows]
+    out = {'manoeuvres_compared': ks, 'reference_runs': len(refs),
+           'statistic': 'median per manoeuvre kind (alpha_hat: final value)'}
+    outside = []
     for metric, (kind, tol) in TOLERANCES.items():
+        entry = {'kind': kind, 'tolerance': tol, 'max_excess': None, 'reference_spread': None, 'ok': None,
+                 'compared': 0}
+        out[metric] = entry
         if metric == 'alpha_hat_final':
             alphas = [a for a in ref_alphas if a is not None]
-            cases = [] if hil_alpha is None or not alphas else [(hil_alpha, alphas)]
-        else:
-            cases = [(h.get(metric), [ref[h['k']].get(metric) for ref in refs]) for h in rows]
-            cases = [(h, v) for h, v in cases if h is not None and v and all(x is not None for x in v)]
-        if not cases:
-            out[metric] = {'kind': kind, 'tolerance': tol, 'max_excess': None, 'reference_spread': None,
-                           'ok': None, 'compared': 0}
+            if hil_alpha is not None and alphas:
+                entry.update(max_excess=_excess(hil_alpha, min(alphas), max(alphas), kind),
+                             reference_spread=float(max(alphas) - min(alphas)), compared=1)
+                entry['ok'] = entry['max_excess'] <= tol
             continue
-        worst = max(_excess(h, min(v), max(v), kind) for h, v in cases)
-        spread = max(max(v) - min(v) for _, v in cases)
-        out[metric] = {'kind': kind, 'tolerance': tol, 'max_excess': worst, 'reference_spread': float(spread),
-                       'ok': worst <= tol, 'compared': len(cases)}
+        per_kind = {}
+        for mk in KINDS:
+            h = _values(rows, metric, mk, ks)
+            medians = [_values(list(ref.values()), metric, mk, ks) for ref in refs]
+            if not h or not all(medians):
+                continue
+            meds = [float(np.median(m)) for m in medians]
+            hm = float(np.median(h))
+            per_kind[mk] = {'hil': hm, 'reference_min': min(meds), 'reference_max': max(meds),
+                            'excess': _excess(hm, min(meds), max(meds), kind), 'manoeuvres': len(h)}
+        for r in rows:
+            v = r.get(metric)
+            vals = [ref[r['k']].get(metric) for ref in refs]
+            if v is None or any(x is None for x in vals):
+                continue
+            e = _excess(v, min(vals), max(vals), kind)
+            if e > tol:
+                outside.append({'k': r['k'], 't0': r.get('t0'), 'kind': r.get('kind'), 'metric': metric,
+                                'hil': v, 'reference_range': [min(vals), max(vals)], 'excess': e})
+        if per_kind:
+            worst = max(p['excess'] for p in per_kind.values())
+            entry.update(max_excess=worst, ok=worst <= tol, compared=len(per_kind), per_kind=per_kind,
+                         reference_spread=max(p['reference_max'] - p['reference_min'] for p in per_kind.values()))
+    out['manoeuvres_outside'] = outside
+    # the law must have run where every reference ran it: a loop too slow to let it take over (or one
+    # that fell back) compares no control metric at all, and that is a disagreement, not a pass
+    common = set.intersection(*(set(ref) for ref in refs)) if refs else set()
+    hil_law = {r['k'] for r in hil_rows if r.get('controller') == law}
+    not_run = sorted(common - hil_law)
+    out['law_not_run'] = {'manoeuvres': not_run, 'tolerance': LAW_NOT_RUN_TOLERANCE,
+                          'ok': len(not_run) <= LAW_NOT_RUN_TOLERANCE}
     out['ok'] = all(v['ok'] is not False for k, v in out.items() if isinstance(v, dict))
     return out
 
@@ -481,13 +539,23 @@ def format_agreement(a: dict) -> str:
     """The comparison with the lockstep demo as lines."""
     from .report import fmt
     lines = [f'\nAgreement with the lockstep demo ({a["reference_runs"]} reference runs; manoeuvres '
-             f'{a["manoeuvres_compared"]}): how far HIL lies outside the range of the reference runs']
+             f'{a["manoeuvres_compared"]}; control metrics: their median per manoeuvre kind): how far HIL '
+             'lies outside the range of the reference runs']
     for metric, (kind, tol) in TOLERANCES.items():
         v = a[metric]
         unit = ' (relative)' if kind == 'rel' else ''
         state = 'n/a' if v['ok'] is None else ('ok' if v['ok'] else 'OUTSIDE')
         lines.append(f'  {metric:<16} beyond the range {fmt(v["max_excess"], 4)}{unit}, tolerance {tol:g}: '
                      f'{state}   (widest range of the reference runs: {fmt(v["reference_spread"], 4)})')
+    nr = a.get('law_not_run')
+    if nr is not None:
+        lines.append(f'  law not run where every reference ran it: {len(nr["manoeuvres"])} manoeuvres '
+                     f'{nr["manoeuvres"]}, tolerance {nr["tolerance"]}: {"ok" if nr["ok"] else "OUTSIDE"}')
+    for m in a.get('manoeuvres_outside', []):
+        lo, hi = m['reference_range']
+        lines.append(f'  note: manoeuvre {m["k"]} ({m["kind"]} at {fmt(m["t0"], 2)} s) {m["metric"]} '
+                     f'{fmt(m["hil"], 4)} outside the references\' {fmt(lo, 4)}..{fmt(hi, 4)} '
+                     f'by {fmt(m["excess"], 4)} (not judged alone: one manoeuvre)')
     return '\n'.join(lines)
 
 

@@ -9,7 +9,9 @@ and the parameter files are looked up in share/backlash_common/config.
 
 Like the runner, the launch ends the whole graph as soon as one node exits
 (the plant exits at the end of its ``duration``): every node's ``on_exit`` is
-a Shutdown action whose reason names the node. A node with a ``priority`` in
+a Shutdown action whose reason names the node -- except a node with
+``respawn: true`` in the graph file, which gets ``Node(respawn=True,
+respawn_delay=...)`` instead and is restarted when it exits. A node with a ``priority`` in
 the graph file runs under ``chrt -f PRIORITY`` (SCHED_FIFO), as with the
 runner (the launch needs the permission: root or CAP_SYS_NICE).
 """
@@ -30,12 +32,16 @@ def _nodes(context, *args, **kwargs):
         if node.parameters:
             params.append(dict(node.parameters))
         extra = {'prefix': f'chrt -f {node.priority}'} if node.priority else {}
+        if node.respawn:
+            # restarted when it exits (as by run_graph): no Shutdown, which would fire at every exit
+            extra.update(respawn=True, respawn_delay=node.respawn_delay)
+        else:
+            # as run_graph does: one node exiting ends the whole graph
+            extra['on_exit'] = Shutdown(reason=f'node {node.name!r} exited')
         actions.append(Node(
             package=node.package, executable=node.executable, name=node.name,
             namespace=namespace or None, parameters=params,
-            remappings=list(node.remap.items()), output='screen', emulate_tty=True,
-            # as run_graph does: one node exiting ends the whole graph
-            on_exit=Shutdown(reason=f'node {node.name!r} exited'), **extra))
+            remappings=list(node.remap.items()), output='screen', emulate_tty=True, **extra))
     return actions
 
 

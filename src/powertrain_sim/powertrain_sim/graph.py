@@ -15,6 +15,11 @@ read it, so the two start the same processes with the same parameters::
         parameters: {duration: 4.0} # inline overrides (applied last)
         remap: {}                   # topic remappings, from: to
         priority: 0                 # optional: real-time priority (SCHED_FIFO 1-99; 0 normal)
+        respawn: false              # optional: restart the node when it exits (crash or kill)
+        respawn_delay: 1.0          # optional: wait this long before the restart (s)
+
+``respawn``/``respawn_delay`` are the names of ros2 launch's ``Node``
+arguments. A node without ``respawn`` that exits ends the whole graph.
 
 Parameter files are standard ROS 2 YAML (``/**: ros__parameters: ...``).
 """
@@ -23,13 +28,13 @@ from __future__ import annotations
 import dataclasses
 import re
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Optional, Sequence
 
 from backlash_common.yamlio import YamlError, load_yaml_file
 
 from backlash_common.vehicle import config_dir
 
-__all__ = ['NodeSpec', 'GraphSpec', 'load_graph', 'GraphError', 'resolve_config_path']
+__all__ = ['NodeSpec', 'GraphSpec', 'load_graph', 'GraphError', 'resolve_config_path', 'set_respawn']
 
 _NAME = re.compile(r'^[A-Za-z][A-Za-z0-9_]*$')
 
@@ -49,6 +54,8 @@ class NodeSpec:
     parameters: dict = dataclasses.field(default_factory=dict)
     remap: dict = dataclasses.field(default_factory=dict)
     priority: int = 0  # SCHED_FIFO priority of the process (1-99), 0: normal scheduling
+    respawn: bool = False      # restart the process when it exits
+    respawn_delay: float = 1.0  # wait before a restart (s)
 
     @property
     def module(self) -> str:
@@ -111,7 +118,8 @@ def load_graph(path: str | Path, overrides: Optional[dict] = None) -> GraphSpec:
         where = f'{src}: nodes[{k}]'
         if not isinstance(entry, dict):
             raise GraphError(f'{where}: expected a mapping')
-        bad = set(entry) - {'name', 'package', 'executable', 'params', 'parameters', 'remap', 'priority'}
+        bad = set(entry) - {'name', 'package', 'executable', 'params', 'parameters', 'remap', 'priority',
+                            'respawn', 'respawn_delay'}
         if bad:
             raise GraphError(f'{where}: unknown key {sorted(bad)[0]!r}')
         for key in ('name', 'package', 'executable'):
@@ -140,9 +148,26 @@ def load_graph(path: str | Path, overrides: Optional[dict] = None) -> GraphSpec:
         if isinstance(priority, bool) or not isinstance(priority, int) or not 0 <= priority <= 99:
             raise GraphError(f'{where}: key \'priority\' must be a whole number in [0, 99] (SCHED_FIFO), '
                              f'got {priority!r}')
+        respawn = entry.get('respawn', False)
+        if not isinstance(respawn, bool):
+            raise GraphError(f'{where}: key \'respawn\' must be true or false, got {respawn!r}')
+        delay = entry.get('respawn_delay', 1.0)
+        if isinstance(delay, bool) or not isinstance(delay, (int, float)) or not 0 <= delay <= 3600:
+            raise GraphError(f'{where}: key \'respawn_delay\' must be a number of seconds in [0, 3600], '
+                             f'got {delay!r}')
         nodes.append(NodeSpec(entry['name'], entry['package'], entry['executable'], files, inline,
-                              {str(a): str(b) for a, b in remap.items()}, priority))
+                              {str(a): str(b) for a, b in remap.items()}, priority, respawn, float(delay)))
     unknown_nodes = set(overrides or {}) - seen
     if unknown_nodes:
         raise GraphError(f'{src}: override for unknown node {sorted(unknown_nodes)[0]!r}')
     return GraphSpec(str(data.get('graph', src.stem)), str(data.get('namespace', '') or ''), nodes, src)
+
+
+def set_respawn(spec: GraphSpec, names: Sequence[str]) -> GraphSpec:
+    """Turn ``respawn`` on for the nodes ``names`` (the runner's ``--respawn``); GraphError names an unknown one."""
+    known = {n.name: n for n in spec.nodes}
+    for name in names:
+        if name not in known:
+            raise GraphError(f'{spec.source}: --respawn {name!r}: no such node (nodes: {", ".join(known)})')
+        known[name].respawn = True
+    return spec

@@ -8,6 +8,11 @@ every node as its own process (``python -m PACKAGE.nodes.EXECUTABLE
 SIGINT, then SIGTERM, then SIGKILL -- on Ctrl-C, when one of them exits, or
 after ``--timeout``. The exit code is 0 only if every node exited cleanly.
 
+A node with ``respawn: true`` in the graph file (or named by ``--respawn``)
+that exits -- a crash, a kill -- is started again after its
+``respawn_delay`` (s) instead, counted and logged (``run_graph: restarted
+'size_estimator' (exit code -9), restart 1``); Ctrl-C still stops everything.
+
 Every process gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless the
 caller set it, so DDS traffic stays on this machine.
 """
@@ -29,10 +34,11 @@ from typing import Optional, Sequence
 import yaml
 
 from backlash_common.cli import run_main
-from .graph import GraphSpec, NodeSpec, load_graph
+from .graph import GraphSpec, NodeSpec, load_graph, set_respawn
 from backlash_common.yamlio import safe_load
 
-__all__ = ['GraphRunner', 'realtime_permitted', 'node_command', 'node_ros_args', 'parse_set', 'main']
+__all__ = ['GraphRunner', 'realtime_permitted', 'node_command', 'node_ros_args', 'parse_set', 'parse_names',
+           'build_parser', 'main']
 
 
 @functools.cache
@@ -106,6 +112,11 @@ class GraphRunner:
     A node with ``priority`` in the graph file runs under ``chrt -f
     PRIORITY`` (SCHED_FIFO: every thread of the process, DDS's included),
     where that is permitted; otherwise at normal priority, with a warning.
+
+    A node with ``respawn`` is started again ``respawn_delay`` s after it
+    exits (by :meth:`poll`, so while :meth:`wait` runs), until
+    :meth:`stop`; ``restarts`` counts the restarts per node. Composed, the
+    ``vehicle`` process respawns if any of its nodes asks for it.
     """
 
     def __init__(self, spec: GraphSpec, log_dir: Optional[Path] = None, echo: bool = True,
@@ -116,6 +127,11 @@ class GraphRunner:
         self.env = graph_env(env)
         self.procs: dict = {}
         self.codes: dict = {}
+        self.cmds: dict = {}           # name -> command line (for a restart)
+        self.respawn: dict = {}        # name -> respawn_delay (s), for the nodes that respawn
+        self.restarts: dict = {}       # name -> restarts so far
+        self._due: dict = {}           # name -> (monotonic s of the restart, exit code)
+        self._stopping = False
         self.stopped_by_us: set = set()
         self._threads: list = []
         self._tmp = tempfile.TemporaryDirectory(prefix='backlash_graph_')
@@ -138,7 +154,11 @@ class GraphRunner:
                                  'ros_args': node_ros_args(node, self.spec.namespace, inline)})
                 priority = max(priority, node.priority)
                 lock = lock or bool(node.parameters.get('lock_memory', False))
+                if node.respawn:
+                    self.respawn['vehicle'] = max(self.respawn.get('vehicle', 0.0), node.respawn_delay)
                 continue
+            if node.respawn:
+                self.respawn[node.name] = node.respawn_delay
             self._spawn(node.name, self._prefix(node.priority)
                         + node_command(node, self.spec.namespace, inline))
         if composed:
@@ -164,16 +184,17 @@ class GraphRunner:
         logged, polled and stopped like a node; ``priority`` > 0: under ``chrt -f`` where permitted."""
         self._spawn(name, self._prefix(priority) + list(cmd))
 
-    def _spawn(self, name: str, cmd: list) -> None:
+    def _spawn(self, name: str, cmd: list, restart: bool = False) -> None:
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                 stdin=subprocess.DEVNULL, env=self.env, start_new_session=True)
         self.procs[name] = proc
-        th = threading.Thread(target=self._pump, args=(name, proc), daemon=True)
+        self.cmds[name] = list(cmd)
+        th = threading.Thread(target=self._pump, args=(name, proc, 'a' if restart else 'w'), daemon=True)
         th.start()
         self._threads.append(th)
 
-    def _pump(self, name: str, proc: subprocess.Popen) -> None:
-        log = open(self.log_dir / f'{name}.log', 'w') if self.log_dir else None
+    def _pump(self, name: str, proc: subprocess.Popen, mode: str = 'w') -> None:
+        log = open(self.log_dir / f'{name}.log', mode) if self.log_dir else None
         try:
             for raw in iter(proc.stdout.readline, b''):
                 line = raw.decode(errors='replace').rstrip('\n')
@@ -188,13 +209,34 @@ class GraphRunner:
                 log.close()
 
     def poll(self) -> Optional[str]:
-        """Name of a node that has exited, or None."""
-        for name, proc in self.procs.items():
+        """Name of a node that has exited, or None; restarts the respawning nodes that are due.
+
+        A respawning node that exits is not reported: it is scheduled for a
+        restart ``respawn_delay`` s later (a later call starts it).
+        """
+        now = time.monotonic()
+        for name, (due, code) in list(self._due.items()):
+            if now >= due and not self._stopping:
+                del self._due[name]
+                self.restarts[name] = self.restarts.get(name, 0) + 1
+                self._spawn(name, self.cmds[name], restart=True)
+                self._say(f'run_graph: restarted {name!r} (exit code {code}), restart {self.restarts[name]}')
+        for name, proc in list(self.procs.items()):
             code = proc.poll()
-            if code is not None and name not in self.codes:
-                self.codes[name] = code
-                return name
+            if code is None or name in self.codes or name in self._due:
+                continue
+            if name in self.respawn and not self._stopping:
+                delay = self.respawn[name]
+                self._due[name] = (now + delay, code)
+                self._say(f'run_graph: node {name!r} exited (exit code {code}): restarting it in {delay:g} s')
+                continue
+            self.codes[name] = code
+            return name
         return None
+
+    def _say(self, text: str) -> None:
+        with self._lock:
+            print(text, flush=True)
 
     def wait(self, timeout: Optional[float] = None) -> int:
         """Wait until a node exits (or the timeout), stop the rest; exit code."""
@@ -211,6 +253,8 @@ class GraphRunner:
             state = 'finished' if code == 0 else f'FAILED with exit code {code}'
             print(f'run_graph: node {first!r} {state}; stopping the others', flush=True)
         self.stop()
+        for name, n in self.restarts.items():
+            print(f'run_graph: node {name!r} was restarted {n} time(s)', flush=True)
         return self.exit_code(timed_out=first is None)
 
     def exit_code(self, timed_out: bool = False) -> int:
@@ -222,7 +266,9 @@ class GraphRunner:
         return 1 if bad or timed_out else 0
 
     def stop(self, grace: float = 5.0) -> None:
-        """Stop every running node: SIGINT, then SIGTERM, then SIGKILL."""
+        """Stop every running node: SIGINT, then SIGTERM, then SIGKILL (and restart none)."""
+        self._stopping = True
+        self._due.clear()
         for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
             alive = [n for n, p in self.procs.items() if p.poll() is None]
             if not alive:
@@ -262,8 +308,13 @@ def parse_set(items: Sequence[str]) -> dict:
     return out
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
-    """Entry point; returns the exit code."""
+def parse_names(items: Sequence[str]) -> list:
+    """``['a,b', 'c']`` -> ``['a', 'b', 'c']`` (a repeatable option of comma-separated node names)."""
+    return [n.strip() for item in items for n in item.split(',') if n.strip()]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of :func:`main`."""
     p = argparse.ArgumentParser(prog='python -m powertrain_sim.run_graph', description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument('--config', required=True, help='graph file (config/graphs/*.yaml)')
@@ -275,8 +326,27 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument('--composed', action='store_true',
                    help='run the in-vehicle nodes (every node not of powertrain_sim) in one process '
                         '(one executor, as a component container)')
-    args = p.parse_args(argv)
-    spec = load_graph(args.config, parse_set(args.set))
+    p.add_argument('--respawn', action='append', default=[], metavar='NODE[,NODE]',
+                   help="restart these nodes when they exit, as 'respawn: true' in the graph file does "
+                        '(after its respawn_delay, default 1 s; repeatable)')
+    p.add_argument('--record', type=Path, default=None, metavar='DIR',
+                   help='record the graph topics into the rosbag2 bag DIR (must not exist) with a bag_recorder '
+                        'node (on simulated time in lockstep; the plant waits for it)')
+    p.add_argument('--topics', nargs='+', default=[], metavar='TOPIC',
+                   help='with --record: only these topics (default: every graph topic)')
+    p.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap', help='with --record: the bag format')
+    return p
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Entry point; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    spec = set_respawn(load_graph(args.config, parse_set(args.set)), parse_names(args.respawn))
+    if args.topics and args.record is None:
+        raise ValueError('--topics: only with --record DIR')
+    if args.record is not None:
+        from .graph_record import add_recorder
+        spec = add_recorder(spec, args.record, args.topics, args.storage)
     print(f'run_graph: starting {spec.name!r}: ' + ', '.join(n.name for n in spec.nodes), flush=True)
     runner = GraphRunner(spec, args.log_dir, echo=not args.quiet, composed=args.composed)
     with runner:

@@ -1,0 +1,57 @@
+"""``run_graph --record DIR``: a graph with a ``bag_recorder`` node added (issue 12, section 1).
+
+The recorder (``backlash_estimator``'s ``bag_recorder``) records ``topics`` (default: the graph
+topics, :data:`backlash_common.bag_topics.GRAPH_TOPICS`) into the bag ``DIR``; it runs on
+simulated time when the graph does (a node with ``use_sim_time``: lockstep), so the bag's stamps
+are the drive's. The plant (a node with a ``wait_topics`` parameter) also waits for the recorder's
+``recorder/ready`` subscription, so a lockstep bag holds the drive from its first message.
+"""
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Sequence
+
+from backlash_common.bag import STORAGES
+from backlash_common.bag_topics import GRAPH_TOPICS, READY_TOPIC
+
+from .graph import GraphError, GraphSpec, NodeSpec
+
+__all__ = ['add_recorder', 'RECORDER']
+
+RECORDER = 'bag_recorder'
+
+
+def _sim_time(spec: GraphSpec) -> bool:
+    return any(bool(n.parameters.get('use_sim_time')) for n in spec.nodes)
+
+
+def add_recorder(spec: GraphSpec, out: Path, topics: Sequence[str] = (), storage: str = 'mcap',
+                 flush_period: float = 2.0) -> GraphSpec:
+    """A copy of ``spec`` with a ``bag_recorder`` node recording into ``out``.
+
+    Raises
+    ------
+    GraphError
+        ``out`` exists already (a bag is never overwritten), the storage is unknown, or the graph has a
+        node of that name already.
+    """
+    out = Path(out).resolve()
+    if out.exists():
+        raise GraphError(f'--record {out}: exists already (a bag is never overwritten; choose a new folder)')
+    if storage not in STORAGES:
+        raise GraphError(f'--storage {storage!r}: not one of {", ".join(STORAGES)}')
+    if any(n.name == RECORDER for n in spec.nodes):
+        raise GraphError(f'{spec.source}: has a node named {RECORDER!r} already')
+    unknown = [t for t in topics if t.lstrip('/') not in GRAPH_TOPICS and not t.startswith('/')]
+    params = {'out': str(out), 'storage': storage, 'topics': list(topics) or [''],
+              'flush_period': float(flush_period), 'discover': bool(unknown)}
+    if _sim_time(spec):
+        params['use_sim_time'] = True
+    new = copy.deepcopy(spec)
+    new.nodes.append(NodeSpec(name=RECORDER, package='backlash_estimator', executable='bag_recorder',
+                              parameters=params))
+    for node in new.nodes:
+        if 'wait_topics' in node.parameters:
+            node.parameters['wait_topics'] = list(node.parameters['wait_topics']) + [READY_TOPIC]
+    return new

@@ -1,0 +1,180 @@
+"""Bags and the live graph (issue 12, sections 1-2): record a lockstep drive, kill a recorder, play a bag back.
+
+Each test starts real node processes on a DDS domain of its own (graph_util block 'bag').
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from backlash_common.bag import open_bag
+from graph_util import next_domain
+
+REPO = Path(__file__).resolve().parents[1]
+SECONDS = 6.0
+
+
+def _env() -> dict:
+    return dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(next_domain('bag')))
+
+
+@pytest.fixture(scope='module')
+def lockstep_bag(tmp_path_factory):
+    """A 6 s lockstep estimation drive recorded by ``run_graph --record`` (MCAP)."""
+    tmp = tmp_path_factory.mktemp('rec')
+    bag = tmp / 'drive_bag'
+    cmd = [sys.executable, '-m', 'powertrain_sim.run_graph', '--config', 'sim_estimation.yaml',
+           '--set', f'plant.duration={SECONDS}', '--set', f'scenario.seconds={SECONDS}',
+           '--record', str(bag), '--quiet', '--log-dir', str(tmp / 'logs')]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=240, env=_env(), cwd=REPO)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    return bag, tmp / 'logs'
+
+
+def test_run_graph_records_every_graph_topic_of_a_lockstep_drive(lockstep_bag):
+    bag, logs = lockstep_bag
+    assert (bag / 'metadata.yaml').is_file() and len(list(bag.glob('*.mcap'))) == 1
+    r = open_bag(bag)
+    assert r.recovered == ''
+    n = {t: c for t, (_, c) in r.topics.items()}
+    # the plant's 10 ms batches and ECS samples of the whole drive: the plant waited for the recorder
+    for topic in ('powertrain/engine/pulses', 'powertrain/wheel/pulses', 'powertrain/engine/torque', 'sim/truth'):
+        assert n[topic] == pytest.approx(SECONDS * 100, abs=2), (topic, n)
+    assert n['estimation/backlash/size'] > 0.9 * SECONDS * 100 and n['estimation/powertrain/state'] > 0
+    assert n['control/status'] == 0            # no arbiter in this graph: registered, empty
+    # stamped on simulated time (use_sim_time: the graph runs in lockstep): the drive's 6 s, not wall time
+    t = [m.t_ns for m in r.messages(['powertrain/engine/torque'])]
+    assert (t[-1] - t[0]) * 1e-9 == pytest.approx(SECONDS - 0.01, abs=0.03)
+    first = next(r.messages(['powertrain/engine/pulses'])).msg
+    assert first.seq == 0 and first.teeth == 60 and first.missing_teeth == 2
+    assert 'bag_recorder: closed' in (logs / 'bag_recorder.log').read_text()
+
+
+def test_the_bag_of_a_drive_replays_through_the_estimator_chain(lockstep_bag, tmp_path):
+    """``read_bag`` turns the bag into the chain's data set; the offline chain agrees with the live graph's
+    estimates recorded in the same bag (the node path and the offline chain agree closely, not to the bit)."""
+    from backlash_estimator.bag_replay import read_bag
+    from backlash_estimator.replay import replay
+    bag, _ = lockstep_bag
+    d = read_bag(bag)
+    ds = d.dataset
+    assert len(ds.ecs['t']) == pytest.approx(SECONDS * 100, abs=2) and ds.truth is not None
+    assert ds.engine_t[0] >= 0 and np.all(np.diff(ds.engine_t) > 0) and np.all(np.diff(ds.wheel_t) > 0)
+    # engine: 58 edges per revolution; the drive's first seconds at idle-ish speed give thousands of edges
+    assert len(ds.engine_t) > 5000 and len(ds.wheel_t) > 300
+    res = replay(ds, initial_alpha=0.0145)
+    live = d.live_size
+    a_off = res['summary']['alpha_hat']
+    assert a_off == pytest.approx(0.029, rel=0.05)
+    assert live['alpha_hat'][-1] == pytest.approx(a_off, rel=0.02)
+
+
+def _recorder(bag: Path, env: dict, flush: float) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, '-m', 'backlash_estimator.nodes.bag_recorder', '--ros-args',
+                             '-p', f'out:={bag}', '-p', "topics:=['powertrain/engine/torque']",
+                             '-p', f'flush_period:={flush}'], env=env, cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _publish_ecs(env: dict, seconds: float) -> int:
+    """Publish EngineTorque at 100 Hz for ``seconds`` (in this process, on ``env``'s domain); the count."""
+    import rclpy
+    from backlash_msgs.msg import EngineTorque
+    from rclpy.node import Node
+
+    from backlash_common.ros import SENSOR_QOS
+    os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID']
+    rclpy.init()
+    try:
+        node = Node('ecs_source')
+        pub = node.create_publisher(EngineTorque, 'powertrain/engine/torque', SENSOR_QOS)
+        end = time.monotonic() + 20
+        while pub.get_subscription_count() < 1 and time.monotonic() < end:
+            time.sleep(0.05)
+        assert pub.get_subscription_count() >= 1, 'the recorder never subscribed'
+        n = 0
+        t_end = time.monotonic() + seconds
+        while time.monotonic() < t_end:
+            pub.publish(EngineTorque(counter=n, torque_request=float(n), engine_torque=1.0))
+            n += 1
+            time.sleep(0.01)
+        time.sleep(0.3)
+        node.destroy_node()
+        return n
+    finally:
+        rclpy.try_shutdown()
+
+
+def test_a_recorder_stopped_with_sigint_closes_its_bag_and_a_killed_one_leaves_a_readable_bag(tmp_path):
+    env = _env()
+    closed, killed = tmp_path / 'closed', tmp_path / 'killed'
+    proc = _recorder(closed, env, 0.2)
+    try:
+        sent = _publish_ecs(env, 1.5)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out = proc.communicate(timeout=20)[0]
+    assert proc.returncode == 0, out
+    r = open_bag(closed)
+    assert r.recovered == '' and r.topics['powertrain/engine/torque'][1] == sent
+    assert [m.msg.counter for m in r.messages()] == list(range(sent))
+    env = _env()
+    proc = _recorder(killed, env, 0.2)
+    try:
+        sent = _publish_ecs(env, 1.5)
+        time.sleep(0.5)                         # > flush_period: everything received is flushed
+    finally:
+        proc.kill()
+        proc.communicate(timeout=20)
+    assert not (killed / 'metadata.yaml').exists()
+    r = open_bag(killed)
+    assert 'did not close' in r.recovered
+    counters = [m.msg.counter for m in r.messages()]
+    assert counters == list(range(sent)), (len(counters), sent)
+
+
+def test_bag_player_publishes_a_bag_with_its_timing_and_a_clock(lockstep_bag):
+    import rclpy
+    from backlash_msgs.msg import EngineTorque
+    from rclpy.node import Node
+    from rosgraph_msgs.msg import Clock
+
+    from backlash_common.ros import CLOCK_QOS, SENSOR_QOS
+    bag, _ = lockstep_bag
+    env = _env()
+    os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID']
+    rclpy.init()
+    got, clocks = [], []
+    try:
+        node = Node('bag_listener')
+        node.create_subscription(EngineTorque, 'powertrain/engine/torque',
+                                 lambda m: got.append((time.monotonic(), m.counter)), SENSOR_QOS)
+        node.create_subscription(Clock, '/clock', lambda m: clocks.append(m.clock.sec + m.clock.nanosec * 1e-9),
+                                 CLOCK_QOS)
+        proc = subprocess.Popen([sys.executable, '-m', 'backlash_estimator.nodes.bag_player', '--ros-args',
+                                 '-p', f'bag:={bag}', '-p', 'rate:=2.0', '-p', 'clock:=true', '-p', 'start_delay:=2.0',
+                                 '-p', "topics:=['powertrain/engine/torque']"],
+                                env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        end = time.monotonic() + 60
+        while proc.poll() is None and time.monotonic() < end:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        for _ in range(20):
+            rclpy.spin_once(node, timeout_sec=0.05)
+        out = proc.communicate(timeout=10)[0]
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    assert proc.returncode == 0, out
+    recorded = [m.msg.counter for m in open_bag(bag).messages(['powertrain/engine/torque'])]
+    assert [c for _, c in got] == recorded                      # every message, in order
+    span = got[-1][0] - got[0][0]
+    assert span == pytest.approx((SECONDS - 0.01) / 2.0, rel=0.15)   # rate 2: half the drive's 6 s
+    assert len(clocks) > 100 and all(b >= a for a, b in zip(clocks, clocks[1:]))   # /clock on the bag's time
+    assert 'published 600 messages' in out or f'published {len(recorded)} messages' in out

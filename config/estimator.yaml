@@ -2,6 +2,10 @@
 # state_estimator: parameters prefilter.*, size.*, state.*) and by the offline
 # replay (python -m backlash_estimator.replay --params FILE).
 # Units: rad, s, Nm. Every key is validated; unknown keys are refused.
+# Node parameters of the size_estimator set per graph, not here (this file is
+# shared by every estimator node and the replay), with their defaults:
+#   state_file: ""       # JSON state file (persisted estimate, restored at start); empty: off
+#   state_period: 1.0    # s between state file writes (and one on shutdown)
 /**:
   ros__parameters:
     prefilter:

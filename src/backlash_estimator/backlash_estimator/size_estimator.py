@@ -150,6 +150,11 @@ class SizeEstimator:
         self.settled_since = None
         self.traverses = 0
         self.last_est_side = 0
+        # after restore(): None when off; 0 until the first estimation, then its side. While set,
+        # the estimation moves both offsets together (the persisted alpha_hat is kept, the frame
+        # -- the offsets' centre, unknown after a restart -- is learnt); the first estimation on
+        # the other side ends it.
+        self._hold_side: Optional[int] = None
         self.alpha_filtered = vehicle.alpha
         self._lp = 1.0 - math.exp(-self.dt / p.alpha_filter_tau)
         self.updates = 0
@@ -189,6 +194,40 @@ class SizeEstimator:
     def push_request(self, t: float, u: float) -> None:
         """Record the torque request u (Nm) sent at time t (s) (ECS signal)."""
         self.delay.push(t, u)
+
+    def restore(self, alpha_hat: float, alpha_filtered: float, traverses: int, last_est_side: int = 0) -> None:
+        """Continue from a persisted state (a restart), before the first step.
+
+        ``alpha_hat`` (rad) replaces the initial guess: :meth:`initialise`
+        puts the two offsets that far apart, and in the wait mode that
+        follows (gain K0) they stay so, so the first output is the persisted
+        alpha_hat. ``alpha_filtered`` (rad) starts the low-pass,
+        ``traverses`` and ``last_est_side`` the traverse count (what the
+        arbiter's ``min_traverses`` looks at). The offsets themselves are
+        not restored: they relate the two angle streams, whose origins are
+        the prefilters' (a restarted prefilter starts them again). P is the
+        stationary filter's (fixed by the tuning), not restored either.
+        """
+        if self.x is not None:
+            raise RuntimeError('SizeEstimator.restore: the filter has started already')
+        if not (0.0 <= alpha_hat <= 0.5 and 0.0 <= alpha_filtered <= 0.5):
+            raise ValueError(f'SizeEstimator.restore: alpha {alpha_hat!r}, {alpha_filtered!r} outside [0, 0.5] rad')
+        if int(traverses) < 0 or last_est_side not in (-1, 0, 1):
+            raise ValueError(f'SizeEstimator.restore: traverses {traverses!r} < 0 or side {last_est_side!r} '
+                             'not -1, 0 or 1')
+        self.vehicle = self.vehicle.replace(alpha=float(alpha_hat))
+        self.alpha_filtered = float(alpha_filtered)
+        self.traverses = int(traverses)
+        self.last_est_side = int(last_est_side)
+        self._hold_side = 0
+
+    def _k_common(self, k: np.ndarray) -> np.ndarray:
+        """``k`` with the estimated side's offset row on both offset rows (alpha held)."""
+        k = k.copy()
+        row = k[6] if self.mode == 'est+' else k[7]
+        k[6] = row
+        k[7] = row
+        return k
 
     # ---------------------------------------------------------------- start
     def initialise(self, t: float, theta_m: float, theta_l: float, omega_m: float = 0.0,
@@ -237,6 +276,8 @@ class SizeEstimator:
         self._switch_modes(t, u)
         c = self.C_pos if self.mode in ('wait+', 'est+') else self.C_neg
         k = {'est+': self.K_pos, 'est-': self.K_neg}.get(self.mode, self.K_zero)
+        if self._hold_side is not None and self.mode[0] == 'e':
+            k = self._k_common(k)          # restored: the side's correction moves both offsets
         y = np.array([theta_m, theta_l])
         innov = y - c @ self.x
         self.x = self.x + k @ innov                         # eq. 20, measurement update
@@ -296,6 +337,10 @@ class SizeEstimator:
                     if self.last_est_side != 0 and self.last_est_side != side:
                         self.traverses += 1
                     self.last_est_side = side
+                    if self._hold_side == 0:
+                        self._hold_side = side
+                    elif self._hold_side is not None and self._hold_side != side:
+                        self._hold_side = None
             else:
                 self.settled_since = None
         else:

@@ -16,6 +16,12 @@ offset are used). In real time it is off: the newest size estimate is used,
 nothing waits. Bad input (see :mod:`.common`) is dropped and counted; stale
 inputs are reported and the estimate holds. The pairs waiting for a size
 estimate are bounded (``max_queue``; the oldest are dropped and counted).
+
+Restarts: the node persists nothing. Its filter state (angles, speeds,
+torques, the position in the gap) is re-initialised from the next angle
+pair and torque request, as at a first start, and alpha and the sensor
+centre offset come with the next size estimate (the size estimator is the
+one that persists what was learnt, :mod:`.size_estimator`).
 """
 from __future__ import annotations
 

@@ -27,8 +27,11 @@ setup(
             'size_estimator = backlash_estimator.nodes.size_estimator:main',
             'state_estimator = backlash_estimator.nodes.state_estimator:main',
             'can_bridge = backlash_estimator.nodes.can_bridge:main',
+            'bag_recorder = backlash_estimator.nodes.bag_recorder:main',
+            'bag_player = backlash_estimator.nodes.bag_player:main',
             'replay = backlash_estimator.replay:main',
             'can_log = backlash_estimator.can_log:cli',
+            'report = backlash_estimator.report:cli',
         ],
     },
 )

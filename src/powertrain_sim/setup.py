@@ -25,6 +25,7 @@ setup(
             'plant = powertrain_sim.nodes.plant:main',
             'scenario = powertrain_sim.nodes.scenario:main',
             'can_plant = powertrain_sim.can_plant:cli',
+            'fleet = powertrain_sim.fleet:cli',
         ],
     },
 )

@@ -257,8 +257,12 @@ class Progress:
         self._last, self._last_done = now, done
         self._finished = done >= self.total
         pct = 100.0 * done / self.total if self.total else 100.0
-        rate = done / max(now - self.start, 1e-9)
+        elapsed = max(now - self.start, 1e-9)
         prefix, end = ('\r', '\n' if self._finished else '') if self.tty else ('', '\n')
-        self.stream.write(f'{prefix}{self.label}: {done:.1f}/{self.total:.1f} {self.unit} '
-                          f'({pct:3.0f} %, {rate:.1f} {self.unit}/s wall){end}')
+        self.stream.write(f'{prefix}{self.label}: {self.text(done, pct, elapsed)}{end}')
         self.stream.flush()
+
+    def text(self, done: float, pct: float, elapsed: float) -> str:
+        """The line after the label: ``done`` of the total, percent ``pct``, ``elapsed`` wall seconds."""
+        return (f'{done:.1f}/{self.total:.1f} {self.unit} ({pct:3.0f} %, {done / elapsed:.1f} {self.unit}/s '
+                'wall)')

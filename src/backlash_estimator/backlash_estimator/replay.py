@@ -2,6 +2,12 @@
 
     python -m backlash_estimator.replay INPUT --out DIR [--vehicle FILE] [--params FILE]
     python -m backlash_estimator.replay LOGFILE --vehicle FILE --out DIR [--dbc FILE]
+    python -m backlash_estimator.replay INPUT [INPUT ...] --out DIR [--workers N] [--scheduler ADDRESS]
+
+Several INPUTs, a quoted glob or a folder of data sets (a fleet) make a
+batch: every drive replayed in parallel into ``DIR/drives/NAME/``, with
+``DIR/fleet_summary.csv``, ``.parquet`` and ``alpha_trend.png``
+(:mod:`.batch`, whose docstring describes the table and the exit codes).
 
 INPUT is a raw pulse data set folder (SPEC section 3), or a CAN log of the
 frames of ``config/can/backlash.dbc`` (a file ending in ``.log`` (candump),
@@ -61,7 +67,7 @@ import time
 from pathlib import Path
 from typing import Optional, Sequence
 
-from backlash_common.cli import EXIT_INVALID, EXIT_OK, Progress, run_main, single_threaded_blas
+from backlash_common.cli import EXIT_INVALID, EXIT_OK, Progress, bounded_int, run_main, single_threaded_blas
 
 single_threaded_blas()
 
@@ -82,7 +88,7 @@ from .quality import (DEGRADED, INVALID, LEVELS, OK, Check, QualityThresholds, V
 from .size_estimator import MODES, SizeParams  # noqa: E402
 from .state_estimator import StateParams  # noqa: E402
 
-__all__ = ['replay', 'replay_can', 'main']
+__all__ = ['replay', 'replay_can', 'replay_input', 'main']
 
 
 def default_params_path() -> Path:
@@ -485,8 +491,12 @@ def build_parser() -> argparse.ArgumentParser:
     """Command-line interface."""
     p = argparse.ArgumentParser(prog='python -m backlash_estimator.replay', description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument('input', type=Path, help='raw pulse data set folder (SPEC section 3), or a CAN log '
-                   '(FILE.log candump, FILE.asc, FILE.blf) of the frames of config/can/backlash.dbc')
+    p.add_argument('input', nargs='+', metavar='INPUT',
+                   help='raw pulse data set folder (SPEC section 3), or a CAN log (FILE.log candump, FILE.asc, '
+                        'FILE.blf) of the frames of config/can/backlash.dbc; several INPUTs, a quoted glob '
+                        "('fleet/**/20*') or a folder of data sets (a fleet) make a batch "
+                        '(backlash_estimator.batch: DIR/drives/NAME/, DIR/fleet_summary.csv/.parquet, '
+                        'DIR/alpha_trend.png)')
     p.add_argument('--out', type=Path, required=True,
                    help='output folder (replaced as a whole; a folder not written by backlash '
                         'needs --force)')
@@ -505,7 +515,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--no-ecs-sync', action='store_true', help='do not align the ECS clock')
     p.add_argument('--compare-no-prefilter', action='store_true',
                    help='also run without prefilter and draw it in the plots')
-    p.add_argument('--no-plots', action='store_true')
+    p.add_argument('--no-plots', action='store_true', help='no PNGs (in a batch: none per drive; '
+                   'alpha_trend.png is still drawn)')
+    p.add_argument('--workers', type=bounded_int('--workers', 1, 256), default=None,
+                   help='batch only: worker processes (default the CPU count)')
+    p.add_argument('--scheduler', default=None, metavar='ADDRESS',
+                   help='batch only: run the drives on this Dask distributed scheduler (tcp://HOST:PORT); '
+                        'its workers need this project importable and DIR on a shared file system')
     p.add_argument('--quiet', action='store_true')
     return p
 
@@ -521,49 +537,90 @@ def _alpha_arg(text: str) -> float:
     return value
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
-    """Entry point; returns the exit code (0 ok/degraded, 3 invalid, 2 bad input)."""
-    args = build_parser().parse_args(argv)
-    check_target(args.out, args.force)  # before any work: a file or a foreign folder is refused
-    if args.vehicle is not None:
-        load_vehicle(args.vehicle, purpose='offline')  # fail early, naming the file and key
-    can_input = is_can_log(args.input)
-    if can_input and args.vehicle is None:
-        raise ValueError(f'{args.input}: a CAN log carries no tooth counts nor model: give the vehicle file with '
-                         '--vehicle FILE (e.g. the vehicle.yaml of the data set the log was encoded from)')
-    if not can_input and args.dbc is not None:
-        raise ValueError(f'--dbc {args.dbc}: only for a CAN log input (a .log, .asc or .blf file); '
-                         f'{args.input} is read as a data set folder')
-    thresholds = load_thresholds(args.quality)
+def check_input_options(path: Path, vehicle: Optional[Path], dbc: Optional[Path]) -> None:
+    """Refuse an input and options that do not go together (a CAN log without --vehicle, --dbc for a data set)."""
+    if is_can_log(path):
+        if vehicle is None:
+            raise ValueError(f'{path}: a CAN log carries no tooth counts nor model: give the vehicle file with '
+                             '--vehicle FILE (e.g. the vehicle.yaml of the data set the log was encoded from)')
+    elif dbc is not None:
+        raise ValueError(f'--dbc {dbc}: only for a CAN log input (a .log, .asc or .blf file); '
+                         f'{path} is read as a data set folder')
+
+
+def replay_input(path: Path, out: Path, *, vehicle: Optional[Path] = None, dbc: Optional[Path] = None,
+                 params: Optional[Path] = None, thresholds: Optional[QualityThresholds] = None,
+                 initial_alpha: Optional[float] = None, use_prefilter: bool = True, ecs_sync: bool = True,
+                 compare_no_prefilter: bool = False, plots: bool = True, force: bool = False,
+                 quiet: bool = False) -> dict:
+    """Replay one drive (a data set folder or a CAN log) and write its result folder ``out`` whole.
+
+    The one per-drive path of the command line, also run by each task of a
+    batch (:mod:`.batch`).
+
+    Parameters
+    ----------
+    path : Path
+        Data-set folder or CAN log file.
+    out : Path
+        Result folder (estimates.csv, summary.json, PNGs), replaced as a whole.
+    vehicle, dbc, params : Path, optional
+        As ``--vehicle``, ``--dbc``, ``--params``.
+    thresholds : QualityThresholds, optional
+        Quality thresholds (default config/quality.yaml).
+    initial_alpha : float, optional
+        Initial guess of alpha (rad).
+    use_prefilter, ecs_sync, compare_no_prefilter, plots : bool
+        As ``--no-prefilter``, ``--no-ecs-sync``, ``--compare-no-prefilter``, ``--no-plots`` (negated).
+    force : bool
+        Replace ``out`` even when no backlash command wrote it.
+    quiet : bool
+        No progress nor result lines.
+
+    Returns
+    -------
+    dict
+        ``summary`` (what summary.json holds), ``duration_s`` (s of drive: the engine pulses' span),
+        ``wall_s`` and ``pngs`` (the plot files' names).
+
+    Raises
+    ------
+    ValueError
+        Bad input (DatasetError, CanLogError, VehicleError...): the message names the file, row or key;
+        nothing is written.
+    """
+    check_input_options(path, vehicle, dbc)
+    if thresholds is None:
+        thresholds = load_thresholds()
     wall = time.monotonic()
     prog = None
-    if not args.quiet:
-        print(f'replay: checking {args.input} ...', file=sys.stderr, flush=True)
-    if can_input:
-        log = read_can_log(args.input, load_vehicle(args.vehicle, purpose='offline'), args.dbc,
-                           progress=None if args.quiet else print_progress)
+    if not quiet:
+        print(f'replay: checking {path} ...', file=sys.stderr, flush=True)
+    if is_can_log(path):
+        log = read_can_log(path, load_vehicle(vehicle, purpose='offline'), dbc,
+                           progress=None if quiet else print_progress)
         t_last = float(log.edges['engine'].t[-1])
         duration = t_last - float(log.edges['engine'].t[0])
-        if not args.quiet:
+        if not quiet:
             _print_can(log)
             prog = Progress(t_last, 'replaying')
 
-        def run(use_prefilter, progress):
-            return replay_can(log, args.params, use_prefilter, progress, args.initial_alpha, thresholds)
+        def run(prefilter, progress):
+            return replay_can(log, params, prefilter, progress, initial_alpha, thresholds)
+    # elif a rosbag2 bag: (to come) read it and define run() the same way
     else:
-        ds = load_dataset(args.input, vehicle_file=args.vehicle)  # validates everything first
+        ds = load_dataset(path, vehicle_file=vehicle)  # validates everything first
         duration = float(ds.engine_t[-1] - ds.engine_t[0]) if len(ds.engine_t) else 0.0
-        if not args.quiet:
+        if not quiet:
             prog = Progress(float(ds.engine_t[-1]), 'replaying')
 
-        def run(use_prefilter, progress):
-            return replay(ds, args.params, use_prefilter, not args.no_ecs_sync, progress, args.initial_alpha,
-                          thresholds)
-    result = run(not args.no_prefilter, prog)
+        def run(prefilter, progress):
+            return replay(ds, params, prefilter, ecs_sync, progress, initial_alpha, thresholds)
+    result = run(use_prefilter, prog)
     if prog is not None:
         prog(prog.total)  # the last line (the chain reports whole seconds only)
     baseline = None
-    if args.compare_no_prefilter:
+    if compare_no_prefilter:
         baseline = run(False, None)
         result['summary']['without_prefilter'] = {
             k: baseline['summary'].get(k) for k in ('alpha_hat', 'alpha_error', 'theta_b_rms_error',
@@ -573,16 +630,38 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     s = result['summary']
     s['wall_time_s'] = wall
     s['speed_vs_realtime'] = duration / wall if wall > 0 else None
-    with ResultDir(args.out, 'replay', args.force) as tmp:
+    with ResultDir(out, 'replay', force) as tmp:
         _write_csv(tmp / 'estimates.csv', result['columns'], s['quality'])
-        pngs = [] if args.no_plots else _plots(tmp, result, baseline['columns'] if baseline else None)
+        pngs = [] if not plots else _plots(tmp, result, baseline['columns'] if baseline else None)
         (tmp / 'summary.json').write_text(json.dumps(s, indent=2, default=float) + '\n')
-    if not args.quiet:
+    if not quiet:
         _print_result(s, wall)
-        print(f'wrote {args.out}: estimates.csv, summary.json'
+        print(f'wrote {out}: estimates.csv, summary.json'
               + (', ' + ', '.join(p.name for p in pngs) if pngs else ''))
-    return EXIT_INVALID if s['quality'] == INVALID else EXIT_OK
+    return {'summary': s, 'duration_s': duration, 'wall_s': wall, 'pngs': [p.name for p in pngs]}
 
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Entry point; returns the exit code (0 ok/degraded, 3 invalid or a drive of a batch failed, 2 bad input)."""
+    args = build_parser().parse_args(argv)
+    from . import batch  # (imports the batch machinery only here)
+    if batch.is_batch(args.input):
+        return batch.main_batch(args)
+    if args.workers is not None or args.scheduler is not None:
+        raise ValueError(f'--workers/--scheduler: only for a batch (several INPUTs, a glob or a folder of data '
+                         f'sets); {args.input[0]} is one drive')
+    path = Path(args.input[0])
+    check_target(args.out, args.force)  # before any work: a file or a foreign folder is refused
+    if args.vehicle is not None:
+        load_vehicle(args.vehicle, purpose='offline')  # fail early, naming the file and key
+    check_input_options(path, args.vehicle, args.dbc)
+    thresholds = load_thresholds(args.quality)
+    res = replay_input(path, args.out, vehicle=args.vehicle, dbc=args.dbc, params=args.params,
+                       thresholds=thresholds, initial_alpha=args.initial_alpha,
+                       use_prefilter=not args.no_prefilter, ecs_sync=not args.no_ecs_sync,
+                       compare_no_prefilter=args.compare_no_prefilter, plots=not args.no_plots,
+                       force=args.force, quiet=args.quiet)
+    return EXIT_INVALID if res['summary']['quality'] == INVALID else EXIT_OK
 
 if __name__ == '__main__':
     sys.exit(run_main(main))

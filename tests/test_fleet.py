@@ -184,7 +184,7 @@ def test_inputs_expand_to_every_dataset_with_names(fleet_dir, fleet_index, tmp_p
     assert not batch.is_batch([str(fleet_dir / paths[0])])         # one data set: today's single replay
     with pytest.raises(ValueError, match='the glob matches nothing'):
         batch.expand_inputs([str(fleet_dir / 'veh9*')], tmp_path)
-    with pytest.raises(ValueError, match='no such data set folder or CAN log'):
+    with pytest.raises(ValueError, match='no such data set folder, CAN log or bag'):
         batch.expand_inputs([str(fleet_dir / 'missing'), str(fleet_dir)], tmp_path)
 
 

@@ -33,7 +33,7 @@ from backlash_common.vehicle import Vehicle, load_vehicle, reference_vehicle_pat
 
 from .dataset_io import Dataset, DatasetError
 
-__all__ = ['BagDrive', 'read_bag']
+__all__ = ['BagDrive', 'read_bag', 'bag_summary']
 
 _TRUTH = ('theta_m', 'omega_m', 'theta_l', 'omega_l', 'theta_b', 'theta_d', 'alpha')
 
@@ -173,3 +173,34 @@ def read_bag(path: Path, vehicle_file: Optional[Path] = None) -> BagDrive:
                                                                              and np.any(ecs['engine_speed'] != 0)),
                  vehicle_path=Path(vehicle_file))
     return BagDrive(ds, origin, dict(reader.topics), reader.recovered, live)
+
+
+def bag_summary(bag: BagDrive, columns: Dict[str, np.ndarray]) -> dict:
+    """What summary.json says of a bag input: topics and counts, recovery, and the live comparison.
+
+    Parameters
+    ----------
+    bag : BagDrive
+        The bag read by :func:`read_bag`.
+    columns : dict of ndarray
+        The offline chain's columns (``t`` in s, ``alpha_hat`` in rad).
+
+    Returns
+    -------
+    dict
+        ``topics`` (message count per topic), ``recovered`` (empty for a cleanly closed bag),
+        ``time_origin_ns``; with the live ``estimation/backlash/size`` recorded, ``live``: its last
+        ``alpha_hat`` (rad), the offline one, and the largest difference (rad) over the live estimates
+        inside the offline time span (the offline alpha_hat interpolated at their stamps).
+    """
+    out = {'topics': {t: int(n) for t, (_, n) in sorted(bag.topics.items())}, 'recovered': bag.recovered,
+           'time_origin_ns': int(bag.time_origin_ns)}
+    live, t = bag.live_size, np.asarray(columns.get('t', ()), dtype=float)
+    if live is not None and len(live['t']) and len(t):
+        inside = (live['t'] >= t[0]) & (live['t'] <= t[-1])
+        diff = np.abs(live['alpha_hat'][inside] - np.interp(live['t'][inside], t, columns['alpha_hat']))
+        out['live'] = {'alpha_hat_final': float(live['alpha_hat'][-1]),
+                       'offline_alpha_hat_final': float(columns['alpha_hat'][-1]),
+                       'alpha_hat_max_abs_diff_rad': float(diff.max()) if len(diff) else None,
+                       'compared_estimates': int(inside.sum())}
+    return out

@@ -64,6 +64,8 @@ from backlash_common.drive_meta import DRIVE_META_FILE, find_drive_meta  # noqa:
 from backlash_common.outdir import ResultDir, check_target  # noqa: E402
 from backlash_common.vehicle import load_vehicle  # noqa: E402
 
+from backlash_common.bag import is_bag  # noqa: E402
+
 from .can_replay import is_can_log  # noqa: E402
 from .dataset_io import ECS_FILE, EDGE_FILES  # noqa: E402
 
@@ -108,8 +110,13 @@ class DriveTask:
 
 # ------------------------------------------------------------------ inputs
 def is_dataset_dir(path: Path) -> bool:
-    """A folder holding one of :data:`DATASET_MARKERS`."""
-    return path.is_dir() and any((path / m).exists() for m in DATASET_MARKERS)
+    """A folder holding one of :data:`DATASET_MARKERS`, or a rosbag2 bag folder."""
+    return path.is_dir() and (any((path / m).exists() for m in DATASET_MARKERS) or is_bag(path))
+
+
+def input_kind(path: Path) -> str:
+    """``'can_log'``, ``'bag'`` or ``'dataset'``."""
+    return 'can_log' if is_can_log(path) else 'bag' if is_bag(path) else 'dataset'
 
 
 def _datasets_below(root: Path) -> List[Path]:
@@ -149,12 +156,12 @@ def _expand_one(text: str) -> List[Path]:
             elif p.is_dir():
                 out.extend(_datasets_below(p))
         if not out:
-            raise ValueError(f'{text}: the glob matches no data set folder nor CAN log ({len(hits)} paths)')
+            raise ValueError(f'{text}: the glob matches no data set folder, CAN log nor bag ({len(hits)} paths)')
         return out
     p = Path(text)
     if not (p.exists() or p.is_symlink()):
-        raise ValueError(f'{p}: no such data set folder or CAN log')
-    if is_can_log(p) or is_dataset_dir(p):
+        raise ValueError(f'{p}: no such data set folder, CAN log or bag')
+    if is_can_log(p) or is_dataset_dir(p) or is_bag(p):
         return [p]
     if p.is_dir():
         below = _datasets_below(p)
@@ -162,7 +169,7 @@ def _expand_one(text: str) -> List[Path]:
             raise ValueError(f'{p}: a folder with no data set in it or below it (a data set holds '
                              f'{", ".join(DATASET_MARKERS)})')
         return below
-    raise ValueError(f'{p}: neither a data set folder nor a CAN log (.log, .asc, .blf)')
+    raise ValueError(f'{p}: neither a data set folder, a CAN log (.log, .asc, .blf) nor a rosbag2 bag')
 
 
 def expand_inputs(inputs: Sequence[str], out: Path, options: ReplayOptions = ReplayOptions()) -> List[DriveTask]:
@@ -182,7 +189,7 @@ def expand_inputs(inputs: Sequence[str], out: Path, options: ReplayOptions = Rep
                 paths.append(r)
     base = Path(os.path.commonpath([str(p.parent) for p in paths]))
     return [DriveTask(name=p.relative_to(base).as_posix(), path=str(p),
-                      kind='can_log' if is_can_log(p) else 'dataset',
+                      kind=input_kind(p),
                       out=str(Path(out) / 'drives' / p.relative_to(base)), options=options) for p in paths]
 
 

@@ -14,7 +14,14 @@ frames of ``config/can/backlash.dbc`` (a file ending in ``.log`` (candump),
 ``.asc`` or ``.blf``; :mod:`.can_replay`): its frames are decoded by the
 ``can_bridge`` node's core (frame checks, sensor ECU timer, counted pulse
 decoder), so ``--vehicle`` is required (a log carries no tooth counts) and
-``--dbc`` may name another DBC of the same contract. The replay runs the
+``--dbc`` may name another DBC of the same contract; or a rosbag2 bag
+(a folder with ``metadata.yaml`` and ``.mcap`` / ``.db3`` files, as
+``run_graph --record`` or the ``bag_recorder`` node write;
+:mod:`.bag_replay`): its pulse and ECS topics become the data set, a bag
+left by a killed recorder is read up to its last complete chunk
+(``bag.recovered`` says so), and the live ``estimation/backlash/size``,
+when recorded, is compared with the offline estimate (``bag.live``).
+The replay runs the
 very same core as the nodes (decoder, prefilters, size and state
 estimators, :mod:`.chain`) and writes
 
@@ -77,6 +84,9 @@ from backlash_common.outdir import ResultDir, check_target  # noqa: E402
 from backlash_common.vehicle import config_dir, load_vehicle  # noqa: E402
 
 # (can_replay imports python-can and cantools only when a log is read)
+from backlash_common.bag import is_bag  # noqa: E402
+
+from .bag_replay import BagDrive, bag_summary, read_bag  # noqa: E402
 from .can_replay import CanLog, is_can_log, print_progress, read_can_log  # noqa: E402
 from .chain import OUTPUT_COLUMNS, ChainResult, EstimatorChain  # noqa: E402
 from .dataset_io import DatasetError, load_dataset  # noqa: E402
@@ -473,6 +483,12 @@ def _print_result(s: dict, wall: float) -> None:
         print(f'  also {reason}')
 
 
+def _print_bag(bag: BagDrive) -> None:
+    n = {t: c for t, (_, c) in bag.topics.items()}
+    print(f'replay: bag {bag.dataset.folder}: ' + ', '.join(f'{t} {c}' for t, c in sorted(n.items()))
+          + (f' (recovered: {bag.recovered})' if bag.recovered else ''), file=sys.stderr, flush=True)
+
+
 def _print_can(log: CanLog) -> None:
     """Console line of a CAN log's decode: frames, rejects by reason, lost frames, resets, stamped share."""
     h = log.health
@@ -545,7 +561,7 @@ def check_input_options(path: Path, vehicle: Optional[Path], dbc: Optional[Path]
                              '--vehicle FILE (e.g. the vehicle.yaml of the data set the log was encoded from)')
     elif dbc is not None:
         raise ValueError(f'--dbc {dbc}: only for a CAN log input (a .log, .asc or .blf file); '
-                         f'{path} is read as a data set folder')
+                         f'{path} is read as a data set folder or a rosbag2 bag')
 
 
 def replay_input(path: Path, out: Path, *, vehicle: Optional[Path] = None, dbc: Optional[Path] = None,
@@ -596,6 +612,7 @@ def replay_input(path: Path, out: Path, *, vehicle: Optional[Path] = None, dbc: 
     prog = None
     if not quiet:
         print(f'replay: checking {path} ...', file=sys.stderr, flush=True)
+    bag = None
     if is_can_log(path):
         log = read_can_log(path, load_vehicle(vehicle, purpose='offline'), dbc,
                            progress=None if quiet else print_progress)
@@ -607,9 +624,14 @@ def replay_input(path: Path, out: Path, *, vehicle: Optional[Path] = None, dbc: 
 
         def run(prefilter, progress):
             return replay_can(log, params, prefilter, progress, initial_alpha, thresholds)
-    # elif a rosbag2 bag: (to come) read it and define run() the same way
     else:
-        ds = load_dataset(path, vehicle_file=vehicle)  # validates everything first
+        if is_bag(path):
+            bag = read_bag(path, vehicle)       # validates every message first
+            ds = bag.dataset
+            if not quiet:
+                _print_bag(bag)
+        else:
+            ds = load_dataset(path, vehicle_file=vehicle)  # validates everything first
         duration = float(ds.engine_t[-1] - ds.engine_t[0]) if len(ds.engine_t) else 0.0
         if not quiet:
             prog = Progress(float(ds.engine_t[-1]), 'replaying')
@@ -628,6 +650,9 @@ def replay_input(path: Path, out: Path, *, vehicle: Optional[Path] = None, dbc: 
                                                     'contact_time_error_max', 'quality')}
     wall = time.monotonic() - wall
     s = result['summary']
+    if bag is not None:
+        s['input_kind'] = 'bag'
+        s['bag'] = bag_summary(bag, result['columns'])
     s['wall_time_s'] = wall
     s['speed_vs_realtime'] = duration / wall if wall > 0 else None
     with ResultDir(out, 'replay', force) as tmp:

@@ -47,7 +47,11 @@ def test_run_graph_records_every_graph_topic_of_a_lockstep_drive(lockstep_bag):
     # the plant's 10 ms batches and ECS samples of the whole drive: the plant waited for the recorder
     for topic in ('powertrain/engine/pulses', 'powertrain/wheel/pulses', 'powertrain/engine/torque', 'sim/truth'):
         assert n[topic] == pytest.approx(SECONDS * 100, abs=2), (topic, n)
-    assert n['estimation/backlash/size'] > 0.9 * SECONDS * 100 and n['estimation/powertrain/state'] > 0
+    # ... and for the recorder to match every publisher: the estimates of the whole drive are there too
+    for topic in ('estimation/engine/angle', 'estimation/wheel/angle'):
+        assert n[topic] >= SECONDS * 100 - 2, (topic, n)
+    assert n['estimation/backlash/size'] == pytest.approx(SECONDS * 100, abs=5), n
+    assert n['estimation/powertrain/state'] >= SECONDS * 100, n
     assert n['control/status'] == 0            # no arbiter in this graph: registered, empty
     # stamped on simulated time (use_sim_time: the graph runs in lockstep): the drive's 6 s, not wall time
     t = [m.t_ns for m in r.messages(['powertrain/engine/torque'])]
@@ -76,10 +80,37 @@ def test_the_bag_of_a_drive_replays_through_the_estimator_chain(lockstep_bag, tm
     assert live['alpha_hat'][-1] == pytest.approx(a_off, rel=0.02)
 
 
+def test_replay_command_on_a_bag_writes_the_dataset_outputs_and_the_live_comparison(lockstep_bag, tmp_path):
+    """``replay BAG --out DIR``: the Step 2 outputs, ``input_kind: bag``, the topics' counts and the live
+    estimates next to the offline ones; faster than real time."""
+    import json
+    from backlash_estimator import replay
+    bag, _ = lockstep_bag
+    out = tmp_path / 'out'
+    assert replay.main([str(bag), '--out', str(out), '--initial-alpha', '0.0145', '--quiet']) == 0
+    s = json.loads((out / 'summary.json').read_text())
+    assert s['input_kind'] == 'bag' and s['bag']['recovered'] == ''
+    assert s['bag']['topics']['powertrain/engine/torque'] == pytest.approx(SECONDS * 100, abs=2)
+    live = s['bag']['live']
+    assert live['compared_estimates'] > 0.9 * SECONDS * 100
+    assert live['offline_alpha_hat_final'] == pytest.approx(s['alpha_filter_output_rad'])
+    assert live['alpha_hat_final'] == pytest.approx(live['offline_alpha_hat_final'], rel=0.02)
+    assert 0 <= live['alpha_hat_max_abs_diff_rad'] < 2e-3
+    assert s['alpha_error'] is not None           # the truth came with the bag (sim/truth)
+    assert s['speed_vs_realtime'] > 1.0
+    assert {p.name for p in out.glob('*.png')} >= {'alpha.png', 'theta_b.png'}
+    head = (out / 'estimates.csv').read_text().splitlines()
+    assert head[0].startswith('t,alpha_hat') and len(head) > 0.9 * SECONDS * 1000
+    # --dbc is for CAN logs only: refused naming both
+    with pytest.raises(ValueError, match='--dbc .* read as a data set folder or a rosbag2 bag'):
+        replay.main([str(bag), '--out', str(tmp_path / 'x'), '--dbc', 'config/can/backlash.dbc'])
+
+
 def _recorder(bag: Path, env: dict, flush: float) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, '-m', 'backlash_estimator.nodes.bag_recorder', '--ros-args',
                              '-p', f'out:={bag}', '-p', "topics:=['powertrain/engine/torque']",
-                             '-p', f'flush_period:={flush}'], env=env, cwd=REPO,
+                             '-p', f'flush_period:={flush}',
+                             '-p', "wait_publishers:=['powertrain/engine/torque']"], env=env, cwd=REPO,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
@@ -88,17 +119,23 @@ def _publish_ecs(env: dict, seconds: float) -> int:
     import rclpy
     from backlash_msgs.msg import EngineTorque
     from rclpy.node import Node
+    from std_msgs.msg import Empty
 
+    from backlash_common.bag_topics import READY_TOPIC
     from backlash_common.ros import SENSOR_QOS
     os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID']
     rclpy.init()
     try:
         node = Node('ecs_source')
         pub = node.create_publisher(EngineTorque, 'powertrain/engine/torque', SENSOR_QOS)
+        ready = node.create_publisher(Empty, READY_TOPIC, 1)
+        # the recorder subscribes recorder/ready once its side has matched this publisher (wait_publishers)
         end = time.monotonic() + 20
+        while ready.get_subscription_count() < 1 and time.monotonic() < end:
+            time.sleep(0.05)
+        assert ready.get_subscription_count() >= 1, 'the recorder never got ready'
         while pub.get_subscription_count() < 1 and time.monotonic() < end:
             time.sleep(0.05)
-        assert pub.get_subscription_count() >= 1, 'the recorder never subscribed'
         n = 0
         t_end = time.monotonic() + seconds
         while time.monotonic() < t_end:

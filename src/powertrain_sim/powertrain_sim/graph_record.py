@@ -4,7 +4,9 @@ The recorder (``backlash_estimator``'s ``bag_recorder``) records ``topics`` (def
 topics, :data:`backlash_common.bag_topics.GRAPH_TOPICS`) into the bag ``DIR``; it runs on
 simulated time when the graph does (a node with ``use_sim_time``: lockstep), so the bag's stamps
 are the drive's. The plant (a node with a ``wait_topics`` parameter) also waits for the recorder's
-``recorder/ready`` subscription, so a lockstep bag holds the drive from its first message.
+``recorder/ready`` subscription, which the recorder makes once it has matched a publisher on every
+topic the graph's nodes publish (:data:`PUBLISHES`), so a lockstep bag holds the drive from its first
+message.
 """
 from __future__ import annotations
 
@@ -17,9 +19,35 @@ from backlash_common.bag_topics import GRAPH_TOPICS, READY_TOPIC
 
 from .graph import GraphError, GraphSpec, NodeSpec
 
-__all__ = ['add_recorder', 'RECORDER']
+__all__ = ['add_recorder', 'published_topics', 'PUBLISHES', 'RECORDER']
 
 RECORDER = 'bag_recorder'
+
+#: executable -> the recorded topics its node publishes ({sensor}: the node's ``sensor`` parameter)
+PUBLISHES = {
+    'plant': ('powertrain/engine/pulses', 'powertrain/wheel/pulses', 'powertrain/engine/torque', 'sim/truth'),
+    'scenario': ('powertrain/torque_request', 'driver/pedal'),
+    'pulse_prefilter': ('estimation/{sensor}/angle',),
+    'size_estimator': ('estimation/backlash/size',),
+    'state_estimator': ('estimation/powertrain/state',),
+    'arbiter': ('powertrain/torque_request', 'control/status'),
+    'can_bridge': ('powertrain/engine/pulses', 'powertrain/wheel/pulses', 'powertrain/engine/torque',
+                   'driver/pedal'),
+}
+
+
+def published_topics(spec: GraphSpec, recorded: Sequence[str] = ()) -> list:
+    """The topics the nodes of ``spec`` publish that the recorder records (``recorded``; empty: the graph
+    topics), in a stable order."""
+    wanted = set(t.lstrip('/') for t in recorded) or set(GRAPH_TOPICS)
+    out = []
+    for node in spec.nodes:
+        sensor = str(node.parameters.get('sensor', 'engine'))
+        for t in PUBLISHES.get(node.executable, ()):
+            t = t.format(sensor=sensor)
+            if t in wanted and t not in out:
+                out.append(t)
+    return out
 
 
 def _sim_time(spec: GraphSpec) -> bool:
@@ -45,7 +73,8 @@ def add_recorder(spec: GraphSpec, out: Path, topics: Sequence[str] = (), storage
         raise GraphError(f'{spec.source}: has a node named {RECORDER!r} already')
     unknown = [t for t in topics if t.lstrip('/') not in GRAPH_TOPICS and not t.startswith('/')]
     params = {'out': str(out), 'storage': storage, 'topics': list(topics) or [''],
-              'flush_period': float(flush_period), 'discover': bool(unknown)}
+              'flush_period': float(flush_period), 'discover': bool(unknown),
+              'wait_publishers': published_topics(spec, topics) or ['']}
     if _sim_time(spec):
         params['use_sim_time'] = True
     new = copy.deepcopy(spec)

@@ -12,8 +12,12 @@ its receive time on the node's clock (simulated time with ``use_sim_time``, as i
 Durability: every ``flush_period`` s the open chunk is written out (sqlite3: committed), so a
 recorder killed with SIGKILL leaves a bag that :func:`~backlash_common.bag.open_bag` reads up to the
 last flush; SIGINT / SIGTERM (Ctrl-C, the runner's stop) close it cleanly (summary, metadata.yaml).
-Last of its subscriptions it subscribes ``recorder/ready``: a plant that lists that topic in its
-``wait_topics`` starts only once the recorder listens (``run_graph --record`` adds it).
+Last of all it subscribes ``recorder/ready``: a plant that lists that topic in its ``wait_topics``
+starts only once the recorder listens (``run_graph --record`` adds it). With ``wait_publishers``
+(``run_graph --record`` lists every topic the graph's nodes publish) that subscription comes only once
+each of those topics has a matched publisher on the recorder's side (or after ``wait_timeout`` s, with
+a warning naming the topics still unmatched): DDS matches endpoints pair by pair, seconds apart on a
+loaded machine, and a lockstep drive published before the match would be missing from the bag.
 
 ``/diagnostics`` once a second: messages and bytes per topic, flushes, the write time per message
 (the recorder's budget) and whether the bag is open.
@@ -67,6 +71,13 @@ class BagRecorder(Node):
         discovery_period = declare(self, 'discovery_period', 1.0, 'how often new topics are looked for (s)',
                                    lambda v: 0.05 <= v <= 3600, 'within [0.05, 3600] s', lo=0.05, hi=3600.0,
                                    read_only=True)
+        self.wait_publishers = [t for t in declare(
+            self, 'wait_publishers', [''], 'topics whose publishers must be matched before the recorder '
+            "subscribes recorder/ready (empty: none)", read_only=True) if t]
+        self.wait_timeout = declare(self, 'wait_timeout', 30.0, 'longest wait for wait_publishers (s of wall '
+                                    'time); then recorder/ready anyway, with a warning',
+                                    lambda v: 0.0 <= v <= 3600, 'within [0, 3600] s', lo=0.0, hi=3600.0,
+                                    read_only=True)
         wanted = [t for t in topics if t] or list(GRAPH_TOPICS)
         self.bag = BagWriter(Path(out), storage)
         self.budget = Budget('write', 0.5)
@@ -81,10 +92,15 @@ class BagRecorder(Node):
                                        'not recorded; set discover:=true to wait for it')
                 continue
             self._subscribe(topic, msgtype)
-        from std_msgs.msg import Empty
-        self.create_subscription(Empty, READY_TOPIC, lambda _m: None, 1)   # last: all the others exist
         from rclpy.clock import Clock, ClockType
         steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.ready_sub = None
+        self.wait_started = time.monotonic()
+        if self._matched():
+            self.get_logger().info('every publisher matched at start: ready')
+            self._ready()
+        else:
+            self.ready_timer = self.create_timer(0.05, self._check_ready, clock=steady)
         self.create_timer(flush_period, self.bag.flush, clock=steady)
         if self.discover:
             self.create_timer(discovery_period, self._discover, clock=steady)
@@ -92,6 +108,30 @@ class BagRecorder(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', DIAG_QOS)
         self.create_timer(1.0, self._diag, clock=steady)
         self.get_logger().info(f'recording {len(self.subs)} topics into {out} ({storage})')
+
+    def _unmatched(self) -> list:
+        return [t for t in self.wait_publishers
+                if t.lstrip('/') in self.subs and self.subs[t.lstrip('/')].get_publisher_count() == 0]
+
+    def _matched(self) -> bool:
+        return not self._unmatched()
+
+    def _ready(self) -> None:
+        from std_msgs.msg import Empty
+        self.ready_sub = self.create_subscription(Empty, READY_TOPIC, lambda _m: None, 1)
+
+    def _check_ready(self) -> None:
+        missing = self._unmatched()
+        waited = time.monotonic() - self.wait_started
+        if missing and waited < self.wait_timeout:
+            return
+        self.ready_timer.cancel()
+        if missing:
+            self.get_logger().warn(f'no publisher matched after {waited:.1f} s on {", ".join(missing)}: '
+                                   'recording anyway (the bag may miss their first messages)')
+        else:
+            self.get_logger().info(f'every publisher matched after {waited:.2f} s: ready')
+        self._ready()
 
     def _discovered_type(self, topic: str):
         full = topic if topic.startswith('/') else f'/{topic}'

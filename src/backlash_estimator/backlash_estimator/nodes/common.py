@@ -1,23 +1,11 @@
 """Helpers of the estimator nodes: parameter dataclasses as ROS parameters, input handling.
 
 :class:`EstimatorInputs` (a mixin of the size and state estimator nodes)
-takes the two angle streams and the torque requests:
-
-- angle batches (backlash_msgs/AngleEstimates) go through a stamp check
-  (not backwards, at most ``stamp_tolerance`` ahead of the node's clock),
-  a message-loss count (``seq``) and a value check; samples flagged stale
-  are left out (a prediction without edges is not a measurement); the rest
-  is paired by time on the estimator's grid
-  (:class:`~backlash_estimator.align.StreamAligner`);
-- torque requests (backlash_msgs/TorqueRequest) are checked the same way
-  and against the vehicle's range (:func:`backlash_common.inputs.check_torque`):
-  non-finite or further than ``request_margin`` outside [u_min, T_m_max] is
-  rejected and counted, never fed to the model; slightly outside is clamped
-  (the engine would saturate it).
-
-Times enter the estimators' cores in seconds from a local origin (the
-first stamp seen, to the whole second): stamps on the system clock
-(1.7e9 s) would leave a float64 only 0.2 us of resolution.
+subscribes the two angle streams and the torque requests and hands them to
+the ROS-free :class:`~backlash_estimator.estimator_input.EstimatorInput`
+(stamp, loss and value checks, pairing on the estimator's grid, the wait for
+the request each pair depends on: its docstring), the same path the offline
+node-path replay of a bag runs (:mod:`backlash_estimator.node_path`).
 """
 from __future__ import annotations
 
@@ -25,11 +13,10 @@ import dataclasses
 import math
 import time
 
-from backlash_common.inputs import SeqCounter, StampGate, check_torque
 from backlash_common.ros import GC_WATCH, declare, stamp_reference_ns, time_to_ns
 from backlash_common.timing import Budget, TimingLog
 
-from ..align import RequestHorizon, StreamAligner
+from ..estimator_input import EstimatorInput
 
 __all__ = ['declare_dataclass', 'EstimatorInputs']
 
@@ -86,7 +73,7 @@ class EstimatorInputs:
                                   'times, for the graph benchmark); empty: none', read_only=True)
 
     def setup_inputs(self, est, vehicle, period: float, phased: bool = False) -> None:
-        """Create the subscriptions, checks, counters and the diagnostics timer.
+        """Create the subscriptions, the input core, the diagnostics timer.
 
         ``phased``: the estimator's grid goes through the first torque
         request's stamp (the ECS sample instants), not through 0.
@@ -98,22 +85,13 @@ class EstimatorInputs:
         from backlash_common.ros import COMMAND_QOS, DIAG_QOS, SENSOR_QOS
         self.est = est
         self.vehicle = vehicle
-        # the prefilters sample at 1 kHz: max_skew seconds of samples per stream
-        self.aligner = StreamAligner(period, self.max_gap, phased=phased,
-                                     max_buffer=int(self.max_skew * 1000) + 100)
         # pairs wait for the request they depend on: in real time at most
         # stale_after / 10 of wall time, in lockstep (sim time) until it comes
         sim_time = bool(getattr(self.get_clock(), 'ros_time_is_active', False))
-        self.horizon = RequestHorizon(vehicle.L_e, math.inf if sim_time else min(0.05, self.stale_after / 10),
-                                      max_held=int(self.max_skew * 1000) + 100)
-        tol = self.stamp_tolerance
-        self.gates = {'engine': StampGate('engine_angle', tol), 'wheel': StampGate('wheel_angle', tol),
-                      'request': StampGate('request', tol, allow_equal=True)}
-        self.seqs = {'engine': SeqCounter('engine_angle_msgs'), 'wheel': SeqCounter('wheel_angle_msgs')}
-        self.input_counters = {'requests_rejected_nonfinite': 0, 'requests_rejected_out_of_range': 0,
-                               'requests_clamped': 0, 'requests_out_of_order': 0,
-                               'angles_rejected_nonfinite': 0, 'stale_angle_samples': 0}
-        self.origin_ns = None
+        self.inputs = EstimatorInput(est, vehicle, period, phased, self.max_gap, self.max_skew, self.stamp_tolerance,
+                                     self.request_margin,
+                                     math.inf if sim_time else min(0.05, self.stale_after / 10))
+        self.seconds = self.inputs.seconds
         self.steps = 0
         self.timing = TimingLog(self.timing_dir, self.get_name())
         self.budget = Budget('angle_callback', 2.0)   # ms per angle batch (two per 10 ms)
@@ -127,82 +105,31 @@ class EstimatorInputs:
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', DIAG_QOS)
         self.create_timer(1.0, self._diag, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
-    def seconds(self, t_ns: int) -> float:
-        """A stamp (ns) as the cores' time (s from the local origin)."""
-        if self.origin_ns is None:
-            self.origin_ns = t_ns // 1_000_000_000 * 1_000_000_000
-        return (t_ns - self.origin_ns) * 1e-9
-
     def _on_request(self, msg) -> None:
-        c = self.input_counters
-        stamp = time_to_ns(msg.header.stamp)
-        if not self.gates['request'].accept(stamp, stamp_reference_ns(self)):
-            return
-        v = self.vehicle
-        chk = check_torque(msg.torque, v.u_min, v.T_m_max, self.request_margin)
-        if chk.value is None:
-            c['requests_rejected_' + chk.reason] += 1
-            return
-        if chk.reason:
-            c['requests_clamped'] += 1
-        self.aligner.set_phase(stamp)
-        if not self.est.delay.push(self.seconds(stamp), chk.value):
-            c['requests_out_of_order'] += 1
-            return
-        self.horizon.request(stamp)
-        ready = self.horizon.release(time.monotonic())
+        ready = self.inputs.request(time_to_ns(msg.header.stamp), msg.torque, stamp_reference_ns(self),
+                                    time.monotonic())
         if ready:
             self._on_pairs(ready)
 
     def _on_angle(self, which: str, msg) -> None:
         with self.budget:
-            self._handle_angle(which, msg)
+            ready = self.inputs.angles(which, time_to_ns(msg.header.stamp), msg.seq, msg.stamps_ns, msg.theta,
+                                       msg.omega, msg.stale, stamp_reference_ns(self), time.monotonic())
+            if ready is not None:
+                self.last_input = time.monotonic()
+                if ready:
+                    self._on_pairs(ready)
         if self.budget.last_ms > 10.0:
             self.get_logger().warn(f'an angle batch took {self.budget.last_ms:.1f} ms',
                                    throttle_duration_sec=5.0)
 
-    def _handle_angle(self, which: str, msg) -> None:
-        stamp = time_to_ns(msg.header.stamp)
-        if not self.gates[which].accept(stamp, stamp_reference_ns(self)):
-            return
-        self.seqs[which].push(msg.seq)
-        stamps, theta, omega, stale = msg.stamps_ns, msg.theta, msg.omega, msg.stale
-        n = len(stamps)
-        if not (len(theta) == n and len(omega) == n and len(stale) == n):
-            self.input_counters['angles_rejected_nonfinite'] += 1
-            return
-        if any(stale) or not all(math.isfinite(a) and math.isfinite(w) for a, w in zip(theta, omega)):
-            keep = [j for j in range(n) if not stale[j] and math.isfinite(theta[j]) and math.isfinite(omega[j])]
-            self.input_counters['stale_angle_samples'] += sum(1 for s in stale if s)
-            self.input_counters['angles_rejected_nonfinite'] += n - len(keep) - sum(1 for s in stale if s)
-            stamps = [stamps[j] for j in keep]
-            theta = [theta[j] for j in keep]
-            omega = [omega[j] for j in keep]
-            if not keep:
-                return
-        self.last_input = time.monotonic()
-        self.aligner.add(0 if which == 'engine' else 1, stamps, theta, omega)
-        ready = self.horizon.offer(self.aligner.pairs(), time.monotonic())
-        if ready:
-            self._on_pairs(ready)
-
     def input_health(self) -> tuple[dict, list]:
         """Input counters for /diagnostics and the names of the problems seen."""
-        values = dict(self.input_counters)
-        for g in self.gates.values():
-            values.update(g.counters)
-        for s in self.seqs.values():
-            values.update(s.counters)
-        values.update({f'pairs_{k}': v for k, v in self.aligner.counters.items()})
-        values.update({f'pairs_{k}_for_request': v for k, v in self.horizon.counters.items()})
-        problems = [k for k, v in values.items() if v and (
-            k.startswith('requests_rejected') or k.endswith(('_future', '_backwards', '_lost'))
-            or k == 'angles_rejected_nonfinite')]
-        return values, problems
+        return self.inputs.health()
 
     def _diag(self) -> None:
         from backlash_common.ros import diag_array, diag_status
-        ready = self.horizon.release(time.monotonic())  # requests stopped and no angle since
+        ready = self.inputs.release(time.monotonic())  # requests stopped and no angle since
         if ready:
             self._on_pairs(ready)
         age = time.monotonic() - self.last_input
@@ -226,7 +153,7 @@ class EstimatorInputs:
 
     def close(self) -> None:
         """Called on shutdown: write the timing log (if asked for)."""
-        c = self.horizon.counters
+        c = self.inputs.horizon.counters
         if c['waited']:
             self.get_logger().info(f"{c['waited']} angle pairs waited for their torque request "
                                    f"({c['released_on_timeout']} released by the timeout, at most "

@@ -11,7 +11,8 @@ runs the event-based prefilter of Paper IV section 3.2 at every edge and
 publishes, per pulse batch, its estimate at every instant of a fixed
 ``output_period`` grid (1 ms) up to the batch stamp on
 ``estimation/<sensor>/angle`` (backlash_msgs/AngleEstimates, one message
-per batch; :class:`~backlash_estimator.channel.SensorChannel`). The grid is
+per batch; :class:`~backlash_estimator.channel.SensorChannel`, fed by the
+ROS-free :class:`~backlash_estimator.pulse_input.PulseInput`). The grid is
 absolute, so two sensors whose ECUs stamp their batches with an offset and
 jitter still give samples at the same instants.
 
@@ -42,15 +43,13 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.clock import Clock, ClockType  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
-from backlash_common.inputs import SeqCounter, StampGate  # noqa: E402
 from backlash_common.timing import Budget  # noqa: E402
 from backlash_common.ros import (GC_WATCH, DIAG_QOS, SENSOR_QOS, declare, diag_array, diag_status,  # noqa: E402
                                  now_ns, ns_to_time, run_node, stamp_reference_ns, time_to_ns)
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
-from ..channel import SensorChannel  # noqa: E402
 from ..prefilter import DEFAULTS  # noqa: E402
-from ..pulses import count_delta  # noqa: E402
+from ..pulse_input import PulseInput, make_channel  # noqa: E402
 
 _POS = (lambda v: v > 0, 'must be > 0')
 
@@ -94,21 +93,17 @@ class PulsePrefilterNode(Node):
                             "the node's clock before it is rejected", lambda v: v >= 0, 'must be >= 0',
                             lo=0.0, hi=3600.0, read_only=True)
         v = load_vehicle(vehicle_file or reference_vehicle_path())
-        self.teeth = v.engine_teeth if s == 'engine' else v.wheel_teeth
-        self.missing = v.engine_missing_teeth if s == 'engine' else 0
-        self.channel = SensorChannel(self.teeth, self.missing, v.pulse_timer_resolution, s,
-                                     {'tooth_error_std': err, 'q_jerk': q},
-                                     {'learn_pattern': learn, 'pattern_memory': memory},
-                                     output_period=period, min_edges=min_edges, max_lost=max_lost)
+        self.channel = make_channel(v, s, {'tooth_error_std': err, 'q_jerk': q, 'learn_pattern': learn,
+                                           'pattern_memory': memory}, period, min_edges, max_lost)
+        self.teeth, self.missing = self.channel.n_teeth, self.channel.missing
         self.pf = self.channel.pf
-        self.gate = StampGate('batch', tolerance)
+        self.input = PulseInput(self.channel, tolerance)
+        self.gate, self.seq = self.input.gate, self.input.seq
         self.budget = Budget('batch_callback', 2.0)   # ms per pulse batch (one per 10 ms)
-        self.seq = SeqCounter('batches')
-        self.count = None
-        self.counted = False
+        # the input's counters and the node's own (stale predictions, standstills), one dict for /diagnostics
+        self.counters = self.input.counters
+        self.counters.update({'stale_published': 0, 'standstills': 0})
         self.out_seq = 0
-        self.counters = {'batches': 0, 'edges': 0, 'count_jumps': 0, 'edges_lost_in_transport': 0,
-                         'bad_geometry': 0, 'stale_published': 0, 'standstills': 0}
         self._at_rest = False
         self._moved_again_at = None  # wall time the wheel turned again after a standstill
         self.last_wall = time.monotonic()
@@ -133,39 +128,17 @@ class PulsePrefilterNode(Node):
                                    f'{self.budget.last_ms:.1f} ms', throttle_duration_sec=5.0)
 
     def _handle_pulses(self, msg: PulseEvents) -> None:
-        c = self.counters
-        if (msg.teeth, msg.missing_teeth) != (self.teeth, self.missing):
-            c['bad_geometry'] += 1
-            return
         stamp = time_to_ns(msg.header.stamp)
-        if not self.gate.accept(stamp, stamp_reference_ns(self)):
+        ok, out = self.input.push(msg.teeth, msg.missing_teeth, stamp, msg.seq, msg.edge_count,
+                                  msg.edge_stamps_ns.tolist(),
+                                  msg.edge_teeth.tolist() if len(msg.edge_teeth) else None,
+                                  stamp_reference_ns(self))
+        if not ok:
             return
-        c['batches'] += 1
-        self.seq.push(msg.seq)
-        edges = msg.edge_stamps_ns.tolist()
-        teeth = msg.edge_teeth.tolist() if len(msg.edge_teeth) else None
-        # a sender that gives tooth indexes stamps only some of its edges (the CAN bridge: the latest
-        # of each frame): its count is not a loss check. A batch without edges is not checked and
-        # leaves the count (the bridge's batches carry none while its 60-2 decoder synchronises; after
-        # a lost message the next batch with edges still shows the loss)
-        self.counted = self.counted or teeth is not None
-        lost = 0
-        if not self.counted and edges:
-            if self.count is not None:
-                delta = count_delta(self.count, msg.edge_count)
-                if delta != len(edges):
-                    c['count_jumps'] += 1
-                    if len(edges) < delta < len(edges) + 10_000:   # more is not a loss: a restarted sender
-                        lost = delta - len(edges)
-                        c['edges_lost_in_transport'] += lost
-            self.count = msg.edge_count
-        used = self.pf.counters['edges']
-        out = self.channel.push(edges, stamp, lost, teeth)
-        c['edges'] += self.pf.counters['edges'] - used
         self.last_wall = time.monotonic()
         at_rest = self.pf.initialised and self.pf.stale(self.channel.seconds(stamp))
         if at_rest and not self._at_rest:
-            c['standstills'] += 1
+            self.counters['standstills'] += 1
         elif self._at_rest and not at_rest:
             self._moved_again_at = time.monotonic()
         self._at_rest = at_rest

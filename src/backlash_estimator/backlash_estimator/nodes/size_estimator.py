@@ -40,6 +40,7 @@ from backlash_common.state_file import EstimatorState, StateFileError, StateWrit
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
 from ..size_estimator import SizeEstimator, SizeParams  # noqa: E402
+from ..estimator_input import size_steps  # noqa: E402
 from .common import EstimatorInputs, declare_dataclass  # noqa: E402
 
 
@@ -128,10 +129,7 @@ class SizeEstimatorNode(EstimatorInputs, Node):
 
     def _on_pairs(self, pairs) -> None:
         est = self.est
-        for t_ns, th_m, om_m, th_l, om_l in pairs:
-            est.step(self.seconds(t_ns), th_m, th_l, om_m, om_l)
-            if est.x is None:
-                continue  # waiting for the first torque request
+        for t_ns in size_steps(est, self.seconds, pairs):
             self.steps += 1
             self.last_t_ns = t_ns
             out = BacklashSize(alpha_hat=est.alpha_hat, alpha_hat_filtered=est.alpha_filtered,

@@ -96,6 +96,14 @@ def test_replay_command_on_a_bag_writes_the_dataset_outputs_and_the_live_compari
     assert live['offline_alpha_hat_final'] == pytest.approx(s['alpha_filter_output_rad'])
     assert live['alpha_hat_final'] == pytest.approx(live['offline_alpha_hat_final'], rel=0.02)
     assert 0 <= live['alpha_hat_max_abs_diff_rad'] < 2e-3
+    # the nodes' own message path reproduces the live lockstep run: every estimate, within 1e-6
+    node = s['bag']['node_path']
+    assert node['size']['compared'] == node['size']['live'] == node['size']['replayed'] > 0.9 * SECONDS * 100
+    assert node['size']['alpha_hat_max_abs_diff_rad'] < 1e-6
+    for sensor in ('engine', 'wheel'):
+        a = node['angles'][sensor]
+        assert a['compared'] > 0.95 * SECONDS * 1000 and a['theta_max_abs_diff_rad'] < 1e-12, (sensor, a)
+    assert node['input_counters']['size_estimator']['engine_angle_msgs_lost'] == 0
     assert s['alpha_error'] is not None           # the truth came with the bag (sim/truth)
     assert s['speed_vs_realtime'] > 1.0
     assert {p.name for p in out.glob('*.png')} >= {'alpha.png', 'theta_b.png'}
@@ -104,6 +112,21 @@ def test_replay_command_on_a_bag_writes_the_dataset_outputs_and_the_live_compari
     # --dbc is for CAN logs only: refused naming both
     with pytest.raises(ValueError, match='--dbc .* read as a data set folder or a rosbag2 bag'):
         replay.main([str(bag), '--out', str(tmp_path / 'x'), '--dbc', 'config/can/backlash.dbc'])
+
+
+def test_the_node_path_comparison_sees_a_different_estimator(lockstep_bag):
+    """The 1e-6 agreement is not a tautology: the same bag through a size estimator that starts from
+    another guess differs from the live run by far more."""
+    from backlash_common.vehicle import load_vehicle, reference_vehicle_path
+    from backlash_estimator.node_path import replay_node_path
+    from backlash_estimator.params import load_estimator_config
+    bag, _ = lockstep_bag
+    sections = load_estimator_config(REPO / 'config' / 'estimator.yaml')
+    vehicle = load_vehicle(reference_vehicle_path())
+    same = replay_node_path(open_bag(bag), vehicle, sections, 0.0145).summary['size']
+    other = replay_node_path(open_bag(bag), vehicle, sections, 0.02).summary['size']
+    assert same['alpha_hat_max_abs_diff_rad'] < 1e-6
+    assert other['compared'] == same['compared'] and other['alpha_hat_max_abs_diff_rad'] > 1e-4
 
 
 def _recorder(bag: Path, env: dict, flush: float) -> subprocess.Popen:

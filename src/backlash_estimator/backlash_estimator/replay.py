@@ -20,8 +20,12 @@ decoder), so ``--vehicle`` is required (a log carries no tooth counts) and
 :mod:`.bag_replay`): its pulse and ECS topics become the data set, a bag
 left by a killed recorder is read up to its last complete chunk
 (``bag.recovered`` says so), and the live ``estimation/backlash/size``,
-when recorded, is compared with the offline estimate (``bag.live``).
-The replay runs the
+when recorded, is compared with the offline estimate (``bag.live``: the
+offline chain sees the whole drive, so it differs from the live nodes by
+about 1e-3 rad) and the bag's pulse and request messages are also run
+through the nodes' own message path (:mod:`.node_path`, ``bag.node_path``:
+of a lockstep run it reproduces the live alpha_hat to rounding;
+``--no-node-path`` skips it). The replay runs the
 very same core as the nodes (decoder, prefilters, size and state
 estimators, :mod:`.chain`) and writes
 
@@ -84,7 +88,7 @@ from backlash_common.outdir import ResultDir, check_target  # noqa: E402
 from backlash_common.vehicle import config_dir, load_vehicle  # noqa: E402
 
 # (can_replay imports python-can and cantools only when a log is read)
-from backlash_common.bag import is_bag  # noqa: E402
+from backlash_common.bag import is_bag, open_bag  # noqa: E402
 
 from .bag_replay import BagDrive, bag_summary, read_bag  # noqa: E402
 from .can_replay import CanLog, is_can_log, print_progress, read_can_log  # noqa: E402
@@ -92,6 +96,7 @@ from .chain import OUTPUT_COLUMNS, ChainResult, EstimatorChain  # noqa: E402
 from .dataset_io import DatasetError, load_dataset  # noqa: E402
 from .ecs_sync import estimate_ecs_offset  # noqa: E402
 from .est_metrics import estimation_summary  # noqa: E402
+from .node_path import replay_node_path  # noqa: E402
 from .params import load_estimator_config  # noqa: E402
 from .quality import (DEGRADED, INVALID, LEVELS, OK, Check, QualityThresholds, Verdict,  # noqa: E402
                       alpha_uncertainty, assess, load_thresholds)
@@ -483,6 +488,23 @@ def _print_result(s: dict, wall: float) -> None:
         print(f'  also {reason}')
 
 
+def _node_path(path: Path, bag: BagDrive, params: Optional[Path], initial_alpha: Optional[float],
+               quiet: bool) -> dict:
+    """The bag through the nodes' cores (:func:`.node_path.replay_node_path`), compared with the live run."""
+    sections = load_estimator_config(params or default_params_path())
+    prog = None if quiet else Progress(100.0, 'node path', unit='%')
+    res = replay_node_path(open_bag(path), bag.dataset.vehicle, sections, initial_alpha,
+                           None if prog is None else (lambda f: prog(100.0 * f)))
+    if prog is not None:
+        prog(100.0)
+    size = res.summary['size']
+    if not quiet:
+        d = size['alpha_hat_max_abs_diff_rad']
+        print(f"replay: node path: {size['compared']} of {size['live']} live size estimates compared, "
+              f"max |alpha_hat - live| = {'n/a' if d is None else f'{d:.3g}'} rad", file=sys.stderr, flush=True)
+    return res.summary
+
+
 def _print_bag(bag: BagDrive) -> None:
     n = {t: c for t, (_, c) in bag.topics.items()}
     print(f'replay: bag {bag.dataset.folder}: ' + ', '.join(f'{t} {c}' for t, c in sorted(n.items()))
@@ -533,6 +555,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help='also run without prefilter and draw it in the plots')
     p.add_argument('--no-plots', action='store_true', help='no PNGs (in a batch: none per drive; '
                    'alpha_trend.png is still drawn)')
+    p.add_argument('--no-node-path', action='store_true', help="a bag with the live size estimates: skip "
+                   "the replay of the nodes' message path and its comparison with the live run")
     p.add_argument('--workers', type=bounded_int('--workers', 1, 256), default=None,
                    help='batch only: worker processes (default the CPU count)')
     p.add_argument('--scheduler', default=None, metavar='ADDRESS',
@@ -568,7 +592,7 @@ def replay_input(path: Path, out: Path, *, vehicle: Optional[Path] = None, dbc: 
                  params: Optional[Path] = None, thresholds: Optional[QualityThresholds] = None,
                  initial_alpha: Optional[float] = None, use_prefilter: bool = True, ecs_sync: bool = True,
                  compare_no_prefilter: bool = False, plots: bool = True, force: bool = False,
-                 quiet: bool = False) -> dict:
+                 quiet: bool = False, node_path: bool = True) -> dict:
     """Replay one drive (a data set folder or a CAN log) and write its result folder ``out`` whole.
 
     The one per-drive path of the command line, also run by each task of a
@@ -592,6 +616,9 @@ def replay_input(path: Path, out: Path, *, vehicle: Optional[Path] = None, dbc: 
         Replace ``out`` even when no backlash command wrote it.
     quiet : bool
         No progress nor result lines.
+    node_path : bool
+        For a bag with the live size estimates: also replay the nodes' message path
+        (:mod:`.node_path`) and compare (``bag.node_path`` of the summary).
 
     Returns
     -------
@@ -608,7 +635,7 @@ def replay_input(path: Path, out: Path, *, vehicle: Optional[Path] = None, dbc: 
     check_input_options(path, vehicle, dbc)
     if thresholds is None:
         thresholds = load_thresholds()
-    wall = time.monotonic()
+    wall = wall0 = time.monotonic()
     prog = None
     if not quiet:
         print(f'replay: checking {path} ...', file=sys.stderr, flush=True)
@@ -653,6 +680,9 @@ def replay_input(path: Path, out: Path, *, vehicle: Optional[Path] = None, dbc: 
     if bag is not None:
         s['input_kind'] = 'bag'
         s['bag'] = bag_summary(bag, result['columns'])
+        if node_path and bag.live_size is not None:
+            s['bag']['node_path'] = _node_path(path, bag, params, initial_alpha, quiet)
+        wall = time.monotonic() - wall0
     s['wall_time_s'] = wall
     s['speed_vs_realtime'] = duration / wall if wall > 0 else None
     with ResultDir(out, 'replay', force) as tmp:
@@ -685,7 +715,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                        thresholds=thresholds, initial_alpha=args.initial_alpha,
                        use_prefilter=not args.no_prefilter, ecs_sync=not args.no_ecs_sync,
                        compare_no_prefilter=args.compare_no_prefilter, plots=not args.no_plots,
-                       force=args.force, quiet=args.quiet)
+                       force=args.force, quiet=args.quiet, node_path=not args.no_node_path)
     return EXIT_INVALID if res['summary']['quality'] == INVALID else EXIT_OK
 
 if __name__ == '__main__':

@@ -36,7 +36,7 @@ def _hil(out: Path, *args: str, timeout: float = 240) -> subprocess.CompletedPro
 @pytest.fixture(scope='module')
 def hil_run(tmp_path_factory):
     out = tmp_path_factory.mktemp('hil') / 'out'
-    res = _hil(out, '--bus', 'remote', '--no-reference')
+    res = _hil(out, '--bus', 'remote', '--no-reference', '--record', str(out.parent / 'bag'))
     return out, res
 
 
@@ -95,6 +95,31 @@ def test_hil_bus_log_holds_every_frame_and_replays(hil_run):
     d = r['can_log']['decode']
     assert r['input_kind'] == 'can_log' and all(v == 0 for k, v in d.items() if k.startswith('rejected_'))
     assert d['accepted_ENGINE_PULSES'] == plant['sent_ENGINE_PULSES'] and d['lost_ECS_TORQUE'] == 0
+
+
+def test_hil_records_the_bridge_topics_into_a_bag_that_replays(hil_run, tmp_path):
+    """``hil --record DIR``: the bag holds what the bridge published from the bus (every ECS frame) and
+    what the estimators and the arbiter made of it; ``replay BAG`` runs on it."""
+    from backlash_common.bag import open_bag
+    out, res = hil_run
+    assert res.returncode == 0, res.stderr[-2000:]
+    s = json.loads((out / 'summary.json').read_text())
+    bag = Path(s['bag'])
+    assert bag == out.parent / 'bag' and 'the bag' in res.stdout
+    r = open_bag(bag)
+    assert r.recovered == ''
+    n = {t: c for t, (_, c) in r.topics.items()}
+    plant = json.loads((out / 'can_plant.json').read_text())
+    # the recorder was ready before the vehicle side started: every ECS frame the bridge turned into a message
+    assert n['powertrain/engine/torque'] >= plant['sent_ECS_TORQUE'] - 2, (n, plant['sent_ECS_TORQUE'])
+    assert n['powertrain/engine/pulses'] > 0.9 * 100 * SECONDS and n['estimation/backlash/size'] > 0
+    assert n['control/status'] >= 0.9 * 100 * SECONDS and n['powertrain/torque_request'] > 0
+    rep = subprocess.run([sys.executable, '-m', 'backlash_estimator.replay', str(bag), '--out', str(tmp_path / 'rep'),
+                          '--initial-alpha', '0.0145', '--quiet'], capture_output=True, text=True, timeout=120,
+                         cwd=REPO)
+    assert rep.returncode in (0, 3), rep.stderr[-2000:]
+    r = json.loads((tmp_path / 'rep' / 'summary.json').read_text())
+    assert r['input_kind'] == 'bag' and r['bag']['node_path']['size']['compared'] > 0
 
 
 def test_hil_in_one_process_on_the_virtual_bus(tmp_path):

@@ -275,13 +275,17 @@ def agreement(hil_rows: list, ref_runs: list, hil_alpha: Optional[float], ref_al
     return out
 
 
-def _wait_ready(node, executor, runner, timeout: float) -> None:
-    """Spin until the graph's topics are matched (the plant must not start before the bridge listens)."""
+def _wait_ready(node, executor, runner, timeout: float, record: bool = False) -> None:
+    """Spin until the graph's topics are matched (the plant must not start before the bridge listens;
+    with ``record``, before the bag recorder says it is ready)."""
+    from backlash_common.bag_topics import READY_TOPIC
     need = {'powertrain/engine/pulses': ('sub', 1), 'powertrain/wheel/pulses': ('sub', 1),
             'estimation/engine/angle': ('sub', 2), 'estimation/wheel/angle': ('sub', 2),
             'powertrain/engine/torque': ('pub', 1), 'control/status': ('pub', 1),
             'powertrain/torque_request': ('pub', 1), 'estimation/backlash/size': ('pub', 1),
             'estimation/powertrain/state': ('pub', 1), 'driver/pedal': ('sub', 1)}
+    if record:
+        need[READY_TOPIC] = ('sub', 1)
     end = time.monotonic() + timeout
     missing = list(need)
     while time.monotonic() < end:
@@ -323,6 +327,9 @@ def run_hil(args, tmp: Path, bus: str) -> dict:
                  'size_estimator': {'initial_alpha': args.initial_alpha},
                  'arbiter': {'controller': args.controller}}
     spec = load_graph(GRAPH, overrides)
+    if args.record is not None:
+        from powertrain_sim.graph_record import add_recorder
+        spec = add_recorder(spec, args.record)
     plant_out = tmp / 'plant'
     plant_cmd = [sys.executable, '-m', 'powertrain_sim.can_plant', '--interface', iface, '--channel', channel,
                  '--seconds', repr(args.seconds), '--scenario', 'estimation_drive', '--seed', str(args.seed),
@@ -343,7 +350,7 @@ def run_hil(args, tmp: Path, bus: str) -> dict:
         logger = can.Logger(str(tmp / 'bus.blf'))
         notifier = can.Notifier(mon_bus, [monitor, logger])
         with GraphRunner(spec, log_dir=logs, echo=args.echo, composed=args.composed) as runner:
-            _wait_ready(rec, executor, runner, timeout=60.0)
+            _wait_ready(rec, executor, runner, timeout=60.0, record=args.record is not None)
             pids = {}
             if server is not None:
                 pids['can_remote'] = server.proc.pid
@@ -585,9 +592,19 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    help='lockstep reference runs (1-10; default 3): HIL is judged against the range they span')
     p.add_argument('--no-reference', action='store_true', help='skip the lockstep reference runs')
     p.add_argument('--echo', action='store_true', help='echo the node logs')
+    p.add_argument('--record', type=Path, default=None, metavar='DIR',
+                   help="record the bridge's and the estimators' topics into the rosbag2 bag DIR (must not exist; "
+                        'a bag_recorder node as run_graph --record adds; not with --bus virtual)')
     args = p.parse_args(argv)
     out: Path = check_target(args.out, args.force)
     bus = choose_bus(args.bus, args.channel)
+    if args.record is not None:
+        args.record = args.record.resolve()
+        if bus == 'virtual':
+            raise ValueError('--record: not with --bus virtual (the graph runs in this one process there); '
+                             'use --bus remote')
+        if args.record.exists():
+            raise ValueError(f'--record {args.record}: exists already (a bag is never overwritten)')
     from powertrain_sim.demo import GraphFailed
     try:
         with ResultDir(out, command='hil', force=args.force) as tmp:
@@ -595,7 +612,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except GraphFailed as exc:
         print(f'hil: {exc}', file=sys.stderr)
         return exc.code
-    print(f'\nwrote {out / "summary.json"}, {out / "drive.png"}, {out / "bus.blf"}')
+    print(f'\nwrote {out / "summary.json"}, {out / "drive.png"}, {out / "bus.blf"}'
+          + (f'; the bag {args.record}' if args.record is not None else ''))
     if not ok:
         print('hil: the HIL run disagrees with the lockstep demo beyond a tolerance (summary.json: agreement)',
               file=sys.stderr)
@@ -692,6 +710,7 @@ def _run(args, tmp: Path, out: Path, bus: str) -> bool:
         'torque_request_range': [float(u.min()), float(u.max())], 'torque_limits': [v.u_min, v.T_m_max],
         'bus': {'kind': bus, 'interface': run['iface'], 'channel': run['channel'], 'log': 'bus.blf',
                 'frames_seen_by_monitor': run['monitor'].frames},
+        'bag': None if args.record is None else str(args.record),
         'vehicle_side_sched_fifo': run.get('vehicle_priority') or None,
         'in_vehicle_processes': ('one with the vehicle side' if bus == 'virtual' else
                                  'one (composed)' if args.composed else 'one per node'),

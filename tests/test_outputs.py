@@ -510,10 +510,14 @@ def test_bench_sigint_leaves_previous_result(tmp_path):
 def test_bench_only_keeps_the_other_benchmarks_files(tmp_path):
     out = tmp_path / 'bench'
     before = _previous_bench(out)
-    assert bench_mod.main(['--out', str(out), '--only', 'plant']) == 0
+    code = bench_mod.main(['--out', str(out), '--only', 'plant'])
     after = snapshot(out)
     assert after['control.json'] == before['control.json'] and after['control.png'] == before['control.png']
-    assert 'stale.txt' not in after and json.loads(after['plant.json'])['benchmark'] == 'plant'
+    plant = json.loads(after['plant.json'])
+    assert 'stale.txt' not in after and plant['benchmark'] == 'plant'
+    # the exit code says whether a target was missed (the speed itself is the benchmark's business: a
+    # slow machine misses realtime_factor >= 20, and then the code is 1)
+    assert code == (1 if any(f['ok'] is False for f in plant['figures']) else 0)
     assert leftovers(out) == []
 
 

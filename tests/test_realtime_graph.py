@@ -236,7 +236,10 @@ def test_realtime_loop_falls_back_when_an_estimator_is_lost(domain, tmp_path):
     spec = load_graph('sim_closed_loop_realtime.yaml', {
         'plant': {'duration': seconds, 'start_delay': 2.0},
         'scenario': {'seconds': seconds},
-        'arbiter': {'min_traverses': 0}})
+        'arbiter': {'min_traverses': 0},
+        # the restarted estimator continues from its persisted alpha_hat (as in the car): on a slow
+        # machine a restart from the initial guess had not learnt a plausible one within 10 s
+        'size_estimator': {'state_file': str(tmp_path / 'size_state.json'), 'state_period': 0.5}})
     node = rclpy.create_node('test_loop_watch')
     w = LoopWatch(node)
     ex = _events_executor(node)

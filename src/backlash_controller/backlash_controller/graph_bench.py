@@ -48,16 +48,19 @@ VEHICLE_NODES = ('engine_prefilter', 'wheel_prefilter', 'size_estimator', 'state
 def measure_realtime(overrides: Optional[dict] = None, seconds: float = 120.0, log_dir: Optional[Path] = None,
                      recorder_factory: Optional[Callable] = None, echo: bool = False, composed: bool = False,
                      warmup: float = 5.0, law: str = 'lq', config: str = REALTIME_GRAPH,
-                     timing_dir: Optional[Path] = None) -> tuple:
+                     timing_dir: Optional[Path] = None, record: Optional[Path] = None) -> tuple:
     """Run the real-time closed loop for ``seconds`` and measure it.
 
     Returns (figures, recorder or None, observer, exit code). ``warmup``:
     simulated seconds left out of the CPU and latency window at the start.
     ``timing_dir``: keep the nodes' timing logs there (default: a temporary
-    folder, removed).
+    folder, removed). ``record``: a ``bag_recorder`` records the graph topics
+    into this bag (as ``run_graph --record``); its CPU is in ``cpu_cores``
+    (``bag_recorder``), not in ``cpu_cores_vehicle``.
     """
     from powertrain_sim.demo import record_graph
     from powertrain_sim.graph import load_graph
+    from powertrain_sim.graph_record import add_recorder
     from powertrain_sim.procstat import CpuMeter, StallProbe
 
     from .observer import TOPICS, Observer
@@ -84,16 +87,18 @@ def measure_realtime(overrides: Optional[dict] = None, seconds: float = 120.0, l
         obs = made.get('observer')
         meter.sample({n: p.pid for n, p in runner.procs.items()}, obs.sim_t if obs else 0.0)
 
+    transform = None if record is None else (lambda spec: add_recorder(spec, Path(record)))
     probe = StallProbe(tmp / 'stalls.csv').start()
     try:
         if recorder_factory is None:
             rec, code = record_graph(config, ov, seconds * 1.5 + 120, log_dir or tmp / 'logs', echo=echo,
-                                     recorder_factory=observer, on_sample=sample, composed=composed)
+                                     recorder_factory=observer, on_sample=sample, composed=composed,
+                                     transform=transform)
             obs, rec = rec, None
         else:
             rec, code = record_graph(config, ov, seconds * 1.5 + 120, log_dir or tmp / 'logs', echo=echo,
                                      recorder_factory=recorder_factory, on_sample=sample, composed=composed,
-                                     extra_nodes=[observer], progress_every=10.0)
+                                     extra_nodes=[observer], progress_every=10.0, transform=transform)
             obs = made['observer']
         stalls = probe.stop()
         figures = timing_figures(timing, warmup, seconds - 0.5)

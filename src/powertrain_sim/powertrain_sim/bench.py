@@ -19,6 +19,14 @@ CAN benchmark (``can.json``, :mod:`backlash_estimator.can_bench`): the
 highest frame rate without loss, 60 s at 4000 frames/s, latency, CPU at
 the nominal load (about 5 minutes).
 
+Bag benchmark (``bag.json``, :mod:`backlash_controller.bag_bench`): the
+recorder's CPU in the real-time loop, a lockstep bag replayed offline and
+through the nodes' message path (the 1e-6 agreement), about 3 minutes.
+
+Fleet benchmark (``fleet.json``, :mod:`backlash_estimator.fleet_bench`): the
+batch replay of a generated 8-drive fleet on 1 and 2 local workers and on a
+2-worker Dask LocalCluster -- drives per minute (per core) and the scaling.
+
 ``--out`` is written whole or not at all: the files go into a temporary
 folder beside it, renamed onto it at the end; an interrupted run (Ctrl-C,
 SIGTERM) leaves a previous result untouched. A finished run replaces the
@@ -61,6 +69,8 @@ BENCHMARKS = (
     ('control', 'backlash_controller.bench:bench_control'),
     ('graph', 'backlash_controller.graph_bench:bench_graph'),
     ('can', 'backlash_estimator.can_bench:bench_can'),
+    ('bag', 'backlash_controller.bag_bench:bench_bag'),
+    ('fleet', 'backlash_estimator.fleet_bench:bench_fleet'),
 )
 
 #: files a benchmark writes besides ``NAME.json`` (kept with it by ``--only``)

@@ -61,7 +61,7 @@ UNITS = {'t0': 's', 't_enter': 's', 't_contact': 's', 'traverse_time': 's', 'tim
 
 def record_graph(config: str, overrides: dict, timeout: float, log_dir: Path,
                  echo: bool = True, recorder_factory=None, progress_every: float = 0.0,
-                 on_sample=None, composed: bool = False, extra_nodes=()):
+                 on_sample=None, composed: bool = False, extra_nodes=(), transform=None):
     """Run a graph until the plant finishes, recording in this process.
 
     Parameters
@@ -80,6 +80,9 @@ def record_graph(config: str, overrides: dict, timeout: float, log_dir: Path,
     extra_nodes : sequence of callables
         Factories of more nodes to spin beside the recorder (an observer;
         the caller keeps what its factory made).
+    transform : callable, optional
+        ``transform(spec) -> spec`` after the overrides (e.g.
+        :func:`~.graph_record.add_recorder`: a bag recorder in the graph).
 
     Returns the recorder (already shut down, its stamps on simulated time) and
     the runner's exit code.
@@ -89,6 +92,8 @@ def record_graph(config: str, overrides: dict, timeout: float, log_dir: Path,
     from backlash_common.ros import drain, make_executor
     from .nodes.recorder import Recorder
     spec = load_graph(config, overrides)
+    if transform is not None:
+        spec = transform(spec)
     rclpy.init()
     rec = recorder_factory() if recorder_factory else Recorder('demo_recorder')
     count = getattr(rec, 'count', lambda: rec.truth_msgs + len(rec.requests) + len(rec.ecs))

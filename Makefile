@@ -9,7 +9,8 @@
 #   make lint                     ruff check of src/ and tests/ (rules: ruff.toml)
 #   make test [PYTEST_ARGS=...]   make lint, then pytest tests/ inside the environment
 #   make demo [DEMO_ARGS=...]     python -m backlash_controller.demo -> results/demo (closed loop)
-#   make bench [BENCH_ARGS=...]   python -m powertrain_sim.bench -> results/bench
+#   make bench [BENCH_ARGS=...]   python -m powertrain_sim.bench -> results/bench, then make bench-tables
+#   make bench-tables             BENCHMARKS.md's generated tables from results/bench/*.json
 #   make hil [HIL_ARGS=...]       python -m backlash_controller.hil -> results/hil (closed loop on CAN)
 #   make clean                    remove build/ install/ log/ results/ and the stamp
 #   make distclean                clean, and remove .venv too
@@ -35,7 +36,7 @@ HIL_ARGS ?=
 # Prefix for a recipe line that runs inside the workspace environment.
 IN_ENV := cd "$(ROOT)" && source ./env.sh &&
 
-.PHONY: help setup ensure-setup lint test demo hil bench clean distclean
+.PHONY: help setup ensure-setup lint test demo hil bench bench-tables clean distclean
 
 help:
 	@sed -n 's/^#   make /  make /p' "$(ROOT)/Makefile"
@@ -70,8 +71,16 @@ demo: ensure-setup
 hil: ensure-setup
 	$(IN_ENV) python -m backlash_controller.hil --out results/hil --force $(HIL_ARGS)
 
+# the tables are regenerated from what was measured even when a target was
+# missed; the target's exit code is the benchmark's (non-zero on a miss)
 bench: ensure-setup
-	$(IN_ENV) python -m powertrain_sim.bench --out results/bench --force $(BENCH_ARGS)
+	@$(IN_ENV) rc=0; \
+	python -m powertrain_sim.bench --out results/bench --force $(BENCH_ARGS) || rc=$$?; \
+	python -m powertrain_sim.bench_tables --bench results/bench --file BENCHMARKS.md || rc=$$((rc ? rc : $$?)); \
+	exit $$rc
+
+bench-tables: ensure-setup
+	$(IN_ENV) python -m powertrain_sim.bench_tables --bench results/bench --file BENCHMARKS.md
 
 clean:
 	cd "$(ROOT)" && rm -rf build install log results .venv/.setup-stamp

@@ -114,6 +114,29 @@ def test_replay_command_on_a_bag_writes_the_dataset_outputs_and_the_live_compari
         replay.main([str(bag), '--out', str(tmp_path / 'x'), '--dbc', 'config/can/backlash.dbc'])
 
 
+def test_a_fleet_batch_takes_a_bag_beside_a_broken_one(lockstep_bag, tmp_path):
+    """``replay BAG BROKEN_BAG --out DIR``: the bag is a row like a data set (its alpha, its truth); a
+    bag without metadata nor storage file is a row with its error, and the batch goes on."""
+    import csv
+    import shutil
+    from backlash_estimator.batch import ReplayOptions, run_batch
+    bag, _ = lockstep_bag
+    good = tmp_path / 'in' / 'drive_bag'
+    shutil.copytree(bag, good)
+    broken = tmp_path / 'in' / 'broken_bag'
+    broken.mkdir()
+    (broken / 'metadata.yaml').write_text('rosbag2_bagfile_information: {version: 9}\n')
+    res = run_batch([str(good), str(broken)], tmp_path / 'out', ReplayOptions(initial_alpha=0.0145, plots=False),
+                    workers=1, quiet=True)
+    rows = {r['drive']: r for r in csv.DictReader(open(tmp_path / 'out' / 'fleet_summary.csv'))}
+    assert set(rows) == {'drive_bag', 'broken_bag'} and res.exit_code == 3
+    ok = rows['drive_bag']
+    assert ok['input_kind'] == 'bag' and ok['quality'] in ('ok', 'degraded')
+    assert float(ok['alpha_hat']) == pytest.approx(0.029, rel=0.05) and float(ok['alpha_true']) == 0.029
+    bad = rows['broken_bag']
+    assert bad['quality'] == 'error' and 'broken_bag' in bad['error'] and bad['alpha_hat'] == ''
+
+
 def test_the_node_path_comparison_sees_a_different_estimator(lockstep_bag):
     """The 1e-6 agreement is not a tautology: the same bag through a size estimator that starts from
     another guess differs from the live run by far more."""

@@ -232,7 +232,7 @@ def _first_fallback_after(rows, t_ns: int):
 def test_realtime_loop_falls_back_when_an_estimator_is_lost(domain, tmp_path):
     """Kill the size estimator (and start it again), then the state estimator, then a prefilter."""
     v = default_vehicle()
-    seconds = 40.0
+    seconds = 48.0
     spec = load_graph('sim_closed_loop_realtime.yaml', {
         'plant': {'duration': seconds, 'start_delay': 2.0},
         'scenario': {'seconds': seconds},
@@ -264,11 +264,11 @@ def test_realtime_loop_falls_back_when_an_estimator_is_lost(domain, tmp_path):
         at(14.0)
         _start_again(runner, spec, 'size_estimator', tmp_path)
         kills['size_again'] = (w.ticks[-1][1], time.monotonic())
-        at(24.0)
+        at(32.0)                # 18 s for the restart: a process start took 5-10 s on a slow, loaded machine
         kill('state_estimator')
-        at(28.0)
+        at(36.0)
         kill('engine_prefilter')
-        at(32.0)
+        at(40.0)
         n_ticks = len(w.ticks)
         _spin_for(ex, 2.0)
         ticks_in_2s = len(w.ticks) - n_ticks

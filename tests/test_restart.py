@@ -365,6 +365,7 @@ class Watch:
 
         from backlash_common.ros import DIAG_QOS, SENSOR_QOS, time_to_ns
         self.size, self.status, self.diag, self.state = [], [], [], []
+        self.state_seq = {}             # stamp (ns) of a state message -> its seq
         self.tick_ns = 0
         node.create_subscription(BacklashSize, 'estimation/backlash/size', lambda m: self.size.append(
             (time_to_ns(m.header.stamp), m.alpha_hat, m.alpha_hat_filtered, m.traverses, m.seq)), SENSOR_QOS)
@@ -373,13 +374,17 @@ class Watch:
         node.create_subscription(EngineTorque, 'powertrain/engine/torque',
                                  lambda m: setattr(self, 'tick_ns', time_to_ns(m.header.stamp)), SENSOR_QOS)
         node.create_subscription(PowertrainStates, 'estimation/powertrain/state',
-                                 lambda m: self.state.append(int(m.stamps_ns[-1])), SENSOR_QOS)
+                                 self._on_state, SENSOR_QOS)
         node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, DIAG_QOS)
 
     def _on_diag(self, arr) -> None:
         for st in arr.status:
             if st.name.split('/')[-1] == NODE:
                 self.diag.append({kv.key: kv.value for kv in st.values})
+
+    def _on_state(self, m) -> None:
+        self.state.append(int(m.stamps_ns[-1]))
+        self.state_seq[self.state[-1]] = int(m.seq)
 
     def law_running(self, law: str = 'lq', after_ns: int = 0) -> bool:
         return bool(self.status) and self.status[-1][0] > after_ns and self.status[-1][1] == law \
@@ -442,7 +447,11 @@ def test_killed_size_estimator_restarts_from_its_state_file(domain, tmp_path):
         assert spin_until(lambda: runner.restarts.get('state_estimator') == 1
                           and any(s > kill_state_ns + 5 * 10**8 for s in w.state), 60), \
             'the state estimator did not come back' + graph_util.log_tails(logs, {'state_estimator': 1})
-        first_state = min(s for s in w.state if s > kill_state_ns + 5 * 10**8)
+        # the first state message seen may be the new process's n-th (this test's subscription matches its
+        # publisher late on a loaded machine): its first one came n batches (10 ms each) earlier
+        seen_state = min(s for s in w.state if s > kill_state_ns + 5 * 10**8)
+        assert w.state_seq[seen_state] < 300, f'the first {w.state_seq[seen_state]} state messages were not seen'
+        first_state = seen_state - w.state_seq[seen_state] * PERIOD_NS
         assert spin_until(lambda: w.law_running(after_ns=first_state), 30), \
             'lq did not take over after the state estimator restart'
         runner.stop()

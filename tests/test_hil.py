@@ -99,8 +99,7 @@ def test_hil_bus_log_holds_every_frame_and_replays(hil_run):
 
 def test_hil_records_the_bridge_topics_into_a_bag_that_replays(tmp_path):
     """``hil --record DIR`` (its own run, so the other HIL tests do not carry the recorder): the bag holds
-    what the bridge published from the bus (every ECS frame) and what the estimators and the arbiter made
-    of it; ``replay BAG`` runs on it."""
+    what the bridge published from the bus and what the estimators and the arbiter made of it."""
     from backlash_common.bag import open_bag
     out, bag = tmp_path / 'out', tmp_path / 'bag'
     res = _hil(out, '--bus', 'remote', '--no-reference', '--record', str(bag))
@@ -121,12 +120,16 @@ def test_hil_records_the_bridge_topics_into_a_bag_that_replays(tmp_path):
         assert seqs and seqs == list(range(len(seqs))), (topic, seqs[:5], len(seqs))
         assert len(seqs) <= int(bridge[key]) + 200, (topic, len(seqs), bridge[key])   # diagnostics lag <= 1 s
     assert n['powertrain/engine/torque'] > 0 and n['estimation/backlash/size'] > 0 and n['control/status'] > 0
+    # the bridge's pulses are counted (one stamped edge per frame, tooth indexes): replay BAG refuses them,
+    # naming the message and the bus log to replay instead (before, it ran the chain on the sparse edges)
     rep = subprocess.run([sys.executable, '-m', 'backlash_estimator.replay', str(bag), '--out', str(tmp_path / 'rep'),
                           '--initial-alpha', '0.0145', '--quiet'], capture_output=True, text=True, timeout=120,
                          cwd=REPO)
-    assert rep.returncode in (0, 3), rep.stderr[-2000:]
-    r = json.loads((tmp_path / 'rep' / 'summary.json').read_text())
-    assert r['input_kind'] == 'bag' and r['bag']['node_path']['size']['compared'] > 0
+    assert rep.returncode == 2 and not (tmp_path / 'rep').exists(), rep.stderr[-2000:]
+    import re
+    assert re.search(r"pulses message \d+ \(seq \d+\) gives the sender's tooth index", rep.stderr), rep.stderr
+    assert 'bus.blf' in rep.stderr
+    assert (out / 'bus.blf').is_file()
 
 
 def test_hil_in_one_process_on_the_virtual_bus(tmp_path):

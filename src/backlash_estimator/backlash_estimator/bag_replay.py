@@ -6,7 +6,9 @@ replay runs the very same path (prefilters, size and state estimators, quality v
 
 - ``powertrain/engine/pulses``, ``powertrain/wheel/pulses`` (PulseEvents batches): the edges'
   stamps (``edge_stamps_ns``), in message order, form ``engine_t`` / ``wheel_t``; the tooth counts
-  of the messages must match the vehicle file's (else the error names both);
+  of the messages must match the vehicle file's (else the error names both). Batches with tooth
+  indexes (``edge_teeth``: a CAN bridge's counted pulses, one stamped edge per frame) are refused
+  with a pointer to the run's bus log, which the CAN-log replay decodes as the bridge does;
 - ``powertrain/engine/torque`` (EngineTorque): the ECS log (header stamp, torque_request,
   engine_torque, engine_speed);
 - ``sim/truth`` (PlantTruth, a simulation's), when recorded: ``truth`` for the estimation metrics;
@@ -78,6 +80,12 @@ def _edges(reader, topic: str, vehicle: Vehicle, sensor: str) -> np.ndarray:
                 sensor == 'wheel' and int(msg.teeth) != want[0]:
             raise DatasetError(f'{reader.path}: {topic} message {k}: a {msg.teeth}-tooth wheel with '
                                f'{msg.missing_teeth} missing teeth, the vehicle file says {want[0]} and {want[1]}')
+        if len(msg.edge_teeth):
+            raise DatasetError(f'{reader.path}: {topic} message {k} (seq {msg.seq}) gives the sender\'s tooth index '
+                               'per edge: counted pulses of a CAN bridge, one stamped edge per frame, not every '
+                               'edge, which the offline chain needs. Replay the bus log of that run instead '
+                               '(python -m backlash_estimator.replay bus.blf --vehicle FILE: the bridge\'s own '
+                               'decoder reads its frames)')
         s = np.asarray(msg.edge_stamps_ns, dtype=np.int64)
         if len(s) == 0:
             continue

@@ -29,7 +29,7 @@ from typing import Any, Mapping, Optional, Union
 
 import yaml
 
-from .yamlio import _Loader, describe_yaml_error
+from .yamlio import YamlError, _Loader, load_yaml_file
 
 
 class _MetaLoader(_Loader):
@@ -197,15 +197,9 @@ def load_drive_meta(path: PathLike) -> DriveMeta:
     if not p.is_file():
         raise DriveMetaError(f'{p}: missing drive metadata file')
     try:
-        text = p.read_text(encoding='utf-8')
-    except UnicodeDecodeError as exc:
-        raise DriveMetaError(f'{p}: not a UTF-8 text file ({exc.reason} at byte {exc.start})') from None
-    except OSError as exc:
-        raise DriveMetaError(f'{p}: cannot read ({exc.strerror or exc})') from None
-    try:
-        data = yaml.load(text, Loader=_MetaLoader)  # noqa: S506 - a SafeLoader subclass
-    except (yaml.YAMLError, RecursionError) as exc:
-        raise DriveMetaError(str(describe_yaml_error(exc, str(p), text))) from None
+        data = load_yaml_file(p, _MetaLoader)
+    except YamlError as exc:
+        raise DriveMetaError(str(exc)) from None
     except ValueError as exc:   # a constructor's own check (an explicit !!timestamp tag)
         raise DriveMetaError(f'{p}: not valid YAML: {exc}') from None
     return validate_drive_meta(data, str(p))

@@ -115,7 +115,7 @@ def describe_yaml_error(exc: BaseException, source: str, text: Optional[str] = N
     return YamlError(f'{source}: line {line}, column {column}: not valid YAML: {what}', line, column)
 
 
-def safe_load(text: str, source: Optional[str] = None) -> Any:
+def safe_load(text: str, source: Optional[str] = None, loader: type = _Loader) -> Any:
     """Parse YAML text like ``yaml.safe_load``, with YAML 1.2 floats.
 
     Parameters
@@ -124,6 +124,8 @@ def safe_load(text: str, source: Optional[str] = None) -> Any:
         The YAML text.
     source : str, optional
         Name of its origin (a file) for error messages; default ``'<yaml>'``.
+    loader : type
+        A subclass of this module's SafeLoader (default: it), e.g. one that keeps dates as strings.
 
     Raises
     ------
@@ -132,14 +134,14 @@ def safe_load(text: str, source: Optional[str] = None) -> Any:
         ``source``, line and column.
     """
     try:
-        return yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
+        return yaml.load(text, Loader=loader)  # noqa: S506 - a SafeLoader subclass
     except (yaml.YAMLError, RecursionError) as exc:
         raise describe_yaml_error(exc, source or '<yaml>', text if isinstance(text, str) else None) \
             from None
 
 
-def load_yaml_file(path: str | os.PathLike) -> Any:
-    """Read and parse a YAML file.
+def load_yaml_file(path: str | os.PathLike, loader: type = _Loader) -> Any:
+    """Read and parse a YAML file (``loader``: as :func:`safe_load`).
 
     Raises
     ------
@@ -154,4 +156,4 @@ def load_yaml_file(path: str | os.PathLike) -> Any:
         raise YamlError(f'{path}: not a UTF-8 text file ({exc.reason} at byte {exc.start})') from None
     except OSError as exc:
         raise YamlError(f'{path}: cannot read ({exc.strerror or exc})') from None
-    return safe_load(text, str(path))
+    return safe_load(text, str(path), loader)

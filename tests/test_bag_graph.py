@@ -48,8 +48,11 @@ def test_run_graph_records_every_graph_topic_of_a_lockstep_drive(lockstep_bag):
     for topic in ('powertrain/engine/pulses', 'powertrain/wheel/pulses', 'powertrain/engine/torque', 'sim/truth'):
         assert n[topic] == pytest.approx(SECONDS * 100, abs=2), (topic, n)
     # ... and for the recorder to match every publisher: the estimates of the whole drive are there too
+    # (one angle batch per pulse batch once min_edges edges came: the slow wheel's first 3 give none)
     for topic in ('estimation/engine/angle', 'estimation/wheel/angle'):
-        assert n[topic] >= SECONDS * 100 - 2, (topic, n)
+        assert n[topic] >= SECONDS * 100 - 5, (topic, n)
+    # in lockstep no stale prediction: a slow machine is not a dead sensor (the plant sets the pace)
+    assert not any(any(m.msg.stale) for m in r.messages(['estimation/engine/angle', 'estimation/wheel/angle']))
     assert n['estimation/backlash/size'] == pytest.approx(SECONDS * 100, abs=5), n
     assert n['estimation/powertrain/state'] >= SECONDS * 100, n
     assert n['control/status'] == 0            # no arbiter in this graph: registered, empty
@@ -152,16 +155,18 @@ def test_the_node_path_comparison_sees_a_different_estimator(lockstep_bag):
     assert other['compared'] == same['compared'] and other['alpha_hat_max_abs_diff_rad'] > 1e-4
 
 
-def _recorder(bag: Path, env: dict, flush: float) -> subprocess.Popen:
+def _recorder(bag: Path, env: dict, flush: float, *params: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, '-m', 'backlash_estimator.nodes.bag_recorder', '--ros-args',
                              '-p', f'out:={bag}', '-p', "topics:=['powertrain/engine/torque']",
-                             '-p', f'flush_period:={flush}',
+                             '-p', f'flush_period:={flush}', *params,
                              '-p', "wait_publishers:=['powertrain/engine/torque']"], env=env, cwd=REPO,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
-def _publish_ecs(env: dict, seconds: float) -> int:
-    """Publish EngineTorque at 100 Hz for ``seconds`` (in this process, on ``env``'s domain); the count."""
+def _publish_ecs(env: dict, seconds: float, burst: int = 0, then=None) -> int:
+    """Publish EngineTorque at 100 Hz for ``seconds`` (in this process, on ``env``'s domain); the count.
+
+    ``burst``: that many at once instead, then ``then()`` while the publisher is still there."""
     import rclpy
     from backlash_msgs.msg import EngineTorque
     from rclpy.node import Node
@@ -188,6 +193,11 @@ def _publish_ecs(env: dict, seconds: float) -> int:
             pub.publish(EngineTorque(counter=n, torque_request=float(n), engine_torque=1.0))
             n += 1
             time.sleep(0.01)
+        for n in range(n, n + burst):
+            pub.publish(EngineTorque(counter=n, torque_request=float(n), engine_torque=1.0))
+        n += 1 if burst else 0
+        if then is not None:
+            then(pub)
         time.sleep(0.3)
         node.destroy_node()
         return n
@@ -221,6 +231,35 @@ def test_a_recorder_stopped_with_sigint_closes_its_bag_and_a_killed_one_leaves_a
     assert 'did not close' in r.recovered
     counters = [m.msg.counter for m in r.messages()]
     assert counters == list(range(sent)), (len(counters), sent)
+
+
+def test_a_recorder_stopped_behind_records_its_backlog_before_it_closes(tmp_path):
+    """SIGINT with thousands of messages still queued for the recorder: it records them, then closes
+    (rclpy's own handler would have shut the context down and lost them)."""
+    import re
+    env = _env()
+    bag = tmp_path / 'bag'
+    proc = _recorder(bag, env, 0.2, '-p', 'drain_limit:=60.0')     # a loaded machine drains slowly
+    stopped = []
+    try:
+        def stop_now(pub):
+            proc.send_signal(signal.SIGINT)
+            stopped.append(True)
+            from rclpy.duration import Duration
+            # the publisher stays until the recorder has every message (a writer that goes away takes
+            # what it has not delivered with it)
+            assert pub.wait_for_all_acked(Duration(seconds=30))
+        sent = _publish_ecs(env, 0.0, burst=8000, then=stop_now)
+    finally:
+        if not stopped:
+            proc.send_signal(signal.SIGINT)
+        out = proc.communicate(timeout=60)[0]
+    assert proc.returncode == 0, out
+    m = re.search(r'recorded (\d+) messages queued at the stop in [\d.]+ s \(until ([^)]*)\)', out)
+    assert m and int(m.group(1)) > 0, out
+    r = open_bag(bag)
+    assert r.recovered == '' and r.topics['powertrain/engine/torque'][1] == sent == 8000, (m.group(0), r.topics)
+    assert [x.msg.counter for x in r.messages()] == list(range(sent))
 
 
 def test_bag_player_publishes_a_bag_with_its_timing_and_a_clock(lockstep_bag):

@@ -21,7 +21,8 @@ nodes:
                     "estimation/engine/angle:2", "estimation/wheel/angle:2",
                     "estimation/backlash/size:2", "estimation/powertrain/state",
                     "powertrain/torque_request", "powertrain/ecs_request:2", "driver/pedal",
-                    "sim/scenario_ready"]
+                    "sim/scenario_ready",
+                    "sim/prefilter_ready:2", "sim/estimator_ready:2", "sim/arbiter_ready"]
   - name: scenario
     package: powertrain_sim
     executable: scenario
@@ -30,27 +31,27 @@ nodes:
     package: backlash_estimator
     executable: pulse_prefilter
     params: [estimator.yaml]
-    parameters: {sensor: engine, use_sim_time: true}
+    parameters: {sensor: engine, use_sim_time: true, wait_subscribers: 2}
   - name: wheel_prefilter
     package: backlash_estimator
     executable: pulse_prefilter
     params: [estimator.yaml]
-    parameters: {sensor: wheel, use_sim_time: true}
+    parameters: {sensor: wheel, use_sim_time: true, wait_subscribers: 2}
   - name: size_estimator
     package: backlash_estimator
     executable: size_estimator
     params: [estimator.yaml]
-    parameters: {initial_alpha: 0.029, use_sim_time: true}
+    parameters: {initial_alpha: 0.029, use_sim_time: true, wait_subscribers: 2}
     remap: {powertrain/torque_request: powertrain/ecs_request}
   - name: state_estimator
     package: backlash_estimator
     executable: state_estimator
     params: [estimator.yaml]
-    parameters: {use_sim_time: true}
+    parameters: {use_sim_time: true, wait_subscribers: 1}
     remap: {powertrain/torque_request: powertrain/ecs_request}
   - name: arbiter
     package: backlash_controller
     executable: arbiter
     params: [arbiter.yaml]
     # lockstep: simulated time, and each tick waits for its inputs (reproducible)
-    parameters: {use_sim_time: true, input_timeout: 1.0}
+    parameters: {use_sim_time: true, input_timeout: 1.0, wait_subscribers: 1}

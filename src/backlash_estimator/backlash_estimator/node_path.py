@@ -49,8 +49,9 @@ class NodePathResult:
     summary : dict
         ``size``: ``compared`` (live estimates with a replayed one at the same stamp), ``live``,
         ``replayed``, ``alpha_hat_max_abs_diff_rad``; ``angles``: per sensor ``compared`` samples,
-        ``live`` ones (more: the stale predictions the node publishes from its wall-clock timer when no
-        pulses come, which a replay has no cause to make), ``theta_max_abs_diff_rad``,
+        ``live`` ones (in real time more: the stale predictions the node publishes from its wall-clock
+        timer when no pulses come, which a replay has no cause to make; none in lockstep),
+        ``theta_max_abs_diff_rad``,
         ``omega_max_abs_diff_rad_s``; ``input_counters`` of the replayed
         nodes (rejected and lost inputs: a bag that lost messages shows them here).
     """

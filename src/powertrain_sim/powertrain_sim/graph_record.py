@@ -6,7 +6,8 @@ simulated time when the graph does (a node with ``use_sim_time``: lockstep), so 
 are the drive's. The plant (a node with a ``wait_topics`` parameter) also waits for the recorder's
 ``recorder/ready`` subscription, which the recorder makes once it has matched a publisher on every
 topic the graph's nodes publish (:data:`PUBLISHES`), so a lockstep bag holds the drive from its first
-message.
+message. The recorder is one more subscriber of every recorded topic: the start gates count it
+(:func:`count_extra_subscriber`), else it could stand in for a node DDS has not matched yet.
 """
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ from backlash_common.bag_topics import GRAPH_TOPICS, READY_TOPIC
 
 from .graph import GraphError, GraphSpec, NodeSpec
 
-__all__ = ['add_recorder', 'published_topics', 'PUBLISHES', 'RECORDER']
+__all__ = ['add_recorder', 'count_extra_subscriber', 'published_topics', 'PUBLISHES', 'GATED', 'RECORDER']
 
 RECORDER = 'bag_recorder'
 
@@ -34,6 +35,42 @@ PUBLISHES = {
     'can_bridge': ('powertrain/engine/pulses', 'powertrain/wheel/pulses', 'powertrain/engine/torque',
                    'driver/pedal'),
 }
+
+
+#: executable -> the output its ``wait_subscribers`` gate counts (backlash_common.match_gate)
+GATED = {
+    'scenario': '{output}',
+    'pulse_prefilter': 'estimation/{sensor}/angle',
+    'size_estimator': 'estimation/backlash/size',
+    'state_estimator': 'estimation/powertrain/state',
+    'arbiter': 'powertrain/torque_request',
+}
+_SCENARIO_OUTPUT = {'torque': 'powertrain/torque_request', 'pedal': 'driver/pedal'}
+
+
+def count_extra_subscriber(spec: GraphSpec, topics: Sequence[str]) -> None:
+    """One more subscriber of ``topics`` (a recorder): raise the start gates that count them, in place.
+
+    The ``wait_subscribers`` of each node whose gated output (:data:`GATED`) is in ``topics`` (when the
+    graph file sets it above 0), and the plant's ``wait_topics`` entries ``topic[:N]`` of those topics.
+    """
+    wanted = set(t.lstrip('/') for t in topics)
+    for node in spec.nodes:
+        p = node.parameters
+        out = GATED.get(node.executable)
+        if out is not None and int(p.get('wait_subscribers', 0) or 0) > 0:
+            out = out.format(sensor=p.get('sensor', 'engine'),
+                             output=_SCENARIO_OUTPUT.get(str(p.get('output', 'torque')), ''))
+            if out in wanted:
+                p['wait_subscribers'] = int(p['wait_subscribers']) + 1
+        if 'wait_topics' in p:
+            entries = []
+            for e in p['wait_topics']:
+                topic, _, n = str(e).partition(':')
+                if topic.lstrip('/') in wanted:
+                    e = f'{topic}:{(int(n) if n.isdigit() else 1) + 1}'
+                entries.append(e)
+            p['wait_topics'] = entries
 
 
 def published_topics(spec: GraphSpec, recorded: Sequence[str] = ()) -> list:
@@ -78,6 +115,7 @@ def add_recorder(spec: GraphSpec, out: Path, topics: Sequence[str] = (), storage
     if _sim_time(spec):
         params['use_sim_time'] = True
     new = copy.deepcopy(spec)
+    count_extra_subscriber(new, list(topics) or GRAPH_TOPICS)
     new.nodes.append(NodeSpec(name=RECORDER, package='backlash_estimator', executable='bag_recorder',
                               parameters=params))
     for node in new.nodes:

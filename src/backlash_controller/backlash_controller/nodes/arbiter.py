@@ -62,6 +62,7 @@ from rclpy.clock import Clock, ClockType  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
 from backlash_common.inputs import SeqCounter, StampGate  # noqa: E402
+from backlash_common.match_gate import MatchGate  # noqa: E402
 from backlash_common.ros import (GC_WATCH, COMMAND_QOS, DIAG_QOS, SENSOR_QOS, declare, diag_array,  # noqa: E402
                                  diag_status, ns_to_time, run_node, stamp_reference_ns, time_to_ns)
 from backlash_common.timing import Budget, TimingLog  # noqa: E402
@@ -111,6 +112,9 @@ class ArbiterNode(Node):
                                'released (s)', *_POS, lo=0.0, hi=60.0)
         tolerance = d('stamp_tolerance', 0.5, "how far (s) an input stamp may lie ahead of the node's "
                       'clock before it is rejected', *_NONNEG, lo=0.0, hi=3600.0, read_only=True)
+        wait_n = d('wait_subscribers', 0, 'lockstep start: subscribe sim/arbiter_ready once the torque request '
+                   'has this many matched subscriptions (0: no gate, as in a car)', *_NONNEG, lo=0, hi=100,
+                   read_only=True)
         timing_dir = d('timing_log', '', 'folder for arbiter_timing.npz (tick arrival and request '
                        'publish wall times); empty: none', read_only=True)
         self.vehicle = load_vehicle(vehicle_file or reference_vehicle_path())
@@ -146,6 +150,8 @@ class ArbiterNode(Node):
         self.pub = self.create_publisher(TorqueRequest, 'powertrain/torque_request', COMMAND_QOS)
         self.pub_status = self.create_publisher(ControllerStatus, 'control/status', SENSOR_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', DIAG_QOS)
+        # lockstep: the requests reach the plant and both estimators from the first tick
+        self.gate_out = MatchGate(self, [(self.pub, wait_n)], 'sim/arbiter_ready')
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.deadline = self.create_timer(self.input_timeout, self._on_deadline, clock=steady,
                                           autostart=False)

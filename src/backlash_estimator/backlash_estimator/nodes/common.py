@@ -13,6 +13,7 @@ import dataclasses
 import math
 import time
 
+from backlash_common.match_gate import MatchGate
 from backlash_common.ros import GC_WATCH, declare, stamp_reference_ns, time_to_ns
 from backlash_common.timing import Budget, TimingLog
 
@@ -69,11 +70,15 @@ class EstimatorInputs:
                                 'other before its oldest samples are dropped (a lockstep run lets a slow '
                                 'prefilter fall seconds behind); bounds the buffers', lambda v: 0.01 <= v <= 600,
                                 'within [0.01, 600] s', lo=0.01, hi=600.0, read_only=True)
+        self.wait_subscribers = declare(self, 'wait_subscribers', 0, 'lockstep start: subscribe '
+                                        'sim/estimator_ready once the estimate output has this many matched '
+                                        'subscriptions (0: no gate, as in a car)', lambda v: v >= 0,
+                                        'must be >= 0', lo=0, hi=100, read_only=True)
         self.timing_dir = declare(self, 'timing_log', '', 'folder for <node>_timing.npz (publish '
                                   'times, for the graph benchmark); empty: none', read_only=True)
 
     def setup_inputs(self, est, vehicle, period: float, phased: bool = False) -> None:
-        """Create the subscriptions, the input core, the diagnostics timer.
+        """Create the subscriptions, the input core, the diagnostics timer, the start gate of ``self.pub``.
 
         ``phased``: the estimator's grid goes through the first torque
         request's stamp (the ECS sample instants), not through 0.
@@ -104,6 +109,8 @@ class EstimatorInputs:
         self.create_subscription(TorqueRequest, 'powertrain/torque_request', self._on_request, COMMAND_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', DIAG_QOS)
         self.create_timer(1.0, self._diag, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        # the node's estimate publisher (self.pub) reaches its subscribers before the plant starts
+        self.gate_out = MatchGate(self, [(self.pub, self.wait_subscribers)], 'sim/estimator_ready')
 
     def _on_request(self, msg) -> None:
         ready = self.inputs.request(time_to_ns(msg.header.stamp), msg.torque, stamp_reference_ns(self),

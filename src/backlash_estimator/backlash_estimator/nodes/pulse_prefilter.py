@@ -29,6 +29,15 @@ standstill, so every standstill (no edge for the prefilter's stale time
 while batches keep coming) is counted and flagged on ``/diagnostics``
 (``standstills``, ``direction_unknown``: WARN for 10 s after the wheel
 turns again): the direction after it is assumed forward.
+
+In lockstep (``use_sim_time``) there are no stale predictions: the plant sets
+the pace, a pause of the wall clock is a slow machine, not a dead sensor, and a
+prediction stamped on a ``/clock`` that runs ahead of the batches still queued
+would move the output grid past them (seen in CI, 2026-12-23: a lockstep drive's
+live estimates then left the bag's replay). ``wait_subscribers`` > 0 (the
+lockstep graphs): subscribe ``sim/prefilter_ready`` once the angle output has
+that many matched subscriptions, for the plant's ``wait_topics``
+(:class:`backlash_common.match_gate.MatchGate`).
 """
 from __future__ import annotations
 
@@ -43,6 +52,7 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.clock import Clock, ClockType  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
+from backlash_common.match_gate import MatchGate  # noqa: E402
 from backlash_common.timing import Budget  # noqa: E402
 from backlash_common.ros import (GC_WATCH, DIAG_QOS, SENSOR_QOS, declare, diag_array, diag_status,  # noqa: E402
                                  now_ns, ns_to_time, run_node, stamp_reference_ns, time_to_ns)
@@ -89,6 +99,9 @@ class PulsePrefilterNode(Node):
         self.stale_after = declare(self, 'stale_after', 0.5,
                                    'wall s without pulse batches before stale predictions are published',
                                    *_POS, lo=0.0, hi=3600.0)
+        wait_n = declare(self, 'wait_subscribers', 0, 'lockstep start: subscribe sim/prefilter_ready once the '
+                         'angle output has this many matched subscriptions (0: no gate, as in a car)',
+                         lambda v: v >= 0, 'must be >= 0', lo=0, hi=100, read_only=True)
         tolerance = declare(self, 'stamp_tolerance', 0.5, 'how far (s) a batch stamp may lie ahead of '
                             "the node's clock before it is rejected", lambda v: v >= 0, 'must be >= 0',
                             lo=0.0, hi=3600.0, read_only=True)
@@ -111,8 +124,11 @@ class PulsePrefilterNode(Node):
                                             SENSOR_QOS)
         self.pub = self.create_publisher(AngleEstimates, f'estimation/{s}/angle', SENSOR_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', DIAG_QOS)
+        self.gate_out = MatchGate(self, [(self.pub, wait_n)], 'sim/prefilter_ready')
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(0.1, self._check_stale, clock=steady)
+        self.lockstep = bool(getattr(self.get_clock(), 'ros_time_is_active', False))
+        if not self.lockstep:
+            self.create_timer(0.1, self._check_stale, clock=steady)
         self.create_timer(1.0, self._diag, clock=steady)
         self.wall0 = time.monotonic()
         self.get_logger().info(f'{s} prefilter: {self.teeth}-{self.missing} wheel, q_jerk={q}, '

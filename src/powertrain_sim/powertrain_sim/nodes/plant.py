@@ -109,8 +109,8 @@ class PlantNode(Node):
                                'wall seconds to wait for the subscribers and the controller at start', *_POS,
                                lo=0.0, hi=3600.0)
         self.wait_topics = d('wait_topics', ['powertrain/engine/torque'],
-                             "topics that must have subscribers before the simulation starts; "
-                             "'topic:N' asks for N of them", read_only=True)
+                             "topics that must have subscribers before the simulation starts (the plant's own "
+                             "outputs: matched ones); 'topic:N' asks for N of them", read_only=True)
         self.start_delay = d('start_delay', 0.5, 'wall s between all subscribers seen and the start '
                              '(lets the other nodes finish matching each other)', *_NONNEG, lo=0.0, hi=600.0)
         self.duration = d('duration', 0.0, 'simulated seconds to run, then exit; 0 runs forever', *_NONNEG,
@@ -244,12 +244,18 @@ class PlantNode(Node):
 
     # ----------------------------------------------------------------- start
     def _ready(self) -> bool:
+        own = {p.topic_name.lstrip('/'): p for p in (self.pub_engine, self.pub_wheel, self.pub_ecs, self.pub_truth,
+                                                     self.pub_ecs_request) if p is not None}
         for entry in self.wait_topics:
             topic, _, n = entry.partition(':')
-            if self.count_subscribers(topic) < (int(n) if n.isdigit() else 1):
+            # the plant's own outputs: the writer's count of matched subscriptions (what a message published
+            # now reaches); other topics: the subscriptions this node has discovered in the graph
+            pub = own.get(topic.lstrip('/'))
+            have = pub.get_subscription_count() if pub is not None else self.count_subscribers(topic)
+            if have < (int(n) if n.isdigit() else 1):
                 self.ready_since = None
                 return False
-        if self.mode == 'lockstep' and self.count_publishers('powertrain/torque_request') < 1:
+        if self.mode == 'lockstep' and self.sub.get_publisher_count() < 1:
             self.ready_since = None
             return False
         if self.ready_since is None:

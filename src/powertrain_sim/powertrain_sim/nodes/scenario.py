@@ -18,10 +18,12 @@ Start. A message published before its subscriber is matched is lost (DDS
 discovery: on this machine the scenario's pedal reached the arbiter only
 1.0-1.5 s of simulated time into a lockstep demo in 4 of 6 runs, so the tip-in at
 1 s was seen at 1.2-1.5 s, and once 6 s late). Once its output publisher has a
-matched subscriber (``wait_matched``, polled every 20 ms) the node subscribes
-``sim/scenario_ready`` (std_msgs/Empty, nothing is ever published there): the
-plant's ``wait_topics`` lists it, so the plant starts only when the driver's
-output reaches someone.
+matched subscriber (``wait_matched``; ``wait_subscribers`` of them, the writer's
+own count: :class:`backlash_common.match_gate.MatchGate`, polled every 20 ms) the
+node subscribes ``sim/scenario_ready`` (std_msgs/Empty, nothing is ever
+published there): the plant's ``wait_topics`` lists it, so the plant starts only
+when the driver's output reaches every node that needs it from the first sample
+(an open-loop drive: the plant and both estimators, 3).
 """
 from __future__ import annotations
 
@@ -33,10 +35,10 @@ single_threaded_blas()
 
 from backlash_msgs.msg import DriverDemand, EngineTorque, TorqueRequest  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from std_msgs.msg import Empty  # noqa: E402
 from rclpy.clock import Clock, ClockType  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
+from backlash_common.match_gate import MatchGate  # noqa: E402
 from backlash_common.pedal import PedalMap  # noqa: E402
 from backlash_common.road import RoadParams  # noqa: E402
 from ..scenarios import SCENARIOS, OpenLoopTorque, make_profile  # noqa: E402
@@ -81,6 +83,9 @@ class ScenarioNode(Node):
         self.pedal_map = PedalMap(a_rel, a_full)
         wait_matched = d('wait_matched', True, 'subscribe sim/scenario_ready (the plant waits for it) only once '
                          'the output topic has a matched subscriber', read_only=True)
+        wait_n = d('wait_subscribers', 1, 'with wait_matched: the matched subscriptions the output needs '
+                   '(the writer\'s count; an open-loop drive: plant and both estimators, 3)', lo=1, hi=100,
+                   read_only=True)
         vehicle = load_vehicle(vehicle_file or reference_vehicle_path())
         self.profile = make_profile(name, seconds or None, seed=seed, t0=t0)
         self.driver = OpenLoopTorque(vehicle, RoadParams(), self.profile,
@@ -94,23 +99,10 @@ class ScenarioNode(Node):
         self.last = (0.0, 0.0, 0.0)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.diag_timer = self.create_timer(1.0, self._publish_diag, clock=steady)
-        self.ready_sub = None
         self._out = self.pub_pedal if self.output == 'pedal' else self.pub_u
-        self.match_timer = self.create_timer(0.02, self._check_matched, clock=steady) if wait_matched else None
-        if not wait_matched:
-            self._ready()
+        self.gate = MatchGate(self, [(self._out, wait_n if wait_matched else 0)], 'sim/scenario_ready')
         self.get_logger().info(f'scenario {name}: {len(self.profile.manoeuvres)} manoeuvres in '
                                f'{self.profile.duration:.1f} s, output={self.output}')
-
-    def _check_matched(self) -> None:
-        if self._out.get_subscription_count() >= 1:
-            self.match_timer.cancel()
-            self._ready()
-
-    def _ready(self) -> None:
-        """The output reaches a subscriber: tell the plant (``sim/scenario_ready``)."""
-        if self.ready_sub is None:
-            self.ready_sub = self.create_subscription(Empty, 'sim/scenario_ready', lambda _msg: None, 1)
 
     def _on_tick(self, msg: EngineTorque) -> None:
         t = (msg.counter * self.ecs_period if self.time_base == 'counter'

@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 HANG = '''
 import time, rclpy
@@ -62,3 +63,55 @@ def test_watchdog_fires_after_sigint_when_the_main_thread_hangs():
         if proc.poll() is None:
             proc.kill()
     assert rc == 0 and 'shutdown watchdog' in proc.stderr.read()
+
+
+DEAF = '''
+import signal, sys, time
+from backlash_common import ros
+signal.signal(signal.SIGINT, signal.SIG_IGN)
+signal.signal(signal.SIGTERM, signal.SIG_IGN)
+ros._dump_stacks_on_sigusr1()
+print('deaf', flush=True)
+def hung_in_teardown():
+    time.sleep(60)
+hung_in_teardown()
+'''
+
+
+def _runner_with(tmp_path, deaf_name: str):
+    """A GraphRunner holding a 'plant' that ends the run and a node deaf to SIGINT and SIGTERM."""
+    from powertrain_sim.graph import GraphSpec
+    from powertrain_sim.run_graph import GraphRunner
+    runner = GraphRunner(GraphSpec(name='t', namespace='', nodes=[], source=Path('test')), echo=False)
+    log = open(tmp_path / f'{deaf_name}.log', 'w')
+    runner.procs['plant'] = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(1.5)'])
+    runner.procs[deaf_name] = subprocess.Popen([sys.executable, '-c', DEAF], stdout=log, stderr=subprocess.STDOUT)
+    return runner, log
+
+
+def test_a_node_deaf_to_sigint_after_the_run_ended_dumps_its_stacks_and_is_killed(tmp_path, capsys):
+    runner, log = _runner_with(tmp_path, 'scenario')
+    end = time.monotonic() + 20
+    while runner.poll() is None and time.monotonic() < end:
+        time.sleep(0.05)
+    assert runner.first_exit == ('plant', 0)
+    t0 = time.monotonic()
+    runner.stop(grace=0.5)
+    log.close()
+    assert runner.codes['scenario'] == -9 and runner.killed == {'scenario'}
+    assert time.monotonic() - t0 < 6
+    # the run's work was done: a warning, not a failure; the stack says where it hung
+    assert runner.exit_code() == 0
+    assert "node 'scenario' did not stop on SIGINT or SIGTERM" in capsys.readouterr().out
+    text = (tmp_path / 'scenario.log').read_text()
+    assert 'deaf' in text and 'hung_in_teardown' in text
+
+
+def test_a_recorder_that_had_to_be_killed_fails_the_run(tmp_path):
+    runner, log = _runner_with(tmp_path, 'bag_recorder')     # its bag is left without metadata
+    end = time.monotonic() + 20
+    while runner.poll() is None and time.monotonic() < end:
+        time.sleep(0.05)
+    runner.stop(grace=0.5)
+    log.close()
+    assert runner.exit_code() == 1

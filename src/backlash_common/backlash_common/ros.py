@@ -356,8 +356,13 @@ def warm_up_numerics() -> None:
         scipy.linalg.blas.dgemm(1.0, a, b)
 
 
-def spin_nodes(nodes: Sequence[Node], kind: str, done=None, lock: bool = False) -> int:
+def spin_nodes(nodes: Sequence[Node], kind: str, done=None, lock: bool = False,
+               after: Optional[Callable] = None) -> int:
     """Spin ``nodes`` on one executor of ``kind`` until shutdown (or ``done`` completes).
+
+    ``after(executor)`` runs once the spin ended, on the same executor (a recorder's drain: the
+    events executor only hears of messages through its own callbacks, a new one would not see those
+    already queued).
 
     Before spinning, the linear algebra is warmed up
     (:func:`warm_up_numerics`), everything start-up created is collected
@@ -381,6 +386,8 @@ def spin_nodes(nodes: Sequence[Node], kind: str, done=None, lock: bool = False) 
         # never returns (both measured); rclpy.ok() turns False on SIGINT
         while rclpy.ok() and (done is None or not done.done()):
             executor.spin_once(timeout_sec=0.1)
+        if after is not None and rclpy.ok():
+            after(executor)
         return int(done.result() or 0) if done is not None and done.done() else 0
     finally:
         try:
@@ -441,7 +448,34 @@ def start_shutdown_watchdog(grace: float = 3.0) -> None:
     threading.Thread(target=watch, name='shutdown-watchdog', daemon=True).start()
 
 
-def run_node(factory: Callable[[], Node], args=None) -> int:
+def _dump_stacks_on_sigusr1() -> None:
+    """SIGUSR1 prints every thread's stack to stderr (the node's log) and the node runs on.
+
+    ``run_graph`` sends it to a node that ignored SIGINT and SIGTERM, before its SIGKILL: the watchdog
+    above cannot help when the context never stopped, and the stack says where the node hung.
+    """
+    import faulthandler
+    import signal
+    try:
+        faulthandler.register(signal.SIGUSR1, file=sys.stderr, all_threads=True)
+    except (AttributeError, ValueError, RuntimeError, OSError):   # no SIGUSR1 (Windows), no real stderr
+        pass
+
+
+def _stop_on_signals(stop) -> None:
+    """SIGINT / SIGTERM call ``stop(first)`` (``first``: True for the first signal) instead of rclpy's
+    handler shutting the context down."""
+    import signal
+    seen = []
+
+    def handler(signum, _frame) -> None:
+        seen.append(signum)
+        stop(len(seen) == 1)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, handler)
+
+
+def run_node(factory: Callable[[], Node], args=None, drain_on_stop: bool = False) -> int:
     """Spin a node the ros2/demos way; returns the process exit code.
 
     The node spins on the executor its ``executor`` parameter names
@@ -450,15 +484,39 @@ def run_node(factory: Callable[[], Node], args=None) -> int:
     :class:`ParameterError` (or ValueError/FileNotFoundError from loading a
     vehicle file) is logged as one line naming the parameter or file and
     gives exit code 2.
+
+    ``drain_on_stop`` (a recorder): SIGINT / SIGTERM do not shut the ROS context down at once (rclpy's
+    handler would, and the messages still queued for the node would be lost: measured, a slow HIL run's
+    bag held 447 of 1 200 pulse batches). The first signal ends the spin; ``node.drain(stopping,
+    executor)`` then takes what is queued, on the same executor (``stopping()`` turns True on a second
+    signal: stop draining), then the node closes and the context shuts down.
     """
-    rclpy.init(args=args)
+    if drain_on_stop:
+        from rclpy.signals import SignalHandlerOptions
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    else:
+        rclpy.init(args=args)
     start_shutdown_watchdog()
+    _dump_stacks_on_sigusr1()
     node = None
     code = 0
     try:
         node = factory()
         kind = declare_executor(node)
-        code = spin_nodes([node], kind, getattr(node, 'done', None), declare_lock_memory(node))
+        done = getattr(node, 'done', None)
+        if drain_on_stop:
+            from rclpy.task import Future
+            done = done or Future()
+            again = []
+
+            def stop(first: bool) -> None:
+                if first and not done.done():
+                    done.set_result(0)
+                elif not first:
+                    again.append(True)
+            _stop_on_signals(stop)
+        after = (lambda executor: node.drain(lambda: bool(again), executor)) if drain_on_stop else None
+        code = spin_nodes([node], kind, done, declare_lock_memory(node), after)
         WATCHDOG_EXIT_CODE[0] = code
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

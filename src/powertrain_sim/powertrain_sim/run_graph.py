@@ -133,6 +133,8 @@ class GraphRunner:
         self._due: dict = {}           # name -> (monotonic s of the restart, exit code)
         self._stopping = False
         self.stopped_by_us: set = set()
+        self.killed: set = set()          # nodes that needed SIGUSR1/SIGKILL to stop
+        self.first_exit = None            # (name, exit code) of the first node that exited on its own
         self._threads: list = []
         self._tmp = tempfile.TemporaryDirectory(prefix='backlash_graph_')
         self._lock = threading.Lock()
@@ -231,6 +233,8 @@ class GraphRunner:
                 self._say(f'run_graph: node {name!r} exited (exit code {code}): restarting it in {delay:g} s')
                 continue
             self.codes[name] = code
+            if not self._stopping and self.first_exit is None:
+                self.first_exit = (name, code)
             return name
         return None
 
@@ -261,6 +265,13 @@ class GraphRunner:
         """0 when every node exited cleanly (and no timeout)."""
         bad = {n: c for n, c in self.codes.items()
                if c != 0 and not (n in self.stopped_by_us and c in (-signal.SIGINT, 130))}
+        for name in sorted(self.killed & set(bad)):
+            # hung in its shutdown after the drive had ended (rclpy 7.1.6, rare: its stack is in its log):
+            # what it made is complete, except a recorder's bag (then left without its metadata)
+            if self.first_exit is not None and self.first_exit[1] == 0 and name != 'bag_recorder':
+                print(f'run_graph: warning: node {name!r} did not stop on SIGINT or SIGTERM after the run '
+                      'ended and was killed; its threads\' stacks are at the end of its log', flush=True)
+                del bad[name]
         for name, code in bad.items():
             print(f'run_graph: node {name!r} exit code {code}', flush=True)
         return 1 if bad or timed_out else 0
@@ -269,10 +280,15 @@ class GraphRunner:
         """Stop every running node: SIGINT, then SIGTERM, then SIGKILL (and restart none)."""
         self._stopping = True
         self._due.clear()
-        for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
+        for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 2.0), (signal.SIGUSR1, 0.5),
+                          (signal.SIGKILL, 2.0)):
+            # SIGUSR1: a node that ignored SIGINT and SIGTERM dumps its threads' stacks into its log
+            # (faulthandler, backlash_common.ros.run_node) before the SIGKILL
             alive = [n for n, p in self.procs.items() if p.poll() is None]
             if not alive:
                 break
+            if sig in (signal.SIGUSR1, signal.SIGKILL):
+                self.killed.update(alive)
             for name in alive:
                 self.stopped_by_us.add(name)
                 try:

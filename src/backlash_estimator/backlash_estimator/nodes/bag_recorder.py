@@ -11,7 +11,9 @@ its receive time on the node's clock (simulated time with ``use_sim_time``, as i
 
 Durability: every ``flush_period`` s the open chunk is written out (sqlite3: committed), so a
 recorder killed with SIGKILL leaves a bag that :func:`~backlash_common.bag.open_bag` reads up to the
-last flush; SIGINT / SIGTERM (Ctrl-C, the runner's stop) close it cleanly (summary, metadata.yaml).
+last flush; SIGINT / SIGTERM (Ctrl-C, the runner's stop) close it cleanly (summary, metadata.yaml),
+after recording the messages still queued for the recorder (at most ``drain_limit`` s; a second
+signal closes at once): a recorder that fell behind keeps its backlog.
 Last of all it subscribes ``recorder/ready``: a plant that lists that topic in its ``wait_topics``
 starts only once the recorder listens (``run_graph --record`` adds it). With ``wait_publishers``
 (``run_graph --record`` lists every topic the graph's nodes publish) that subscription comes only once
@@ -78,6 +80,10 @@ class BagRecorder(Node):
                                     'time); then recorder/ready anyway, with a warning',
                                     lambda v: 0.0 <= v <= 3600, 'within [0, 3600] s', lo=0.0, hi=3600.0,
                                     read_only=True)
+        self.drain_limit = declare(self, 'drain_limit', 10.0, 'on SIGINT / SIGTERM: longest time (wall s) to '
+                                   'record the messages still queued before the bag is closed (a second '
+                                   'signal stops at once)', lambda v: 0.0 <= v <= 600, 'within [0, 600] s',
+                                   lo=0.0, hi=600.0, read_only=True)
         wanted = [t for t in topics if t] or list(GRAPH_TOPICS)
         self.bag = BagWriter(Path(out), storage)
         self.budget = Budget('write', 0.5)
@@ -172,6 +178,22 @@ class BagRecorder(Node):
         self.pub_diag.publish(diag_array(self.get_clock().now().to_msg(),
                                          [diag_status(self.get_fully_qualified_name(), values, 0, 'recording')]))
 
+    def drain(self, stopping, executor, quiet: float = 0.5) -> None:
+        """After the first SIGINT / SIGTERM: record what is still queued until nothing came for ``quiet`` s,
+        ``drain_limit`` s passed or ``stopping()`` (a second signal); ``executor``: the node's."""
+        count = lambda: sum(self.bag.counts.values())  # noqa: E731
+        n0, t0 = count(), time.monotonic()
+        last, seen = t0, n0
+        while not stopping() and time.monotonic() - last < quiet and time.monotonic() - t0 < self.drain_limit:
+            executor.spin_once(timeout_sec=0.05)
+            if count() != seen:
+                seen, last = count(), time.monotonic()
+        why = ('a second signal' if stopping() else f'drain_limit {self.drain_limit:g} s'
+               if time.monotonic() - last < quiet else f'{quiet:g} s without a message')
+        self.drained = seen - n0
+        print(f'bag_recorder: stopping: recorded {seen - n0} messages queued at the stop in '
+              f'{time.monotonic() - t0:.2f} s (until {why})', flush=True)
+
     def close(self) -> None:
         """On shutdown: the bag is closed (summary, metadata.yaml)."""
         t = time.monotonic()
@@ -187,7 +209,7 @@ NODE_CLASS = BagRecorder
 
 def main(args=None):
     """Console script ``bag_recorder``."""
-    raise SystemExit(run_node(BagRecorder, args))
+    raise SystemExit(run_node(BagRecorder, args, drain_on_stop=True))
 
 
 if __name__ == '__main__':

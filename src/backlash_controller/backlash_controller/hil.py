@@ -503,11 +503,19 @@ def realtime_figures(run: dict, stats: dict, seconds: float, law: str, warmup: f
     periods, takeover, reasons = fallback_after_takeover(obs.status_rows(), law)
     f.update({'stale_fallback_periods': periods, 'takeover_s': takeover,
               'fallback_decisions_after_takeover': reasons[:50], 'control_periods': len(obs.status)})
+    window = f'simulated {warmup:g}-{seconds - 0.5:g} s'
     try:
         cores, wall = meter.cores(warmup, seconds - 0.5)
     except ValueError:
-        cores, wall = {}, 0.0
+        # the graph's view of the drive never got past the warm-up (a machine too slow for real time:
+        # seen in CI, 2026-12-23): the whole run, warm-up included, said so
+        try:
+            cores, wall = meter.cores(-float('inf'), float('inf'))
+            window = 'the whole run (the graph never got past the warm-up)'
+        except ValueError:
+            cores, wall, window = {}, 0.0, None
     f['cpu_cores'] = cores
+    f['cpu_window'] = window
     # (one process, --bus virtual: the vehicle side and the nodes are not told apart)
     f['cpu_cores_vehicle'] = None if 'hil_process' in cores else sum(
         c for n, c in cores.items() if n in VEHICLE_NODES)

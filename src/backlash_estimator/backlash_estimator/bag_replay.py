@@ -7,8 +7,13 @@ replay runs the very same path (prefilters, size and state estimators, quality v
 - ``powertrain/engine/pulses``, ``powertrain/wheel/pulses`` (PulseEvents batches): the edges'
   stamps (``edge_stamps_ns``), in message order, form ``engine_t`` / ``wheel_t``; the tooth counts
   of the messages must match the vehicle file's (else the error names both). Batches with tooth
-  indexes (``edge_teeth``: a CAN bridge's counted pulses, one stamped edge per frame) are refused
-  with a pointer to the run's bus log, which the CAN-log replay decodes as the bridge does;
+  indexes (``edge_teeth``: a CAN bridge's counted pulses, one stamped edge per frame, the others only
+  counted) give :attr:`BagDrive.counted` instead: per stamped edge its angle by eq. 8,
+  theta = 2 pi n / N, from the bridge's tooth index n, and the next real tooth's angle as the
+  prefilter's bound (the missing teeth skipped), as the CAN-log replay does with the frames; the
+  chain then runs on those edges (:meth:`~.chain.EstimatorChain.run_angles`). An edge not after the
+  previous one (stamp or index) is dropped and counted, as the node drops it; a bag mixing batches
+  with and without tooth indexes is an error naming the message;
 - ``powertrain/engine/torque`` (EngineTorque): the ECS log (header stamp, torque_request,
   engine_torque, engine_speed);
 - ``sim/truth`` (PlantTruth, a simulation's), when recorded: ``truth`` for the estimation metrics;
@@ -56,6 +61,12 @@ class BagDrive:
         Empty for a cleanly closed bag; else how it was read.
     live_size : dict of ndarray or None
         ``t, alpha_hat, alpha_hat_filtered, traverses`` of the recorded ``estimation/backlash/size``.
+    counted : dict or None
+        A CAN bridge's bag (counted pulses): per sensor (``'engine'``, ``'wheel'``) a
+        :class:`~.can_replay.SensorEdges` of the stamped edges (``t`` s from the origin, as
+        ``dataset.engine_t``; ``angle``, ``next_angle`` rad); None when every edge is stamped.
+    dropped : dict of int
+        Counted bag: per sensor the edges dropped for a stamp or tooth index not after the previous one.
     """
 
     dataset: Dataset
@@ -63,31 +74,69 @@ class BagDrive:
     topics: Dict[str, tuple]
     recovered: str
     live_size: Optional[Dict[str, np.ndarray]]
+    counted: Optional[dict] = None
+    dropped: Dict[str, int] = dataclasses.field(default_factory=dict)
+
+    def chain_counters(self) -> dict:
+        """Counters of a counted bag for the quality gates (``engine_counted``: the tooth indexes came
+        from the sender's decoder, which synchronised on the gap; no edge lost or spurious here)."""
+        if self.counted is None:
+            return {}
+        out = {}
+        for sensor, e in self.counted.items():
+            out.update({f'{sensor}_accepted': int(len(e.t)), f'{sensor}_counted': 1, f'{sensor}_lost': 0,
+                        f'{sensor}_spurious': 0, f'{sensor}_duplicates': 0,
+                        f'{sensor}_backwards': int(self.dropped.get(sensor, 0))})
+        return out
 
 
 def _stamp(msg) -> int:
     return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
 
 
-def _edges(reader, topic: str, vehicle: Vehicle, sensor: str) -> np.ndarray:
+def _edges(reader, topic: str, vehicle: Vehicle, sensor: str, dropped: Optional[dict] = None) -> tuple:
+    """The edge stamps (ns) of a pulse topic, and the sender's tooth indexes (None: every edge stamped).
+
+    Counted pulses: an edge not after the previous one in stamp or tooth index (the bridge's clock
+    mapping corrected backwards, a repeated frame) is dropped, as the node drops it, and counted in
+    ``dropped[sensor]``; every edge stamped: an error naming the message.
+    """
     want = (vehicle.engine_teeth, vehicle.engine_missing_teeth) if sensor == 'engine' else \
         (vehicle.wheel_teeth, 0)
-    parts = []
-    last = None
+    parts, teeth = [], []
+    last = last_tooth = None
+    counted = None
+    n_dropped = 0
     for k, m in enumerate(reader.messages([topic])):
         msg = m.msg
         if (int(msg.teeth), int(msg.missing_teeth)) != want and sensor == 'engine' or \
                 sensor == 'wheel' and int(msg.teeth) != want[0]:
             raise DatasetError(f'{reader.path}: {topic} message {k}: a {msg.teeth}-tooth wheel with '
                                f'{msg.missing_teeth} missing teeth, the vehicle file says {want[0]} and {want[1]}')
-        if len(msg.edge_teeth):
-            raise DatasetError(f'{reader.path}: {topic} message {k} (seq {msg.seq}) gives the sender\'s tooth index '
-                               'per edge: counted pulses of a CAN bridge, one stamped edge per frame, not every '
-                               'edge, which the offline chain needs. Replay the bus log of that run instead '
-                               '(python -m backlash_estimator.replay bus.blf --vehicle FILE: the bridge\'s own '
-                               'decoder reads its frames)')
         s = np.asarray(msg.edge_stamps_ns, dtype=np.int64)
         if len(s) == 0:
+            continue
+        has_teeth = len(msg.edge_teeth) > 0
+        if counted is None:
+            counted = has_teeth
+        elif has_teeth != counted:
+            raise DatasetError(f'{reader.path}: {topic} message {k} (seq {msg.seq}) '
+                               + ('gives' if has_teeth else 'lacks') + ' tooth indexes (edge_teeth), the messages '
+                               'before it ' + ('did not' if has_teeth else 'did') + ': two senders on one topic?')
+        if has_teeth:
+            n = np.asarray(msg.edge_teeth, dtype=np.int64)
+            if len(n) != len(s):
+                raise DatasetError(f'{reader.path}: {topic} message {k} (seq {msg.seq}): {len(n)} tooth indexes '
+                                   f'for {len(s)} edges')
+            keep = []
+            for j in range(len(s)):
+                if (last is None or s[j] > last) and (last_tooth is None or n[j] > last_tooth):
+                    keep.append(j)
+                    last, last_tooth = int(s[j]), int(n[j])
+            n_dropped += len(s) - len(keep)
+            if keep:
+                teeth.append(n[keep])
+                parts.append(s[keep])
             continue
         if np.any(np.diff(s) <= 0) or (last is not None and s[0] <= last):
             raise DatasetError(f'{reader.path}: {topic} message {k} (seq {msg.seq}): edge stamps not strictly '
@@ -96,7 +145,24 @@ def _edges(reader, topic: str, vehicle: Vehicle, sensor: str) -> np.ndarray:
         parts.append(s)
     if not parts:
         raise DatasetError(f'{reader.path}: {topic} holds no tooth edge')
-    return np.concatenate(parts)
+    if dropped is not None:
+        dropped[sensor] = n_dropped
+    return np.concatenate(parts), (np.concatenate(teeth) if counted else None)
+
+
+def counted_edges(t: np.ndarray, teeth: np.ndarray, n_teeth: int, missing: int):
+    """Stamped edges with tooth indexes as :class:`~.can_replay.SensorEdges` (eq. 8).
+
+    ``angle = 2 pi n / N``; ``next_angle``: the next real tooth after n, the ``missing`` teeth after
+    tooth ``N - missing - 1`` skipped (tooth 0 follows the gap), as the nodes' channel bounds it.
+    """
+    from .can_replay import SensorEdges
+    pitch = 2.0 * math.pi / n_teeth
+    n = np.asarray(teeth, dtype=np.int64)
+    nxt = n + 1
+    in_gap = (nxt % n_teeth) >= n_teeth - missing
+    nxt = np.where(in_gap, nxt + (n_teeth - nxt % n_teeth), nxt)
+    return SensorEdges(np.asarray(t, dtype=float), n * pitch, nxt * pitch)
 
 
 def _ecs(reader, origin: int) -> Dict[str, np.ndarray]:
@@ -168,8 +234,12 @@ def read_bag(path: Path, vehicle_file: Optional[Path] = None) -> BagDrive:
         vehicle_file = folder / 'vehicle.yaml' if (folder / 'vehicle.yaml').is_file() else reference_vehicle_path()
     vehicle = load_vehicle(vehicle_file, purpose='offline')
     try:
-        eng = _edges(reader, 'powertrain/engine/pulses', vehicle, 'engine')
-        whl = _edges(reader, 'powertrain/wheel/pulses', vehicle, 'wheel')
+        dropped: dict = {}
+        eng, eng_teeth = _edges(reader, 'powertrain/engine/pulses', vehicle, 'engine', dropped)
+        whl, whl_teeth = _edges(reader, 'powertrain/wheel/pulses', vehicle, 'wheel', dropped)
+        if (eng_teeth is None) != (whl_teeth is None):
+            raise DatasetError(f'{reader.path}: only the ' + ('engine' if whl_teeth is None else 'wheel')
+                               + ' pulses give tooth indexes (edge_teeth): two kinds of sender in one bag')
         origin = int(eng[0]) // 1_000_000_000 * 1_000_000_000
         ecs = _ecs(reader, origin)
         truth = _truth(reader, origin)
@@ -180,7 +250,12 @@ def read_bag(path: Path, vehicle_file: Optional[Path] = None) -> BagDrive:
                  ecs=ecs, vehicle=vehicle, truth=truth, has_engine_speed=bool(np.any(np.isfinite(ecs['engine_speed']))
                                                                              and np.any(ecs['engine_speed'] != 0)),
                  vehicle_path=Path(vehicle_file))
-    return BagDrive(ds, origin, dict(reader.topics), reader.recovered, live)
+    counted = None
+    if eng_teeth is not None:
+        counted = {'engine': counted_edges(ds.engine_t, eng_teeth, vehicle.engine_teeth, vehicle.engine_missing_teeth),
+                   'wheel': counted_edges(ds.wheel_t, whl_teeth, vehicle.wheel_teeth, 0)}
+    return BagDrive(ds, origin, dict(reader.topics), reader.recovered, live, counted,
+                    dropped if counted is not None else {})
 
 
 def bag_summary(bag: BagDrive, columns: Dict[str, np.ndarray]) -> dict:

@@ -245,6 +245,9 @@ def check_gap_pattern(counters: dict, vehicle: Vehicle, th: QualityThresholds) -
     wheel = f'{vehicle.engine_teeth}-{vehicle.engine_missing_teeth}'
     if vehicle.engine_missing_teeth == 0:
         return Check('gap_pattern', OK, f'engine wheel {wheel} has no gap to check')
+    if counters.get('engine_counted'):
+        return Check('gap_pattern', OK, f'tooth indexes of the {wheel} wheel from the sender\'s decoder '
+                     '(a CAN bridge: it synchronised on the gap); not checked again')
     gaps = int(counters.get('engine_gaps', 0))
     resyncs = int(counters.get('engine_resyncs', 0))
     if gaps == 0:

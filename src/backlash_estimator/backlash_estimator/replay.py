@@ -272,8 +272,14 @@ def _finish(where, setup: _Setup, chain: EstimatorChain, res: ChainResult, spans
 
 def replay(ds, params_file=None, use_prefilter: bool = True, ecs_sync: bool = True,
            progress=None, initial_alpha: Optional[float] = None,
-           thresholds: Optional[QualityThresholds] = None) -> dict:
+           thresholds: Optional[QualityThresholds] = None, counted: Optional[dict] = None,
+           counters: Optional[dict] = None) -> dict:
     """Run the estimators over a loaded data set (:func:`.dataset_io.load_dataset`).
+
+    ``counted`` (a CAN bridge's bag, :attr:`.bag_replay.BagDrive.counted`): the stamped edges with
+    their angles and bounds per sensor; the chain runs on them (:meth:`.EstimatorChain.run_angles`)
+    with ``counters`` for the quality gates, and the ECS stamps are taken as they are (the bridge
+    stamps ECS frames and pulses on one clock).
 
     Returns a dict with 'columns' (the estimates), 'summary' (with the
     quality verdict, :mod:`.quality`), 'verdict', 'dataset', 'contacts',
@@ -289,7 +295,7 @@ def replay(ds, params_file=None, use_prefilter: bool = True, ecs_sync: bool = Tr
     ecs_t = np.asarray(ds.ecs['t'], dtype=float)
     _check_common_window(ds.folder, _spans(ds, ecs_t))
     sync = None
-    if ecs_sync and 'engine_speed' in ds.ecs and np.any(np.isfinite(ds.ecs['engine_speed'])):
+    if counted is None and ecs_sync and 'engine_speed' in ds.ecs and np.any(np.isfinite(ds.ecs['engine_speed'])):
         sync = estimate_ecs_offset(ds.engine_t, vehicle.engine_teeth, vehicle.engine_missing_teeth,
                                    ecs_t, np.asarray(ds.ecs['engine_speed'], dtype=float))
         if sync.ok:
@@ -298,9 +304,14 @@ def replay(ds, params_file=None, use_prefilter: bool = True, ecs_sync: bool = Tr
     _check_common_window(ds.folder, spans)
     chain = setup.chain()
     ecs_u = np.asarray(ds.ecs['torque_request'], float)
-    res = chain.run(ds.engine_t, ds.wheel_t, ecs_t, ecs_u, progress=progress)
+    if counted is None:
+        res = chain.run(ds.engine_t, ds.wheel_t, ecs_t, ecs_u, progress=progress)
+    else:
+        e, w = counted['engine'], counted['wheel']
+        res = chain.run_angles(e.t, e.angle, w.t, w.angle, ecs_t, ecs_u, engine_next=e.next_angle,
+                               wheel_next=w.next_angle, progress=progress, counters=counters)
     verdict, summary = _finish(ds.folder, setup, chain, res, spans, ecs_t, ecs_u, sync,
-                               ds.has_engine_speed and ecs_sync)
+                               ds.has_engine_speed and ecs_sync and counted is None)
     cols = res.columns
     if ds.truth is not None:
         tr = ds.truth
@@ -663,8 +674,11 @@ def replay_input(path: Path, out: Path, *, vehicle: Optional[Path] = None, dbc: 
         if not quiet:
             prog = Progress(float(ds.engine_t[-1]), 'replaying')
 
+        counted = bag.counted if bag is not None else None
+        counters = bag.chain_counters() if bag is not None else None
+
         def run(prefilter, progress):
-            return replay(ds, params, prefilter, ecs_sync, progress, initial_alpha, thresholds)
+            return replay(ds, params, prefilter, ecs_sync, progress, initial_alpha, thresholds, counted, counters)
     result = run(use_prefilter, prog)
     if prog is not None:
         prog(prog.total)  # the last line (the chain reports whole seconds only)

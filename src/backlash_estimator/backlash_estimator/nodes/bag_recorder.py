@@ -185,7 +185,11 @@ class BagRecorder(Node):
         n0, t0 = count(), time.monotonic()
         last, seen = t0, n0
         while not stopping() and time.monotonic() - last < quiet and time.monotonic() - t0 < self.drain_limit:
-            executor.spin_once(timeout_sec=0.05)
+            # every subscription's queue is read directly as well: the events executor hears of a
+            # message only through its event, and after a burst some never came (measured: 145 of 8 000
+            # messages acknowledged to the writer but never handed to the node)
+            if not self._take_queued(stopping):
+                executor.spin_once(timeout_sec=0.05)
             if count() != seen:
                 seen, last = count(), time.monotonic()
         why = ('a second signal' if stopping() else f'drain_limit {self.drain_limit:g} s'
@@ -193,6 +197,19 @@ class BagRecorder(Node):
         self.drained = seen - n0
         print(f'bag_recorder: stopping: recorded {seen - n0} messages queued at the stop in '
               f'{time.monotonic() - t0:.2f} s (until {why})', flush=True)
+
+    def _take_queued(self, stopping) -> int:
+        """Record what each subscription's queue holds now (rclpy's own take, as its executors do)."""
+        n = 0
+        for sub in list(self.subs.values()):
+            while not stopping():
+                with sub.handle:
+                    got = sub.handle.take_message(sub.msg_type, sub.raw)
+                if got is None:
+                    break
+                sub.callback(got[0])
+                n += 1
+        return n
 
     def close(self) -> None:
         """On shutdown: the bag is closed (summary, metadata.yaml)."""

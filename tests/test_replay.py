@@ -266,3 +266,22 @@ def test_standstill_is_counted_and_direction_flagged(replayed, drive, tmp_path):
     assert any(r.startswith('innovations:') for r in s['quality_reasons']), s['quality_reasons']
     assert s['standstills'] >= 2, s['decoder_counters']
     assert 'forward' in s['direction']
+
+
+def test_the_chain_decodes_the_edges_in_chunks_as_in_one_call(drive, monkeypatch):
+    """The offline chain decodes a drive's edges in chunks (bounded memory): the same estimates and
+    counters, to the bit, as one call of the decoder over all of them (20 s of drive, more than 20 000
+    engine edges, decoded 997 at a time)."""
+    from backlash_estimator import chain as chain_mod
+    ds = load_dataset(drive)
+    ecs_t, ecs_u = np.asarray(ds.ecs['t']), np.asarray(ds.ecs['torque_request'])
+    assert len(ds.engine_t) > 20_000
+
+    def run(chunk):
+        monkeypatch.setattr(chain_mod, '_DECODE_CHUNK', chunk)
+        return chain_mod.EstimatorChain(ds.vehicle).run(ds.engine_t, ds.wheel_t, ecs_t, ecs_u)
+    whole, chunked = run(10 ** 9), run(997)
+    assert whole.counters == chunked.counters and whole.traverses == chunked.traverses > 0
+    for k, v in whole.columns.items():
+        assert np.array_equal(v, chunked.columns[k]), k
+    assert np.array_equal(whole.size_inputs, chunked.size_inputs)

@@ -15,7 +15,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Callable, List, Optional, Sequence
+from array import array
+from typing import Callable, Optional, Sequence
 
 import numpy as np
 
@@ -154,12 +155,11 @@ class EstimatorChain:
         """
         e_ns = np.round(np.asarray(engine_t, dtype=float) * 1e9).astype(np.int64)
         w_ns = np.round(np.asarray(wheel_t, dtype=float) * 1e9).astype(np.int64)
-        em = self.dec_m.push(e_ns.tolist()) + self.dec_m.flush()
-        wl = self.dec_l.push(w_ns.tolist()) + self.dec_l.flush()
+        em_t, em_a = _decode(self.dec_m, e_ns)
+        wl_t, wl_a = _decode(self.dec_l, w_ns)
         counters = {'engine_' + k: v_ for k, v_ in getattr(self.dec_m, 'counters', {}).items()}
         counters.update({'wheel_' + k: v_ for k, v_ in getattr(self.dec_l, 'counters', {}).items()})
-        return self.run_angles([s[0] * 1e-9 for s in em], [s[1] for s in em],
-                               [s[0] * 1e-9 for s in wl], [s[1] for s in wl], ecs_t, ecs_u,
+        return self.run_angles(em_t, em_a, wl_t, wl_a, ecs_t, ecs_u,
                                t_end=t_end, progress=progress, counters=counters)
 
     def run_angles(self, engine_t: Sequence[float], engine_angle: Sequence[float], wheel_t: Sequence[float],
@@ -200,8 +200,10 @@ class EstimatorChain:
         """
         v = self.vehicle
         dt = self.state.dt
-        em_t, em_a = [float(x) for x in engine_t], [float(x) for x in engine_angle]
-        wl_t, wl_a = [float(x) for x in wheel_t], [float(x) for x in wheel_angle]
+        # float64 arrays (8 bytes an edge, not a float object and a list slot: a 300 s drive's
+        # 900 000 engine edges took 230 MB as lists and tuples)
+        em_t, em_a = _doubles(engine_t), _doubles(engine_angle)
+        wl_t, wl_a = _doubles(wheel_t), _doubles(wheel_angle)
         if len(em_t) < 3 or len(wl_t) < 3:
             raise ValueError('too few edges to estimate (need at least 3 per sensor)')
         for name, times, angles, nxt in (('engine', em_t, em_a, engine_next), ('wheel', wl_t, wl_a, wheel_next)):
@@ -210,9 +212,9 @@ class EstimatorChain:
                                  + ('' if nxt is None else f', {len(nxt)} next angles'))
         # the learners see each edge once, in time order, as in the node
         if self.pat_m is not None:
-            em_a = self.pat_m.correct_batch(em_t, em_a).tolist()
+            em_a = _doubles(self.pat_m.correct_batch(em_t, em_a))
         if self.pat_l is not None:
-            wl_a = self.pat_l.correct_batch(wl_t, wl_a).tolist()
+            wl_a = _doubles(self.pat_l.correct_batch(wl_t, wl_a))
         em_n = _next_angles(em_a, engine_next)
         wl_n = _next_angles(wl_a, wheel_next)
         t_start = max(em_t[2], wl_t[2], float(ecs_t[0]) if len(ecs_t) else 0.0)
@@ -220,7 +222,7 @@ class EstimatorChain:
         k0 = int(math.ceil(t_start / dt))
         k1 = int(math.floor(t_stop / dt + 1e-9))
         n = max(k1 - k0 + 1, 0)
-        rows = []
+        rows = array('d')       # 14 values a sample, flat (a tuple of floats each took ~500 bytes)
         size_in = []
         size_row = None
         ie = iw = iu = 0
@@ -238,10 +240,12 @@ class EstimatorChain:
             # the decoder knows the angle of the next tooth (the 60-2 gap):
             # it bounds the prefilter's prediction between edges
             while ie < ne and em_t[ie] <= t:
-                pf_m.edge(em_t[ie], em_a[ie], em_n[ie])
+                nx = em_n[ie]
+                pf_m.edge(em_t[ie], em_a[ie], None if nx != nx else nx)     # NaN: no bound known
                 ie += 1
             while iw < nw and wl_t[iw] <= t:
-                pf_l.edge(wl_t[iw], wl_a[iw], wl_n[iw])
+                nx = wl_n[iw]
+                pf_l.edge(wl_t[iw], wl_a[iw], None if nx != nx else nx)
                 iw += 1
             if self.use_prefilter:
                 th_m, om_m = pf_m.theta_omega_at(t)
@@ -260,12 +264,14 @@ class EstimatorChain:
             if j % self.size_every == 0:
                 size_row = (size.alpha_hat, size.alpha_filtered, size.theta_o_pos,
                             size.theta_o_neg, size.mode_index)
-            rows.append((t,) + size_row + tuple(state.x.tolist())
-                        + (1.0 if state.mode_at_t == CONTACT else 0.0,))
+            rows.append(t)
+            rows.extend(size_row)
+            rows.extend(state.x.tolist())
+            rows.append(1.0 if state.mode_at_t == CONTACT else 0.0)
             if progress is not None and t >= next_report:
                 progress(t)
                 next_report += 1.0
-        arr = np.array(rows, dtype=float).reshape(-1, 14)
+        arr = np.frombuffer(rows, dtype=float).reshape(-1, 14) if len(rows) else np.zeros((0, 14))
         cols = {'t': arr[:, 0], 'alpha_hat': arr[:, 1], 'alpha_hat_filtered': arr[:, 2],
                 'theta_o_pos': arr[:, 3], 'theta_o_neg': arr[:, 4], 'size_mode': arr[:, 5],
                 'theta_b_hat': arr[:, 12], 'theta_d_hat': arr[:, 6] / v.i - arr[:, 8],
@@ -276,11 +282,46 @@ class EstimatorChain:
                             'state': state.innovation_consistency()})
 
 
-def _next_angles(angles: List[float], given: Optional[Sequence[float]]) -> List[Optional[float]]:
+def _next_angles(angles: array, given: Optional[Sequence[float]]) -> array:
     """Per edge, the prefilter's ``next_angle`` bound (rad): as given, else the next edge's (corrected) angle.
 
-    None for the last edge without ``given`` (the prefilter then assumes one pitch).
+    NaN (no bound: the prefilter then assumes one pitch) for a None given, and for the last edge
+    without ``given``.
     """
     if given is not None:
-        return [None if x is None else float(x) for x in given]
-    return angles[1:] + [None]
+        return array('d', (math.nan if x is None else float(x) for x in given))
+    out = array('d', angles[1:])
+    out.append(math.nan)
+    return out
+
+
+def _doubles(values) -> array:
+    """``values`` as an array('d') (float64, 8 bytes each; indexing gives Python floats, as a list)."""
+    if isinstance(values, array) and values.typecode == 'd':
+        return values
+    if isinstance(values, np.ndarray):
+        out = array('d')
+        out.frombytes(np.ascontiguousarray(values, dtype=float).tobytes())
+        return out
+    return array('d', (float(x) for x in values))
+
+
+#: edges decoded per call in :func:`_decode` (bounds the decoder's output list)
+_DECODE_CHUNK = 65536
+
+
+def _decode(dec: PulseDecoder, stamps_ns: np.ndarray) -> tuple:
+    """Decode edge stamps (ns) in chunks: (times s, angles rad) as array('d').
+
+    The decoder keeps its state between calls (it decodes a node's batches the same way), so the
+    chunks give what one call gives; only the chunk's output list is alive at a time.
+    """
+    ts, angles = array('d'), array('d')
+    for i in range(0, len(stamps_ns), _DECODE_CHUNK):
+        out = dec.push(stamps_ns[i:i + _DECODE_CHUNK].tolist())
+        ts.extend(s[0] * 1e-9 for s in out)
+        angles.extend(s[1] for s in out)
+    out = dec.flush()
+    ts.extend(s[0] * 1e-9 for s in out)
+    angles.extend(s[1] for s in out)
+    return ts, angles

@@ -34,6 +34,16 @@ import pytest  # noqa: E402
 from backlash_common.vehicle import default_vehicle  # noqa: E402
 
 
+@pytest.fixture(scope='module', autouse=True)
+def _clean_zombie_dds_shm():
+    """Before each test module: remove the Fast DDS shared-memory files of processes that died (a test
+    that SIGKILLs a node leaves them; :mod:`backlash_common.dds_shm`). Between modules no process of
+    the tests is starting, so no file being created can be taken for a zombie."""
+    from backlash_common.dds_shm import clean_zombies
+    clean_zombies()
+    yield
+
+
 def shared_data_root() -> Path:
     """Folder of the shared data sets: ``$BACKLASH_SHARED_DATA``, else ``../shared/data`` from the repo root."""
     env = os.environ.get('BACKLASH_SHARED_DATA', '')

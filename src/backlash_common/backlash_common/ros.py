@@ -462,19 +462,6 @@ def _dump_stacks_on_sigusr1() -> None:
         pass
 
 
-def _stop_on_signals(stop) -> None:
-    """SIGINT / SIGTERM call ``stop(first)`` (``first``: True for the first signal) instead of rclpy's
-    handler shutting the context down."""
-    import signal
-    seen = []
-
-    def handler(signum, _frame) -> None:
-        seen.append(signum)
-        stop(len(seen) == 1)
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, handler)
-
-
 def run_node(factory: Callable[[], Node], args=None, drain_on_stop: bool = False) -> int:
     """Spin a node the ros2/demos way; returns the process exit code.
 
@@ -504,18 +491,20 @@ def run_node(factory: Callable[[], Node], args=None, drain_on_stop: bool = False
         node = factory()
         kind = declare_executor(node)
         done = getattr(node, 'done', None)
+        after = None
         if drain_on_stop:
+            import signal
             from rclpy.task import Future
             done = done or Future()
-            again = []
+            signals = []
 
-            def stop(first: bool) -> None:
-                if first and not done.done():
+            def on_signal(signum, _frame) -> None:   # the first ends the spin, a second the drain
+                signals.append(signum)
+                if not done.done():
                     done.set_result(0)
-                elif not first:
-                    again.append(True)
-            _stop_on_signals(stop)
-        after = (lambda executor: node.drain(lambda: bool(again), executor)) if drain_on_stop else None
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, on_signal)
+            after = lambda executor: node.drain(lambda: len(signals) > 1, executor)  # noqa: E731
         code = spin_nodes([node], kind, done, declare_lock_memory(node), after)
         WATCHDOG_EXIT_CODE[0] = code
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -542,23 +531,33 @@ def run_node(factory: Callable[[], Node], args=None, drain_on_stop: bool = False
 
 
 def drain(node: Node, count: Callable[[], int], quiet: float = 0.5, limit: float = 30.0,
-          executor=None) -> None:
+          executor=None, stop: Optional[Callable[[], bool]] = None,
+          take: Optional[Callable[[], int]] = None) -> str:
     """Spin ``node`` until ``count()`` (messages handled) is unchanged for ``quiet`` s.
 
     For recorders after the graph stopped: the messages still queued for
     them are processed, however far behind they are, up to ``limit`` s.
     ``executor``: the executor the node is on (default: rclpy's global one).
+    ``stop()`` True ends it at once (a second signal); ``take()`` is tried
+    before each spin (a node reading its queues itself; the spin runs when it
+    took nothing). Returns why it ended: ``'quiet'``, ``'limit'`` or ``'stop'``.
     """
     import time
     end = time.monotonic() + limit
     last = time.monotonic()
     seen = count()
-    while time.monotonic() - last < quiet and time.monotonic() < end:
-        if executor is None:
-            rclpy.spin_once(node, timeout_sec=0.05)
-        else:
-            executor.spin_once(timeout_sec=0.05)
+    while time.monotonic() - last < quiet:
+        if stop is not None and stop():
+            return 'stop'
+        if time.monotonic() >= end:
+            return 'limit'
+        if take is None or not take():
+            if executor is None:
+                rclpy.spin_once(node, timeout_sec=0.05)
+            else:
+                executor.spin_once(timeout_sec=0.05)
         now = count()
         if now != seen:
             seen = now
             last = time.monotonic()
+    return 'quiet'

@@ -35,7 +35,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from backlash_common.bag import STORAGES, BagWriter
 from backlash_common.bag_topics import GRAPH_TOPICS, READY_TOPIC
-from backlash_common.ros import DIAG_QOS, declare, run_node
+from backlash_common.ros import DIAG_QOS, declare, drain, run_node
 from backlash_common.timing import Budget
 
 #: the recorder's subscriptions: reliable (every publisher of the graph is), deep enough for seconds of
@@ -180,22 +180,18 @@ class BagRecorder(Node):
 
     def drain(self, stopping, executor, quiet: float = 0.5) -> None:
         """After the first SIGINT / SIGTERM: record what is still queued until nothing came for ``quiet`` s,
-        ``drain_limit`` s passed or ``stopping()`` (a second signal); ``executor``: the node's."""
+        ``drain_limit`` s passed or ``stopping()`` (a second signal); ``executor``: the node's.
+
+        Each subscription's queue is read directly as well (:meth:`_take_queued`): the events executor
+        hears of a message only through its event, and on this stop path some never came (measured:
+        145 of 8 000 messages acknowledged to the writer but never handed to the node)."""
         count = lambda: sum(self.bag.counts.values())  # noqa: E731
         n0, t0 = count(), time.monotonic()
-        last, seen = t0, n0
-        while not stopping() and time.monotonic() - last < quiet and time.monotonic() - t0 < self.drain_limit:
-            # every subscription's queue is read directly as well: the events executor hears of a
-            # message only through its event, and after a burst some never came (measured: 145 of 8 000
-            # messages acknowledged to the writer but never handed to the node)
-            if not self._take_queued(stopping):
-                executor.spin_once(timeout_sec=0.05)
-            if count() != seen:
-                seen, last = count(), time.monotonic()
-        why = ('a second signal' if stopping() else f'drain_limit {self.drain_limit:g} s'
-               if time.monotonic() - last < quiet else f'{quiet:g} s without a message')
-        self.drained = seen - n0
-        print(f'bag_recorder: stopping: recorded {seen - n0} messages queued at the stop in '
+        why = drain(self, count, quiet, self.drain_limit, executor, stop=stopping,
+                    take=lambda: self._take_queued(stopping))
+        why = {'stop': 'a second signal', 'limit': f'drain_limit {self.drain_limit:g} s',
+               'quiet': f'{quiet:g} s without a message'}[why]
+        print(f'bag_recorder: stopping: recorded {count() - n0} messages queued at the stop in '
               f'{time.monotonic() - t0:.2f} s (until {why})', flush=True)
 
     def _take_queued(self, stopping) -> int:

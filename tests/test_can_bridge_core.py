@@ -272,6 +272,7 @@ def test_stale_after_silence_on_a_fake_clock(db):
     assert core.stale()['ECS_TORQUE'] is False
     assert core.stale(now_ns=clock[0] + 10 ** 9)['ECS_TORQUE'] is True
     # a frame without an interface stamp is stamped with now_ns()
+    clock[0] = 1_070_000_000
     msg = enc.encode('ECS_TORQUE', ecs)
     assert msg.timestamp == 0
     core.on_message_received(msg)

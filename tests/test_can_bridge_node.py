@@ -279,6 +279,16 @@ def loop():
     graph_util.use_domain('can_bridge_node')
     h = Harness(reply=_reply, autostart=True, receive_stamps='interface', publish_raw=True)
     plant_bus = _vbus(h.channel, preserve=True)
+    # the plant stamps its frames on plant time, its t = 0 frames 0.0 -- "no stamp", which the bridge
+    # would stamp on arrival (system time, 1.8e9 s after the plant-time frames that follow: the ECS and
+    # pedal streams would go back in time and be clamped); 1 ns keeps every frame on plant time
+    send = plant_bus.send
+
+    def send_stamped(msg, timeout=None):
+        if msg.timestamp == 0:
+            msg.timestamp = 1e-9
+        return send(msg, timeout)
+    plant_bus.send = send_stamped
     plant = CanPlant(plant_bus, default_vehicle(), engine_timer=EcuTimer(2 ** 32 - 800_000, 50.0),
                      wheel_timer=EcuTimer(123_456_789, -30.0), count_offset=(65536 - 1500, 65536 - 50),
                      v0=1.5, a0=1.0, keep_edges=True, profile=tip_in(t0=1.0, duration=STEPS / 1000 + 1))
@@ -379,9 +389,8 @@ def test_ecs_samples_and_requests_saturated_on_the_bus(loop):
     n = STEPS // 10 + 1
     ecs = got['ecs']
     assert [m.counter for m in ecs] == list(range(n))
-    # plant-time stamps; the first frame (t = 0) carries none, so its receive time is its arrival
-    assert [time_to_ns(m.header.stamp) for m in ecs[1:]] == [k * 10_000_000 for k in range(1, n)]
-    assert abs(time_to_ns(ecs[0].header.stamp) - time.time_ns()) < 600e9
+    # plant-time stamps (the first frame's 1 ns: the fixture)
+    assert [time_to_ns(m.header.stamp) for m in ecs] == [1] + [k * 10_000_000 for k in range(1, n)]
     assert all(m.header.frame_id == 'ecs' and math.isnan(m.engine_speed) for m in ecs)
     assert np.allclose([m.engine_torque for m in ecs], [r[3] for r in plant.ecs_log], atol=0.051)
     replies = loop['replies']
@@ -412,7 +421,7 @@ def test_pedal_raw_frames_and_clean_health(loop):
     got, v, n = loop['got'], loop['values'], STEPS // 10 + 1
     pedal = got['pedal']
     assert [m.seq for m in pedal] == list(range(n))
-    assert [time_to_ns(m.header.stamp) for m in pedal[1:]] == [k * 10_000_000 for k in range(1, n)]
+    assert [time_to_ns(m.header.stamp) for m in pedal] == [1] + [k * 10_000_000 for k in range(1, n)]
     values = np.array([m.pedal for m in pedal])
     assert np.all((values >= 0) & (values <= 1)) and values[-1] > values[0]
     assert all(math.isnan(m.acceleration_request) for m in pedal)
@@ -423,6 +432,7 @@ def test_pedal_raw_frames_and_clean_health(loop):
     assert all(m.dlc == 8 and not m.is_extended for m in got['rx'] + got['tx'])
     assert all(v[k] == 0 for k in v if k.startswith(('rejected_', 'lost_', 'queue_overflow_')))
     assert v['handler_errors'] == v['bus_errors'] == v['restamped_frames'] == 0
+    assert v['stamps_clamped_ecs'] == v['stamps_clamped_pedal'] == 0
     assert loop['counters']['bus_failures'] == loop['counters']['drain_errors'] == 0
     assert v['accepted_ENGINE_PULSES'] == v['accepted_WHEEL_PULSES'] == STEPS
     print(f'\ncan_bridge (in process): {loop["counters"]["wakeups"]} wake-ups for '
@@ -461,20 +471,34 @@ def test_core_batches_wake_up_and_receive_stamp_policies():
     ecs = {'TorqueRequest': 1.0, 'EngineTorque': 2.0}
     batched.on_message_received(enc.encode('ECS_TORQUE', ecs, timestamp=1.0))
     assert woken[-1] == 'ecs'
-    # receive stamps: 'auto' keeps a stamp on the now_ns clock and restamps a foreign one (a USB adapter's
-    # time since its power-up), 'arrival' restamps all, 'interface' keeps all
+    # receive stamps, one frame per core: 'auto' keeps a stamp on the now_ns clock, seconds late included
+    # (a bridge behind the bus reads true old stamps), and restamps a foreign one (a USB adapter's time
+    # since its power-up) or one in the future; 'arrival' restamps all, 'interface' keeps all
     now = 1_700_000_000_000_000_000
-    cores = {p: CanBridgeCore(db, vehicle, now_ns=lambda: now, receive_stamps=p)
-             for p in ('auto', 'arrival', 'interface')}
-    stamps = (now * 1e-9 - 0.003, 12.5, now * 1e-9 + 1.0, now * 1e-9 - 0.5)
-    for policy, core in cores.items():
-        for k, t in enumerate(stamps):
-            core.on_message_received(enc.encode('ECS_TORQUE', ecs, timestamp=t, alive_counter=k))
-        got = [s.stamp_ns for s in core.take_ecs()]
-        want = {'auto': [round(stamps[0] * 1e9), now, now, round(stamps[3] * 1e9)], 'arrival': [now] * 4,
+    stamps = (now * 1e-9 - 0.003, now * 1e-9 - 30.0, 12.5, now * 1e-9 + 1.0, now * 1e-9 - 61.0)
+    for policy in ('auto', 'arrival', 'interface'):
+        got, restamped = [], 0
+        for t in stamps:
+            core = CanBridgeCore(db, vehicle, now_ns=lambda: now, receive_stamps=policy)
+            core.on_message_received(enc.encode('ECS_TORQUE', ecs, timestamp=t))
+            got += [s.stamp_ns for s in core.take_ecs()]
+            restamped += core.counters['restamped_frames']
+        want = {'auto': [round(t * 1e9) for t in stamps[:2]] + [now] * 3, 'arrival': [now] * 5,
                 'interface': [round(t * 1e9) for t in stamps]}[policy]
         assert np.allclose(got, want, atol=1000, rtol=0), policy
-        assert core.counters['restamped_frames'] == (2 if policy == 'auto' else 0), policy
+        assert restamped == (3 if policy == 'auto' else 0), policy
+    # the ECS and pedal streams leave strictly increasing: a stamp at or before the previous one (here the
+    # interface's; in 'auto' a restamp between true late stamps) goes 1 us after it, counted as trouble
+    core = CanBridgeCore(db, vehicle, now_ns=lambda: now, receive_stamps='interface')
+    for k, t in enumerate((10.0, 10.01, 10.005, 10.01, 10.03)):
+        core.on_message_received(enc.encode('ECS_TORQUE', ecs, timestamp=t, alive_counter=k))
+        core.on_message_received(enc.encode('DRIVER_PEDAL', {'PedalPosition': 10.0}, timestamp=t,
+                                            alive_counter=k))
+    want = [10_000_000_000, 10_010_000_000, 10_010_001_000, 10_010_002_000, 10_030_000_000]
+    assert [s.stamp_ns for s in core.take_ecs()] == want and [s.stamp_ns for s in core.take_pedal()] == want
+    values, problems = core.health(now)
+    assert values['stamps_clamped_ecs'] == values['stamps_clamped_pedal'] == 2
+    assert any('stamps_clamped_ecs' in p for p in problems), problems
     with pytest.raises(ValueError, match='receive_stamps'):
         CanBridgeCore(db, vehicle, receive_stamps='kernel')
     with pytest.raises(ValueError, match='batch_frames'):

@@ -26,8 +26,9 @@ def test_counted_edges_take_the_angle_from_the_tooth_index_and_skip_the_gap_in_t
     assert np.allclose(w.next_angle, np.array([47, 48]) * 2 * math.pi / 48)
 
 
-def _write(path, engine, wheel, ecs_t, ecs_u, counted: bool = True, mixed: bool = False):
-    """A bag of 10 ms pulse batches ((t_ns, tooth) per edge) and ECS samples."""
+def _write(path, engine, wheel, ecs_t, ecs_u, counted: bool = True, mixed: bool = False, ecs_log_t=None):
+    """A bag of 10 ms pulse batches ((t_ns, tooth) per edge) and ECS samples (stamped ``ecs_t``, s; recorded
+    at ``ecs_log_t``, default the same)."""
     w = BagWriter(path, 'mcap', TS)
     hdr = lambda ns: T['std_msgs/msg/Header'](stamp=T['builtin_interfaces/msg/Time'](  # noqa: E731
         sec=int(ns) // 1_000_000_000, nanosec=int(ns) % 1_000_000_000), frame_id='')
@@ -46,9 +47,9 @@ def _write(path, engine, wheel, ecs_t, ecs_u, counted: bool = True, mixed: bool 
                 teeth=teeth, missing_teeth=missing, timer_resolution=1e-6)
             w.write_msg(topic, b0 + 10_000_000, msg, 'backlash_msgs/msg/PulseEvents')
             seq += 1
-    for k, (t, u) in enumerate(zip(ecs_t, ecs_u)):
+    for k, (t, u, t_log) in enumerate(zip(ecs_t, ecs_u, ecs_t if ecs_log_t is None else ecs_log_t)):
         ns = int(round(t * 1e9))
-        w.write_msg('powertrain/engine/torque', ns, T['backlash_msgs/msg/EngineTorque'](
+        w.write_msg('powertrain/engine/torque', int(round(t_log * 1e9)), T['backlash_msgs/msg/EngineTorque'](
             header=hdr(ns), counter=k, torque_request=float(u), engine_torque=float(u), engine_speed=math.nan),
             'backlash_msgs/msg/EngineTorque')
     w.close()
@@ -121,3 +122,21 @@ def test_a_counted_edge_not_after_the_previous_is_dropped_and_counted(drive, tmp
     assert len(b.counted['engine'].t) == len(dec['engine'])
     c = b.chain_counters()
     assert c['engine_backwards'] == 1 and c['engine_accepted'] == len(dec['engine']) and c['wheel_backwards'] == 0
+
+
+def test_ecs_samples_stamped_back_in_time_are_dropped_and_counted_not_fatal(drive, tmp_path):
+    """A live bridge that stamped ECS frames on arrival while seconds behind, then on the interface again
+    (seen on a slow VM, 2026-12-24: two jumps back by 2 s in 1 201 samples) left a bag the replay refused
+    whole. The estimator node's stamp gate drops such samples; the replay does the same and counts them."""
+    from backlash_estimator.bag_replay import bag_summary
+    ds, dec = drive
+    t = np.asarray(ds.ecs['t']) + 2.0
+    k = len(t) // 2
+    back = np.concatenate([t[:k], t[k:k + 3] + 2.0, t[k + 3:]])       # three samples 2 s late, then back
+    _write(tmp_path / 'ecsback', dec['engine'], dec['wheel'], back, np.asarray(ds.ecs['torque_request']),
+           ecs_log_t=t + 0.001)                                         # recorded in order, as received
+    b = read_bag(tmp_path / 'ecsback')
+    late = int(np.sum(t[k + 3:] <= t[k + 2] + 2.0))                   # every sample until the stamps pass them
+    assert b.dropped['ecs'] == late > 100
+    assert len(b.dataset.ecs['t']) == len(t) - late and np.all(np.diff(b.dataset.ecs['t']) > 0)
+    assert bag_summary(b, {'t': np.zeros(0)})['ecs_dropped_backwards'] == late

@@ -66,7 +66,8 @@ class BagDrive:
         :class:`~.can_replay.SensorEdges` of the stamped edges (``t`` s from the origin, as
         ``dataset.engine_t``; ``angle``, ``next_angle`` rad); None when every edge is stamped.
     dropped : dict of int
-        Counted bag: per sensor the edges dropped for a stamp or tooth index not after the previous one.
+        Counted bag: per sensor the edges dropped for a stamp or tooth index not after the previous one;
+        any bag: ``'ecs'``, the ECS samples dropped for a stamp not after the previous one (absent: none).
     """
 
     dataset: Dataset
@@ -165,19 +166,24 @@ def counted_edges(t: np.ndarray, teeth: np.ndarray, n_teeth: int, missing: int):
     return SensorEdges(np.asarray(t, dtype=float), n * pitch, nxt * pitch)
 
 
-def _ecs(reader, origin: int) -> Dict[str, np.ndarray]:
+def _ecs(reader, origin: int, dropped: dict) -> Dict[str, np.ndarray]:
+    """The ECS samples; one stamped at or before the previous kept one is dropped, as the estimator
+    node's stamp gate drops it, and counted in ``dropped['ecs']``; a torque not finite: an error."""
     rows = []
+    last = None
     for k, m in enumerate(reader.messages(['powertrain/engine/torque'])):
         msg = m.msg
         vals = (float(msg.torque_request), float(msg.engine_torque), float(msg.engine_speed))
         if not all(math.isfinite(v) for v in vals[:2]):
             raise DatasetError(f'{reader.path}: powertrain/engine/torque message {k} (counter {msg.counter}): '
                                f'torque not finite ({vals[0]}, {vals[1]})')
-        rows.append(((_stamp(msg) - origin) * 1e-9,) + vals)
+        stamp = _stamp(msg)
+        if last is not None and stamp <= last:
+            dropped['ecs'] = dropped.get('ecs', 0) + 1
+            continue
+        last = stamp
+        rows.append(((stamp - origin) * 1e-9,) + vals)
     a = np.array(rows, dtype=float).reshape(-1, 4)
-    if len(a) > 1 and np.any(np.diff(a[:, 0]) <= 0):
-        k = int(np.argmax(np.diff(a[:, 0]) <= 0)) + 1
-        raise DatasetError(f'{reader.path}: powertrain/engine/torque message {k}: stamp not after the previous one')
     return {'t': a[:, 0], 'torque_request': a[:, 1], 'engine_torque': a[:, 2], 'engine_speed': a[:, 3]}
 
 
@@ -241,7 +247,7 @@ def read_bag(path: Path, vehicle_file: Optional[Path] = None) -> BagDrive:
             raise DatasetError(f'{reader.path}: only the ' + ('engine' if whl_teeth is None else 'wheel')
                                + ' pulses give tooth indexes (edge_teeth): two kinds of sender in one bag')
         origin = int(eng[0]) // 1_000_000_000 * 1_000_000_000
-        ecs = _ecs(reader, origin)
+        ecs = _ecs(reader, origin, dropped)
         truth = _truth(reader, origin)
         live = _live_size(reader, origin)
     except BagError as exc:
@@ -254,8 +260,7 @@ def read_bag(path: Path, vehicle_file: Optional[Path] = None) -> BagDrive:
     if eng_teeth is not None:
         counted = {'engine': counted_edges(ds.engine_t, eng_teeth, vehicle.engine_teeth, vehicle.engine_missing_teeth),
                    'wheel': counted_edges(ds.wheel_t, whl_teeth, vehicle.wheel_teeth, 0)}
-    return BagDrive(ds, origin, dict(reader.topics), reader.recovered, live, counted,
-                    dropped if counted is not None else {})
+    return BagDrive(ds, origin, dict(reader.topics), reader.recovered, live, counted, dropped)
 
 
 def bag_summary(bag: BagDrive, columns: Dict[str, np.ndarray]) -> dict:
@@ -272,12 +277,13 @@ def bag_summary(bag: BagDrive, columns: Dict[str, np.ndarray]) -> dict:
     -------
     dict
         ``topics`` (message count per topic), ``recovered`` (empty for a cleanly closed bag),
-        ``time_origin_ns``; with the live ``estimation/backlash/size`` recorded, ``live``: its last
+        ``time_origin_ns``, ``ecs_dropped_backwards`` (ECS samples stamped at or before the previous one,
+        dropped); with the live ``estimation/backlash/size`` recorded, ``live``: its last
         ``alpha_hat`` (rad), the offline one, and the largest difference (rad) over the live estimates
         inside the offline time span (the offline alpha_hat interpolated at their stamps).
     """
     out = {'topics': {t: int(n) for t, (_, n) in sorted(bag.topics.items())}, 'recovered': bag.recovered,
-           'time_origin_ns': int(bag.time_origin_ns)}
+           'time_origin_ns': int(bag.time_origin_ns), 'ecs_dropped_backwards': int(bag.dropped.get('ecs', 0))}
     live, t = bag.live_size, np.asarray(columns.get('t', ()), dtype=float)
     if live is not None and len(live['t']) and len(t):
         inside = (live['t'] >= t[0]) & (live['t'] <= t[-1])

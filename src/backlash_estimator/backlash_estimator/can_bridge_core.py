@@ -44,14 +44,22 @@ the default). ``'arrival'`` stamps every frame with ``now_ns()``;
 clock -- not after ``now_ns()`` by more than :data:`AUTO_STAMP_LEAD` nor
 before it by more than :data:`AUTO_STAMP_AGE` -- and stamps the others on
 arrival (``restamped_frames``): a hardware interface whose stamps count from
-its own power-up (PCAN, Kvaser) then still gives one clock. That one clock is the clock of
+its own power-up (PCAN, Kvaser) then still gives one clock. The age bound is
+wide (60 s): a bridge that falls seconds behind the bus (a machine too slow
+for it) reads frames whose interface stamp is seconds old but true, and a
+narrow bound would stamp some frames on arrival and the next, caught up, on
+the interface again: seconds back in time (seen on a slow VM with 2 s). That one clock is the clock of
 every output: ECS and pedal samples carry their frame's receive time, and
 each pulse stream's :class:`SensorTimer` maps the ECU's edge times onto it
 (lower envelope: offset and drift). The node must therefore give
 ``now_ns`` on the interface's clock (``time.time_ns`` for socketcan and
 virtual, i.e. ROS system time) when it mixes both. Staleness is judged on
 ``now_ns()`` alone (read once per frame on arrival, kept when the frame is
-accepted), so it does not depend on the interface stamps.
+accepted), so it does not depend on the interface stamps. The ECS and pedal
+streams leave in strictly increasing stamps, as their consumers require: a
+sample stamped at or before the previous one of its stream (an interface
+stamping out of order, a restamp) is stamped 1 us after it
+(``stamps_clamped_ecs``, ``stamps_clamped_pedal``).
 
 SensorTimer policy: one timer per pulse frame name (default). The issue
 wants independent stamps per pulse stream, the two wheels may sit on
@@ -120,8 +128,10 @@ _REQUEST_STEP = 0.1            # Nm, resolution of TORQUE_REQUEST.TorqueRequest
 RECEIVE_STAMPS = ('interface', 'arrival', 'auto')
 #: 'auto': an interface stamp later than now_ns() by more than this (s) is on another clock
 AUTO_STAMP_LEAD = 0.05
-#: 'auto': an interface stamp older than now_ns() by more than this (s) is on another clock
-AUTO_STAMP_AGE = 2.0
+#: 'auto': an interface stamp older than now_ns() by more than this (s) is on another clock (module docstring)
+AUTO_STAMP_AGE = 60.0
+#: a sample stamped at or before the previous one of its stream is stamped this much after it (ns)
+_CLAMP_NS = 1000
 
 
 class Edge(NamedTuple):
@@ -411,6 +421,8 @@ class CanBridgeCore(can.Listener):
         self._ecs = _Queue(queue_size)
         self._pedal = _Queue(queue_size)
         self._ecs_counter: Optional[int] = None
+        #: the last stamp out of the ECS and pedal streams (ns; None: none yet)
+        self._last_stamp: Dict[str, Optional[int]] = {'ecs': None, 'pedal': None}
         #: frame name -> (output name, handler returning True when it queued something)
         self._handlers: Dict[str, Tuple[str, Callable[[DecodedFrame], bool]]] = {
             name: (sensor, self.chains[sensor].feed) for name, sensor in SENSOR_OF_FRAME.items()
@@ -422,7 +434,8 @@ class CanBridgeCore(can.Listener):
         #: bus errors (on_error), handler exceptions, ignored frames, request outcomes
         self.counters: Dict[str, int] = {k: 0 for k in (
             'bus_errors', 'handler_errors', 'ignored_frames', 'pedal_out_of_range', 'requests_encoded',
-            'requests_saturated', 'requests_refused', 'restamped_frames')}
+            'requests_saturated', 'requests_refused', 'restamped_frames', 'stamps_clamped_ecs',
+            'stamps_clamped_pedal')}
         self.last_bus_error = ''
         self.last_handler_error = ''
         self._reported: Dict[str, float] = {}
@@ -490,15 +503,25 @@ class CanBridgeCore(can.Listener):
                 if chain.cut() and on_output is not None:
                     on_output(sensor)
         s = frame.signals
-        self._ecs.put(EcsSample(c, round(frame.timestamp * 1e9), s['TorqueRequest'], s['EngineTorque']))
+        self._ecs.put(EcsSample(c, self._increasing('ecs', frame.timestamp), s['TorqueRequest'], s['EngineTorque']))
         return True
+
+    def _increasing(self, stream: str, timestamp: float) -> int:
+        """``timestamp`` (s) in ns, clamped to just after the previous stamp of ``stream`` (module docstring)."""
+        stamp = round(timestamp * 1e9)
+        last = self._last_stamp[stream]
+        if last is not None and stamp <= last:
+            stamp = last + _CLAMP_NS
+            self.counters['stamps_clamped_' + stream] += 1
+        self._last_stamp[stream] = stamp
+        return stamp
 
     def _on_pedal(self, frame: DecodedFrame) -> bool:
         pedal = frame.signals['PedalPosition'] / 100.0
         if not 0.0 <= pedal <= 1.0:              # 10 bits reach 102.3 %: corrupted, not a pedal
             self.counters['pedal_out_of_range'] += 1
             return False
-        self._pedal.put(PedalSample(round(frame.timestamp * 1e9), pedal))
+        self._pedal.put(PedalSample(self._increasing('pedal', frame.timestamp), pedal))
         return True
 
     # ------------------------------------------------------------------ outputs (node thread)
@@ -634,7 +657,8 @@ class CanBridgeCore(can.Listener):
             ``timer_late_<s>`` and, once it has a sample, ``timer_offset_ns_<s>`` (receive clock minus ECU
             timer, ns), ``timer_drift_ppm_<s>``, ``timer_uncertainty_us_<s>``; and ``bus_errors``, ``last_bus_error``,
             ``handler_errors``, ``last_handler_error``, ``ignored_frames``, ``pedal_out_of_range``,
-            ``requests_encoded``, ``requests_saturated``, ``requests_refused``, ``restamped_frames``.
+            ``requests_encoded``, ``requests_saturated``, ``requests_refused``, ``restamped_frames``,
+            ``stamps_clamped_ecs``, ``stamps_clamped_pedal``.
         problems : list of str
             One line per stale stream, and per counter of trouble (rejects, losses, resets, bus and
             handler errors, overflows, refused requests) that grew since the previous call.
@@ -644,7 +668,8 @@ class CanBridgeCore(can.Listener):
 
 _TROUBLE = ('rejected_', 'lost_', 'timer_resets_', 'stream_resyncs_', 'decoder_resets_', 'queue_overflow_',
             'edges_behind_horizon_',
-            'bus_errors', 'handler_errors', 'pedal_out_of_range', 'requests_refused', 'requests_saturated')
+            'bus_errors', 'handler_errors', 'pedal_out_of_range', 'requests_refused', 'requests_saturated',
+            'stamps_clamped_')
 
 
 def _health(core: CanBridgeCore, now_ns: Optional[int]) -> Tuple[Dict[str, object], List[str]]:

@@ -64,7 +64,7 @@ honoured: a bus runs in real time, a warning says so). The frames' receive times
 interface when it stamps them on that clock -- socketcan's kernel receive stamp of the socket
 (before the frame waits in the socket's queue), the sender's ``time.time()`` on the virtual bus, the
 server's bus stamp through python-can-remote --, else from the arrival in the Notifier's thread:
-``receive_stamps`` ``'auto'`` (default) keeps an interface stamp that is at most 2 s old and not
+``receive_stamps`` ``'auto'`` (default) keeps an interface stamp that is at most 60 s old and not
 more than 50 ms in the future (the core's ``AUTO_STAMP_AGE``/``AUTO_STAMP_LEAD``) and restamps the
 others (``restamped_frames``: e.g. a USB adapter counting from its power-up); ``'interface'``
 trusts the interface (0 = none: arrival), ``'arrival'`` always stamps on arrival. ECS and pedal

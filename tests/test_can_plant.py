@@ -232,6 +232,52 @@ def test_realtime_pacing_and_pedal_frames():
     assert names == {'ENGINE_PULSES': 500, 'WHEEL_PULSES': 500, 'ECS_TORQUE': 51, 'DRIVER_PEDAL': 51}
 
 
+def test_a_silent_controller_gets_the_driver_demand_after_the_request_timeout():
+    """No TORQUE_REQUEST for request_timeout (50 ms: five ECS periods): the ECS applies the driver's own
+    demand (the profile's feed-forward torque) every period until a request comes; then the request
+    rules again, and a new silence falls back again. request_timeout 0: the last request is held."""
+    from powertrain_sim.scenarios import OpenLoopTorque, tip_in
+    from powertrain_sim.plant import PlantConfig
+    vehicle = default_vehicle()
+    profile = tip_in(t0=0.05)
+    driver = OpenLoopTorque(vehicle, PlantConfig().road, profile)
+    channel = f'test-can-plant-fb-{uuid.uuid4().hex[:8]}'
+    plant_bus, ctrl_bus = _bus(channel), _bus(channel)
+    enc = FrameEncoder(load_dbc())
+    answer = set(range(20, 30))                      # the controller answers ECS samples 20-29 only
+    try:
+        plant = CanPlant(plant_bus, vehicle, profile=profile, record_truth=False)
+        held = CanPlant(_bus(channel + '-held'), vehicle, profile=profile, record_truth=False,
+                        request_timeout=0.0)
+        plant.start()
+        held.start()
+        for _ in range(600):
+            k = plant.counters['ecs_periods'] - 1
+            while ctrl_bus.recv(timeout=0) is not None:
+                pass
+            if k in answer:
+                answer.discard(k)
+                ctrl_bus.send(enc.encode('TORQUE_REQUEST', {'TorqueRequest': 42.0, 'ControllerMode': 1}))
+            plant.step()
+            held.step()
+    finally:
+        for b in (plant_bus, ctrl_bus, held.bus):
+            b.shutdown()
+    log = {round(t * 100): u for t, _, u, _, _ in plant.ecs_log}      # ECS sample k -> torque request (Nm)
+    want = {k: min(max(driver.target(k / 100), vehicle.u_min), vehicle.T_m_max) for k in log}
+    # samples 0-4: the initial request (the timeout counts from t = 0); 5-20: the driver's demand (its
+    # tip-in at 50 ms); 21-30: the answers (to 20-29); 31-34 hold the last one; 35-60: the driver again
+    assert all(log[k] == pytest.approx(log[0]) for k in range(5))
+    assert all(log[k] == pytest.approx(want[k]) for k in range(5, 21)) and want[20] - log[0] > 50.0
+    assert all(log[k] == pytest.approx(42.0) for k in range(21, 35))
+    assert all(log[k] == pytest.approx(want[k]) for k in range(35, 61))
+    assert plant.counters['requests_applied'] == 10
+    assert plant.counters['fallback_periods'] == 16 + 26
+    assert held.counters['fallback_periods'] == 0 and len({u for _, _, u, _, _ in held.ecs_log}) == 1
+    with pytest.raises(ValueError, match='request_timeout'):
+        CanPlant(plant_bus, vehicle, request_timeout=-1.0)
+
+
 def test_ecu_timer_and_bus_type_checks():
     with pytest.raises(ValueError, match='offset'):
         EcuTimer(2 ** 32)

@@ -755,13 +755,15 @@ def test_cpu_seconds_grows_and_none_for_missing_pid():
 
 def test_cpu_meter_cores():
     """Hand-made samples (wall, simulated, cpu): between simulated 0 and 2 s, a used 4 s in 4
-    wall s: 1 core; b is gone at the last sample (left out). Between 0 and 1.5 s: a 0.5, b 0.25.
+    wall s: 1 core; b is gone at the last sample: measured over its own two (0.25 core: a vehicle side
+    that ended its drive before the graph's last sample; left out, the HIL run missed its figure in CI),
+    c in one sample only: left out. Between 0 and 1.5 s: a 0.5, b 0.25.
     Fewer than two samples in the window: an error. And measured: a busy process's cores
     times the wall time is the CPU time it used, at most one core; a missing one is not listed."""
     m = CpuMeter()
     m.samples = [(10.0, 0.0, {'a': 1.0, 'b': 2.0}), (12.0, 1.0, {'a': 2.0, 'b': 2.5}),
-                 (14.0, 2.0, {'a': 5.0})]
-    assert m.cores(0.0, 2.0) == ({'a': 1.0}, 4.0)
+                 (14.0, 2.0, {'a': 5.0, 'c': 1.0})]
+    assert m.cores(0.0, 2.0) == ({'a': 1.0, 'b': 0.25}, 4.0)
     assert m.cores(0.0, 1.5) == ({'a': 0.5, 'b': 0.25}, 2.0)
     with pytest.raises(ValueError):
         m.cores(1.5, 3.0)

@@ -133,6 +133,7 @@ class BusMonitor:
         self.ecs: dict = {}            # AliveCounter -> bus stamp (s) of the latest ECS frame with it
         self.latency_ms: list = []
         self.frames = 0
+        self.by_id: dict = {}          # arbitration id -> frames
         self.counts = {'ecs_frames': 0, 'request_frames': 0, 'requests_unmatched': 0}
 
     def __call__(self, msg) -> None:
@@ -143,6 +144,7 @@ class BusMonitor:
         """One frame (on the Notifier's thread)."""
         self.frames += 1
         ident = msg.arbitration_id
+        self.by_id[ident] = self.by_id.get(ident, 0) + 1
         if ident not in (ECS_ID, REQUEST_ID) or len(msg.data) < 7:
             return
         counter = msg.data[6] & 0x0F        # AliveCounter, bits 48-51
@@ -369,6 +371,8 @@ def run_hil(args, tmp: Path, bus: str) -> dict:
                 if now - shown >= 10.0:
                     shown = now
                     print(f'hil: {obs.sim_t:.1f} s of {args.seconds:g} s driven', file=sys.stderr, flush=True)
+            if first == 'can_plant':
+                _wait_monitor(monitor, plant_out / 'can_plant.json', executor)
             drain(rec, rec.count, executor=executor)
             if first != 'can_plant':
                 why = 'timed out' if first is None else f'node {first!r} exited (code {runner.codes[first]})'
@@ -394,6 +398,25 @@ def run_hil(args, tmp: Path, bus: str) -> dict:
             server.stop()
     return {'rec': rec, 'obs': obs, 'monitor': monitor, 'meter': meter, 'code': code, 'plant_out': plant_out,
             'iface': iface, 'channel': channel, 'vehicle_priority': prio}
+
+
+def _wait_monitor(monitor: BusMonitor, plant_json: Path, executor, limit: float = 10.0) -> None:
+    """After the vehicle side ended: until the monitor has read every frame it sent (its counts in
+    ``plant_json``), at most ``limit`` s. On a slow machine the monitor's end of the bus is behind
+    (seen: the last 80 ms of frames still queued when the Notifier was stopped)."""
+    try:
+        sent = json.loads(plant_json.read_text())
+    except (OSError, ValueError):
+        return                                   # no stats: the run fails on them later, named there
+    want = {ident: int(sent.get(f'sent_{name}', 0)) for ident, name in (
+        (0x100, 'ENGINE_PULSES'), (0x101, 'WHEEL_PULSES'), (ECS_ID, 'ECS_TORQUE'), (0x130, 'DRIVER_PEDAL'))}
+    end = time.monotonic() + limit
+    while time.monotonic() < end and any(monitor.by_id.get(i, 0) < n for i, n in want.items()):
+        executor.spin_once(timeout_sec=0.05)
+    missing = {hex(i): n - monitor.by_id.get(i, 0) for i, n in want.items() if monitor.by_id.get(i, 0) < n}
+    if missing:
+        print(f'hil: the bus monitor still lacks frames {limit:g} s after the vehicle side ended: {missing}',
+              file=sys.stderr, flush=True)
 
 
 def run_in_process(args, tmp: Path) -> dict:
@@ -530,6 +553,9 @@ def realtime_figures(run: dict, stats: dict, seconds: float, law: str, warmup: f
     f['diagnostics'] = {n: {'level': obs.diag_level.get(n), 'message': obs.diag_message.get(n),
                             'values': obs.diag.get(n)} for n in sorted(obs.diag) if n != 'can_bridge'}
     f['plant_frames'] = {k: v for k, v in stats.items() if k.startswith(('sent_', 'frames_', 'requests_'))}
+    # ECS periods the vehicle side ran on the driver's own demand (no request within its timeout)
+    f['ecs_fallback_periods'] = stats.get('fallback_periods')
+    f['ecs_periods'] = stats.get('ecs_periods')
     return f
 
 
@@ -547,6 +573,8 @@ def format_realtime(f: dict) -> str:
         f'  ECS_TORQUE -> TORQUE_REQUEST on the bus: p50 {fmt(f["request_latency_p50_ms"], 2)} ms, p99 '
         f'{fmt(f["request_latency_p99_ms"], 2)} ms, max {fmt(f["request_latency_max_ms"], 2)} ms '
         f'({f["requests_matched"]} matched, {f["requests_unmatched"]} unmatched)',
+        f'  ECS periods on the driver\'s own demand (no request within the ECS timeout): '
+        f'{f.get("ecs_fallback_periods")} of {f.get("ecs_periods")}',
         f'  messages lost: {f["lost_messages"]}'])
 
 

@@ -18,7 +18,14 @@ wheels, ECS) talks the frames of ``config/can/backlash.dbc``:
   is counted and ignored), saturated to ``[u_min, T_m_max]`` and the latest
   valid one is applied at the next ECS period, as the ECS would: a request
   answering ECS sample k is in force from sample k+1 on (its
-  ``TorqueRequest`` echoes it).
+  ``TorqueRequest`` echoes it). No valid request for ``request_timeout``
+  (50 ms, five ECS periods): the ECS falls back to the driver's own demand
+  (the feed-forward torque of the profile's acceleration request, as an ECS
+  without an external controller gives), every period until a request comes
+  (``fallback_periods``); without a profile, or with ``request_timeout`` 0, it
+  holds the last request. Before: a controller that stalled for seconds
+  (a machine too slow for the HIL loop) froze the car on one torque, and
+  the drive had no tip-in left to estimate from.
 
 Request reception: the plant is a simulator that owns its loop, so it
 drains the bus with ``bus.recv(timeout=0)`` once per plant step (at most
@@ -75,6 +82,7 @@ from backlash_common.vehicle import Vehicle  # noqa: E402
 from .plant import NS, PlantConfig  # noqa: E402
 from .scenarios import DriverProfile  # noqa: E402
 from .sensors import EcsConfig, ToothWheelConfig  # noqa: E402
+from .scenarios import OpenLoopTorque  # noqa: E402
 from .simulate import Simulator  # noqa: E402
 
 __all__ = ['CanPlant', 'drive_plant', 'EcuTimer', 'MAX_DRAIN', 'TIMER_MODULUS', 'TRUTH_CSV_COLUMNS', 'main', 'cli']
@@ -119,6 +127,9 @@ class CanPlant:
         Keep the truth at every step (72 kB per simulated second) for :meth:`save`.
     keep_edges : bool, optional
         Keep every edge stamp (ns) in ``edges`` (tests).
+    request_timeout : float, optional
+        Simulated seconds without a valid request after which the ECS applies the driver's demand
+        (module docstring); 0: hold the last request.
 
     Attributes
     ----------
@@ -126,7 +137,8 @@ class CanPlant:
         ``sent_<FRAME>``, ``send_errors``, ``frames_received``, ``frames_rejected``
         (failed a decoder check; by reason in ``decoder.counters``), ``frames_ignored``
         (valid, not TORQUE_REQUEST), ``requests_received``, ``requests_saturated``,
-        ``requests_applied``, ``steps``, ``ecs_periods``.
+        ``requests_applied``, ``fallback_periods`` (the driver's demand applied), ``steps``,
+        ``ecs_periods``.
     lag : Stats
         Real-time lag per step (ms of simulated time), :meth:`run` with ``realtime``.
     ecs_log : list of tuple
@@ -138,9 +150,12 @@ class CanPlant:
                  count_offset=0, profile: Optional[DriverProfile] = None, pedal_map: PedalMap = PedalMap(),
                  ecs: EcsConfig = EcsConfig(), engine_sensor: ToothWheelConfig = ToothWheelConfig(),
                  wheel_sensor: ToothWheelConfig = ToothWheelConfig(), v0: float = 5.0, a0: float = -0.5,
-                 seed: int = 0, dbc=None, record_truth: bool = True, keep_edges: bool = False):
+                 seed: int = 0, dbc=None, record_truth: bool = True, keep_edges: bool = False,
+                 request_timeout: float = 0.05):
         if not isinstance(bus, can.BusABC):
             raise TypeError(f'bus must be a can.BusABC, got {type(bus).__name__}')
+        if not (math.isfinite(request_timeout) and request_timeout >= 0):
+            raise ValueError(f'request_timeout must be a number >= 0 s, got {request_timeout!r}')
         self.bus = bus
         self.vehicle = vehicle
         self.sim = Simulator(vehicle, plant_config, engine_sensor, wheel_sensor, ecs, v0=v0, a0=a0, seed=seed,
@@ -162,9 +177,14 @@ class CanPlant:
                                                                    'DRIVER_PEDAL')}
         self.counters.update({k: 0 for k in ('send_errors', 'frames_received', 'frames_rejected', 'frames_ignored',
                                              'requests_received', 'requests_saturated', 'requests_applied',
-                                             'steps', 'ecs_periods')})
+                                             'fallback_periods', 'steps', 'ecs_periods')})
         self.lag = Stats()
         self.pending: Optional[float] = None   # latest valid request (Nm), applied at the next ECS period
+        #: the driver's own demand (Nm) when the requests time out; None: hold the last request
+        self.driver = OpenLoopTorque(vehicle, plant_config.road, profile) \
+            if profile is not None and request_timeout > 0 else None
+        self.request_timeout_ns = round(request_timeout * NS)
+        self._last_request_ns = 0              # simulated time of the last applied request (ns)
         self.started = False
         self.cpu_s = 0.0
         self.wall_s = 0.0
@@ -223,6 +243,11 @@ class CanPlant:
             self.sim.plant.request_torque(self.pending)
             self.pending = None
             self.counters['requests_applied'] += 1
+            self._last_request_ns = self.t_ns
+        elif self.driver is not None and self.t_ns - self._last_request_ns >= self.request_timeout_ns:
+            v = self.vehicle
+            self.sim.plant.request_torque(min(max(self.driver.target(self.t_ns / NS), v.u_min), v.T_m_max))
+            self.counters['fallback_periods'] += 1
         s = self.sim.sample_ecs()
         self.ecs_log.append((s.t, s.counter, s.torque_request, s.engine_torque, s.engine_speed))
         self._send('ECS_TORQUE', {'TorqueRequest': clamp_torque(s.torque_request),
@@ -393,6 +418,9 @@ def _parser() -> argparse.ArgumentParser:
                    'engine_tooth_error')
     p.add_argument('--wheel-tooth-error', type=bounded_float('--wheel-tooth-error', 0, 0.1, 'rad'), default=0.0,
                    help='the same for the ABS wheel (rad)')
+    p.add_argument('--request-timeout', type=bounded_float('--request-timeout', 0, 10, 's'), default=0.05,
+                   help="no valid TORQUE_REQUEST for this long (simulated s): the ECS applies the driver's own "
+                   'demand of --scenario until one comes (default 0.05; 0: hold the last request)')
     p.add_argument('--out', default=None, help='result folder for truth.csv, ecs.csv and can_plant.json')
     p.add_argument('--force', action='store_true', help='replace a non-empty --out that no backlash command wrote')
     return p
@@ -401,7 +429,7 @@ def _parser() -> argparse.ArgumentParser:
 def drive_plant(bus: can.BusABC, seconds: float, *, scenario: Optional[str] = None, seed: int = 0,
                 vehicle: Optional[Vehicle] = None, alpha: Optional[float] = None, engine_tooth_error: float = 0.0,
                 wheel_tooth_error: float = 0.0, ecu_offset_us: Optional[int] = None, ecu_drift_ppm: float = 0.0,
-                record_truth: bool = True) -> Tuple['CanPlant', int]:
+                record_truth: bool = True, request_timeout: float = 0.05) -> Tuple['CanPlant', int]:
     """The CAN plant of a drive as the topic plant node would simulate it: (plant, ECU timer offset us).
 
     Parameters
@@ -423,6 +451,8 @@ def drive_plant(bus: can.BusABC, seconds: float, *, scenario: Optional[str] = No
         The sensor ECU timer (us at t = 0, default random from ``seed``; ppm).
     record_truth : bool
         Keep the truth for :meth:`CanPlant.save`.
+    request_timeout : float
+        :class:`CanPlant`'s (s).
     """
     import random
     from backlash_common.vehicle import load_vehicle, reference_vehicle_path
@@ -435,7 +465,7 @@ def drive_plant(bus: can.BusABC, seconds: float, *, scenario: Optional[str] = No
     plant = CanPlant(bus, vehicle, engine_timer=EcuTimer(offset, ecu_drift_ppm), profile=profile,
                      engine_sensor=ToothWheelConfig(engine_tooth_error, 0.0, seed * 7 + 1),
                      wheel_sensor=ToothWheelConfig(wheel_tooth_error, 0.0, seed * 7 + 2),
-                     seed=seed * 7 + 4, record_truth=record_truth)
+                     seed=seed * 7 + 4, record_truth=record_truth, request_timeout=request_timeout)
     return plant, offset
 
 
@@ -459,7 +489,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         plant, offset = drive_plant(bus, args.seconds, scenario=args.scenario, seed=args.seed, vehicle=vehicle,
                                     alpha=args.alpha, engine_tooth_error=args.engine_tooth_error,
                                     wheel_tooth_error=args.wheel_tooth_error, ecu_offset_us=args.ecu_offset_us,
-                                    ecu_drift_ppm=args.ecu_drift_ppm, record_truth=args.out is not None)
+                                    ecu_drift_ppm=args.ecu_drift_ppm, record_truth=args.out is not None,
+                                    request_timeout=args.request_timeout)
         print(f'can_plant: running {args.seconds:g} s on {args.interface}:{args.channel} '
               f'({"as fast as possible" if args.fast else f"real time x{args.factor:g}"}), ECU timer offset '
               f'{offset} us, drift {args.ecu_drift_ppm:g} ppm', file=sys.stderr, flush=True)

@@ -56,14 +56,23 @@ class CpuMeter:
         """CPU seconds per wall second of each process between simulated t_from and t_to.
 
         Uses the first sample at or after ``t_from`` and the last at or before
-        ``t_to``; returns ({name: cores}, the wall seconds between them).
+        ``t_to``; returns ({name: cores}, the wall seconds between them). A
+        process missing from some of those samples (started late, or gone
+        before the last: a vehicle side that ended its drive) is measured
+        between the first and the last sample that have it; one in fewer than
+        two samples is left out.
         """
         inside = [s for s in self.samples if t_from <= s[1] <= t_to]
         if len(inside) < 2:
             raise ValueError(f'CPU meter: fewer than two samples between simulated {t_from} and {t_to} s')
-        (w0, _, c0), (w1, _, c1) = inside[0], inside[-1]
-        wall = w1 - w0
-        return {n: (c1[n] - c0[n]) / wall for n in c0 if n in c1}, wall
+        first: dict = {}
+        last: dict = {}
+        for w, _, cpu in inside:
+            for n, c in cpu.items():
+                first.setdefault(n, (w, c))
+                last[n] = (w, c)
+        cores = {n: (last[n][1] - c0) / (last[n][0] - w0) for n, (w0, c0) in first.items() if last[n][0] > w0}
+        return cores, inside[-1][0] - inside[0][0]
 
 
 class StallProbe:

@@ -462,7 +462,7 @@ def _dump_stacks_on_sigusr1() -> None:
         pass
 
 
-def run_node(factory: Callable[[], Node], args=None, drain_on_stop: bool = False) -> int:
+def run_node(factory: Callable[[], Node], args=None, ordered_stop: bool = False) -> int:
     """Spin a node the ros2/demos way; returns the process exit code.
 
     The node spins on the executor its ``executor`` parameter names
@@ -472,13 +472,15 @@ def run_node(factory: Callable[[], Node], args=None, drain_on_stop: bool = False
     vehicle file) is logged as one line naming the parameter or file and
     gives exit code 2.
 
-    ``drain_on_stop`` (a recorder): SIGINT / SIGTERM do not shut the ROS context down at once (rclpy's
-    handler would, and the messages still queued for the node would be lost: measured, a slow HIL run's
-    bag held 447 of 1 200 pulse batches). The first signal ends the spin; ``node.drain(stopping,
-    executor)`` then takes what is queued, on the same executor (``stopping()`` turns True on a second
-    signal: stop draining), then the node closes and the context shuts down.
+    ``ordered_stop`` (a recorder, a node with threads of its own): SIGINT / SIGTERM do not shut the ROS
+    context down at once (rclpy's handler would, under whatever the node's threads are doing). The first
+    signal ends the spin; a node with a ``drain`` method then takes what is queued,
+    ``node.drain(stopping, executor)``, on the same executor (``stopping()`` turns True on a second
+    signal: stop draining; a recorder: else the messages still queued for it would be lost, measured: a
+    slow HIL run's bag held 447 of 1 200 pulse batches); then the node closes (``close()``: a bridge
+    stops its receive thread, which publishes) and only then the context shuts down.
     """
-    if drain_on_stop:
+    if ordered_stop:
         from rclpy.signals import SignalHandlerOptions
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     else:
@@ -492,7 +494,7 @@ def run_node(factory: Callable[[], Node], args=None, drain_on_stop: bool = False
         kind = declare_executor(node)
         done = getattr(node, 'done', None)
         after = None
-        if drain_on_stop:
+        if ordered_stop:
             import signal
             from rclpy.task import Future
             done = done or Future()
@@ -504,7 +506,8 @@ def run_node(factory: Callable[[], Node], args=None, drain_on_stop: bool = False
                     done.set_result(0)
             for sig in (signal.SIGINT, signal.SIGTERM):
                 signal.signal(sig, on_signal)
-            after = lambda executor: node.drain(lambda: len(signals) > 1, executor)  # noqa: E731
+            if hasattr(node, 'drain'):
+                after = lambda executor: node.drain(lambda: len(signals) > 1, executor)  # noqa: E731
         code = spin_nodes([node], kind, done, declare_lock_memory(node), after)
         WATCHDOG_EXIT_CODE[0] = code
     except (KeyboardInterrupt, ExternalShutdownException):

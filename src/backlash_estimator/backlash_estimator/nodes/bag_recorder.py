@@ -222,7 +222,7 @@ NODE_CLASS = BagRecorder
 
 def main(args=None):
     """Console script ``bag_recorder``."""
-    raise SystemExit(run_node(BagRecorder, args, drain_on_stop=True))
+    raise SystemExit(run_node(BagRecorder, args, ordered_stop=True))
 
 
 if __name__ == '__main__':

@@ -122,7 +122,9 @@ the decoders restart on the edges after it. Missing frames make the streams stal
 estimators' own stale handling applies.
 
 Shutdown: ``close()`` (run_node's teardown) and ``destroy_node`` stop the Notifier (joined) and
-shut the bus down.
+shut the bus down. ``main`` runs the node with ``run_node(..., ordered_stop=True)``: SIGINT / SIGTERM
+end the spin, the Notifier is stopped, and only then is the ROS context shut down -- never under a
+publish of the Notifier's thread.
 """
 from __future__ import annotations
 
@@ -567,7 +569,11 @@ NODE_CLASS = CanBridgeNode
 
 def main(args=None):
     """Console script ``can_bridge``."""
-    raise SystemExit(run_node(CanBridgeNode, args))
+    # ordered stop: a signal ends the spin, the Notifier thread (which publishes) is stopped, and only
+    # then the context shuts down (rclpy's own handler would shut it down under a publish in progress;
+    # seen once in a full test run, 2026-12-24: 'malloc_consolidate(): unaligned fastbin chunk
+    # detected', exit -6, at the stop of a HIL run)
+    raise SystemExit(run_node(CanBridgeNode, args, ordered_stop=True))
 
 
 if __name__ == '__main__':

@@ -181,3 +181,38 @@ def test_large_jitter_first_edge_time(tmp_path):
     _, eng = read_csv(out / 'engine_pulses.csv')
     assert np.all(np.diff(eng['t']) >= 0)
     assert eng['t'][0] > -5 * 2e-4, eng['t'][:3]
+
+
+def test_a_drive_streamed_in_chunks_writes_the_same_bytes(tmp_path, monkeypatch, ref_vehicle):
+    """issue 12, 4b: generate streams the drive into the files (CHUNK_SECONDS of simulated time at a
+    time, memory independent of --seconds). Cut into 0.37 s chunks (ragged: not a multiple of the
+    10 ms period, chunks ending inside a period) the files are byte-identical to one chunk of the
+    whole record (write_dataset of simulate() without a sink), and the chunks cover the drive."""
+    from powertrain_sim import generate
+    from powertrain_sim.scenarios import OpenLoopTorque, make_profile
+    from powertrain_sim.simulate import simulate
+    from powertrain_sim.sensors import EcsConfig, ToothWheelConfig
+    one = gen(tmp_path / 'one', '--scenario', 'tip_in', '--seconds', '2.0', '--seed', '5', '--tooth-error', '0.001')
+    monkeypatch.setattr(generate, 'CHUNK_SECONDS', 0.37)
+    many = gen(tmp_path / 'many', '--scenario', 'tip_in', '--seconds', '2.0', '--seed', '5', '--tooth-error',
+               '0.001')
+    for name in SPEC_FILES + ('generation.json',):
+        assert (one / name).read_bytes() == (many / name).read_bytes(), name
+    # and against the whole record written at once
+    profile = make_profile('tip_in', 2.0, seed=5)
+    driver = OpenLoopTorque(ref_vehicle, RoadParams(), profile)
+    # generate's seeds (7 seed + k)
+    kw = dict(engine_sensor=ToothWheelConfig(0.001 / 3, 0.0, seed=36), ecs=EcsConfig(seed=38),
+              wheel_sensor=ToothWheelConfig(0.001, 0.0, seed=37), v0=profile.v0, a0=profile.accels[0], seed=39)
+    whole = simulate(ref_vehicle, lambda t, s: driver(t), profile.duration, **kw)
+    chunks = []
+    rest = simulate(ref_vehicle, lambda t, s: driver(t), profile.duration, sink=chunks.append, chunk_seconds=0.37,
+                    **kw)
+    assert len(chunks) == 6 and rest.events == whole.events and len(rest.truth['t']) == 0
+    assert np.array_equal(np.concatenate([c.engine_edges_ns for c in chunks]), whole.engine_edges_ns)
+    assert np.array_equal(np.concatenate([c.truth['theta_d'] for c in chunks]), whole.truth['theta_d'])
+    assert np.array_equal(np.concatenate([c.ecs['torque_request'] for c in chunks]), whole.ecs['torque_request'])
+    write_dataset(tmp_path / 'whole', whole.engine_edges_ns, whole.wheel_edges_ns, whole.ecs, ref_vehicle,
+                  whole.truth)
+    for name in ('engine_pulses.csv', 'wheel_pulses.csv', 'ecs.csv', 'truth.csv'):
+        assert (tmp_path / 'whole' / name).read_bytes() == (many / name).read_bytes(), name

@@ -165,18 +165,18 @@ def test_generate_sigint_during_simulation_leaves_previous_set(tmp_path):
 
 
 def test_generate_interrupted_while_writing_leaves_previous_set(tmp_path, monkeypatch):
-    """Ctrl-C after the first file of the new set is written: nothing of it remains."""
+    """Ctrl-C while the new set's files are being written (chunk by chunk): nothing of it remains."""
     from powertrain_sim import dataset
     out = tmp_path / 'drive'
     generate_mod.main([str(out), '--quiet', '--scenario', 'tip_in', '--seconds', '0.5'])
     before = snapshot(out)
-    real = dataset._edges_csv
+    real = dataset._edge_rows
 
     def interrupted_after_first_file(stamps):
         if any(out.parent.glob('.drive.partial-*/engine_pulses.csv')):
             raise KeyboardInterrupt
         return real(stamps)
-    monkeypatch.setattr(dataset, '_edges_csv', interrupted_after_first_file)
+    monkeypatch.setattr(dataset, '_edge_rows', interrupted_after_first_file)
     assert run_main(generate_mod.main, [str(out), '--quiet', '--scenario', 'tip_in', '--seconds', '1']) == 130
     assert snapshot(out) == before and leftovers(out) == []
 

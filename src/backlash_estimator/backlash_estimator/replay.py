@@ -417,27 +417,37 @@ def _can_frames_check(log: CanLog, th: QualityThresholds) -> Check:
     return Check('can_frames', level, text, share)
 
 
+#: rows of estimates.csv formatted at a time (bounds the text held in memory: the file is the same)
+_CSV_CHUNK = 20_000
+
+
 def _write_csv(path: Path, cols: dict, quality: str = 'ok') -> None:
+    """``estimates.csv`` (``NAME.part``, renamed when complete), written ``_CSV_CHUNK`` rows at a time:
+    a one-hour drive's 3.6 million rows are not held as text at once."""
     n = len(cols['t'])
-    size_mode = np.asarray(cols['size_mode'], dtype=int)
-    state_mode = np.asarray(cols['state_mode'], dtype=int)
     num = [c for c in OUTPUT_COLUMNS if c not in ('size_mode', 'state_mode')]
-    data = np.column_stack([cols[c] for c in num])
     fmt = ['%.6f'] + ['%.9g'] * (len(num) - 1)
-    lines = [','.join(OUTPUT_COLUMNS)]
-    if quality == INVALID:
-        # marked where nobody can miss it (the data-set reader accepts '#' lines;
-        # pandas: read_csv(..., comment='#'))
-        lines.insert(0, '# quality: invalid (see summary.json quality_reasons); these estimates '
-                        'are not to be used as they are')
     idx = {c: k for k, c in enumerate(num)}
-    for j in range(n):
-        row = [fmt[idx[c]] % data[j, idx[c]] if c in idx else
-               (MODES[size_mode[j]] if c == 'size_mode' else
-                ('contact' if state_mode[j] else 'backlash')) for c in OUTPUT_COLUMNS]
-        lines.append(','.join(row))
     tmp = path.with_name(path.name + '.part')
-    tmp.write_text('\n'.join(lines) + '\n')
+    with open(tmp, 'w', encoding='utf-8', newline='\n') as f:
+        if quality == INVALID:
+            # marked where nobody can miss it (the data-set reader accepts '#' lines;
+            # pandas: read_csv(..., comment='#'))
+            f.write('# quality: invalid (see summary.json quality_reasons); these estimates '
+                    'are not to be used as they are\n')
+        f.write(','.join(OUTPUT_COLUMNS) + '\n')
+        for a in range(0, n, _CSV_CHUNK):
+            b = min(a + _CSV_CHUNK, n)
+            size_mode = np.asarray(cols['size_mode'][a:b], dtype=int)
+            state_mode = np.asarray(cols['state_mode'][a:b], dtype=int)
+            data = np.column_stack([np.asarray(cols[c][a:b]) for c in num])
+            lines = []
+            for j in range(b - a):
+                row = [fmt[idx[c]] % data[j, idx[c]] if c in idx else
+                       (MODES[size_mode[j]] if c == 'size_mode' else
+                        ('contact' if state_mode[j] else 'backlash')) for c in OUTPUT_COLUMNS]
+                lines.append(','.join(row) + '\n')
+            f.write(''.join(lines))
     os.replace(tmp, path)
 
 

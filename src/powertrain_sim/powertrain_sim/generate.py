@@ -29,7 +29,7 @@ from backlash_common.outdir import check_target
 
 single_threaded_blas()
 
-from .dataset import write_dataset  # noqa: E402
+from .dataset import DatasetWriter  # noqa: E402
 from .plant import PlantConfig  # noqa: E402
 from backlash_common.road import RoadParams  # noqa: E402
 from .scenarios import SCENARIOS, OpenLoopTorque, make_profile  # noqa: E402
@@ -38,8 +38,10 @@ from .simulate import simulate  # noqa: E402
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
 
+#: simulated seconds per chunk written (memory per chunk: the truth, edges and ECS log of 10 s)
+CHUNK_SECONDS = 10.0
+
 #: option ranges (argparse types; ``.text`` is the range for the help)
-# measured for 300 s: 9 s wall, 0.44 GB of memory, 40 MB of files; 3600 s is about 12 times that
 SECONDS = bounded_float('--seconds', 0, 3600, 's', lo_open=True)
 ALPHA = bounded_float('--alpha', 0, 0.5, 'rad')                     # 17 x the reference car's 0.029
 GUESS_ALPHA = bounded_float('--guess-alpha', 0, 0.5, 'rad')
@@ -114,30 +116,33 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if not args.quiet:
         print(f'generate: simulating {profile.duration:g} s ({args.scenario}, seed {args.seed}) for '
               f'{args.out_dir} ...', file=sys.stderr, flush=True)
-    rec = simulate(
-        true_vehicle, lambda t, s: driver(t), profile.duration, progress=progress,
-        plant_config=plant_cfg,
-        engine_sensor=ToothWheelConfig(engine_err, args.jitter, seed=args.seed * 7 + 1),
-        wheel_sensor=ToothWheelConfig(args.tooth_error, args.jitter, seed=args.seed * 7 + 2),
-        ecs=EcsConfig(torque_gain=args.ecs_torque_gain, torque_offset=args.ecs_torque_offset,
-                      torque_noise_std=args.ecs_torque_noise, clock_offset=args.ecs_clock_offset,
-                      stamp_jitter_std=args.ecs_jitter, seed=args.seed * 7 + 3),
-        v0=profile.v0, a0=profile.accels[0], seed=args.seed * 7 + 4)
-    if progress is not None:
-        progress(profile.duration)   # the final line
-    meta = {
-        'scenario': args.scenario, 'seconds': profile.duration, 'seed': args.seed,
-        'vehicle_file': str(vehicle_path), 'alpha_true': true_vehicle.alpha,
-        'alpha_guess': written.alpha, 'tooth_error': args.tooth_error,
-        'engine_tooth_error': engine_err, 'jitter': args.jitter,
-        'manoeuvres': [m.__dict__ for m in profile.manoeuvres],
-        'engine_edges': int(len(rec.engine_edges_ns)), 'wheel_edges': int(len(rec.wheel_edges_ns)),
-    }
-    write_dataset(args.out_dir, rec.engine_edges_ns, rec.wheel_edges_ns, rec.ecs, written,
-                  None if args.no_truth else rec.truth, meta=meta, force=args.force, option='OUT_DIR')
+    # the drive streams into the data set's files chunk by chunk (CHUNK_SECONDS of simulated time): the
+    # memory does not grow with --seconds; the files are byte-identical to one chunk's
+    with DatasetWriter(args.out_dir, written, truth=not args.no_truth, force=args.force, option='OUT_DIR') as w:
+        simulate(
+            true_vehicle, lambda t, s: driver(t), profile.duration, progress=progress,
+            sink=lambda rec: w.write(rec.engine_edges_ns, rec.wheel_edges_ns, rec.ecs,
+                                     None if args.no_truth else rec.truth),
+            chunk_seconds=CHUNK_SECONDS, plant_config=plant_cfg,
+            engine_sensor=ToothWheelConfig(engine_err, args.jitter, seed=args.seed * 7 + 1),
+            wheel_sensor=ToothWheelConfig(args.tooth_error, args.jitter, seed=args.seed * 7 + 2),
+            ecs=EcsConfig(torque_gain=args.ecs_torque_gain, torque_offset=args.ecs_torque_offset,
+                          torque_noise_std=args.ecs_torque_noise, clock_offset=args.ecs_clock_offset,
+                          stamp_jitter_std=args.ecs_jitter, seed=args.seed * 7 + 3),
+            v0=profile.v0, a0=profile.accels[0], seed=args.seed * 7 + 4)
+        if progress is not None:
+            progress(profile.duration)   # the final line
+        w.meta = {
+            'scenario': args.scenario, 'seconds': profile.duration, 'seed': args.seed,
+            'vehicle_file': str(vehicle_path), 'alpha_true': true_vehicle.alpha,
+            'alpha_guess': written.alpha, 'tooth_error': args.tooth_error,
+            'engine_tooth_error': engine_err, 'jitter': args.jitter,
+            'manoeuvres': [m.__dict__ for m in profile.manoeuvres],
+            'engine_edges': w.counts['engine_edges'], 'wheel_edges': w.counts['wheel_edges'],
+        }
     if not args.quiet:
-        print(f'wrote {args.out_dir}: {meta["engine_edges"]} engine edges, {meta["wheel_edges"]} '
-              f'wheel edges, {len(rec.ecs["t"])} ECS samples, {len(profile.manoeuvres)} manoeuvres')
+        print(f'wrote {args.out_dir}: {w.counts["engine_edges"]} engine edges, {w.counts["wheel_edges"]} '
+              f'wheel edges, {w.counts["ecs_samples"]} ECS samples, {len(profile.manoeuvres)} manoeuvres')
     return 0
 
 

@@ -149,6 +149,14 @@ class Simulator:
             self._ecs[-1] = (t, c, self.plant.u_request, tq, sp)
         return [self.step() for _ in range(self.steps_per_period)], status
 
+    def take(self) -> SimRecord:
+        """The data recorded since the last :meth:`take` (or the start), then dropped: a long drive in
+        chunks of bounded memory. Call it between control periods (after :meth:`run_period`), where
+        the last ECS row already holds the request in force."""
+        rec = self.result()
+        self._truth, self._engine_edges, self._wheel_edges, self._ecs = [], [], [], []
+        return rec
+
     def result(self) -> SimRecord:
         """The recorded data so far."""
         truth = np.array(self._truth, dtype=float).reshape(-1, len(TRUTH_FIELDS))
@@ -162,7 +170,9 @@ class Simulator:
 
 
 def simulate(vehicle: Vehicle, controller: Controller, seconds: float,
-             progress: Optional[Callable[[float], None]] = None, **kwargs) -> SimRecord:
+             progress: Optional[Callable[[float], None]] = None,
+             sink: Optional[Callable[[SimRecord], None]] = None, chunk_seconds: float = 10.0,
+             **kwargs) -> SimRecord:
     """Run a closed or open loop for ``seconds`` and return the record.
 
     Parameters
@@ -175,19 +185,35 @@ def simulate(vehicle: Vehicle, controller: Controller, seconds: float,
         Simulated time (s).
     progress : callable, optional
         Called with the simulated time about once per simulated second.
+    sink : callable, optional
+        ``sink(record)`` every ``chunk_seconds`` of simulated time and at the end, with what was
+        recorded since the previous call (:meth:`Simulator.take`), which is then dropped: memory
+        independent of the drive's length. The returned record then holds only the plant's events.
+    chunk_seconds : float
+        Simulated seconds per chunk given to ``sink`` (s, > 0).
     **kwargs
         Passed to :class:`Simulator`.
     """
     if not (math.isfinite(seconds) and seconds > 0):
         raise ValueError(f'seconds must be > 0, got {seconds!r}')
+    if not (math.isfinite(chunk_seconds) and chunk_seconds > 0):
+        raise ValueError(f'chunk_seconds must be > 0, got {chunk_seconds!r}')
     sim = Simulator(vehicle, **kwargs)
     period = sim.steps_per_period * sim.plant.step_ns
     n = int(math.ceil(seconds * NS / period - 1e-9))
     next_report = 1.0
+    chunk_ns = round(chunk_seconds * NS)
+    next_chunk = chunk_ns
     for _ in range(n):
         s = sim.sample_ecs()
         sim.run_period(controller(sim.t, s))
         if progress is not None and sim.t >= next_report:
             progress(sim.t)
             next_report += 1.0
-    return sim.result()
+        if sink is not None and sim.plant.t_ns >= next_chunk:
+            sink(sim.take())
+            next_chunk += chunk_ns
+    if sink is None:
+        return sim.result()
+    sink(sim.take())
+    return sim.take()

@@ -69,3 +69,23 @@ def test_the_gate_subscribes_its_ready_topic_once_the_writer_has_matched_every_s
     finally:
         ex.shutdown()
         rclpy.try_shutdown(context=ctx)
+
+
+def test_the_demo_recorder_is_counted_by_the_start_gates():
+    """The demo's in-process recorder subscribes the estimates, the requests and the ECS: every gate that
+    counts those topics' subscribers counts it too (one more), and the plant waits for it."""
+    from backlash_controller.demo import DEMO_TOPICS, with_recorder
+    from powertrain_sim.graph import load_graph
+    base = {n.name: n.parameters for n in load_graph('sim_closed_loop.yaml').nodes}
+    ov = with_recorder('sim_closed_loop.yaml', {'plant': {'duration': 5.0}})
+    assert ov['plant']['duration'] == 5.0
+    for name in ('size_estimator', 'state_estimator', 'arbiter'):      # their outputs are in DEMO_TOPICS
+        assert ov[name]['wait_subscribers'] == base[name]['wait_subscribers'] + 1, name
+    for name in ('engine_prefilter', 'wheel_prefilter'):               # estimation/*/angle is not recorded
+        assert ov[name]['wait_subscribers'] == base[name]['wait_subscribers'], name
+    wait = dict(str(e).partition(':')[::2] for e in ov['plant']['wait_topics'])
+    before = dict(str(e).partition(':')[::2] for e in base['plant']['wait_topics'])
+    assert wait['powertrain/torque_request'] == str(int(before['powertrain/torque_request']) + 1)
+    assert wait['estimation/powertrain/state'] == '2' and wait['control/status'] == '' and 'sim/truth' in wait
+    assert wait['estimation/engine/angle'] == before['estimation/engine/angle']
+    assert set(DEMO_TOPICS) >= {'control/status', 'sim/truth'}

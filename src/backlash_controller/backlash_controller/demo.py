@@ -68,6 +68,11 @@ COLUMNS = ('k', 'kind', 't0', 'a_ref', 'rise_time', 'time_to_contact', 'traverse
            'contact_jerk', 'alpha_hat', 'alpha_error', 'contact_time_error', 'controller')
 
 
+#: what the demo's recorder subscribes (:func:`_recorder`)
+DEMO_TOPICS = ('sim/truth', 'powertrain/torque_request', 'powertrain/engine/torque', 'control/status',
+               'estimation/backlash/size', 'estimation/powertrain/state')
+
+
 def _recorder():
     """The Step 1 recorder plus control/status and the estimators' topics."""
     from backlash_msgs.msg import BacklashSize, ControllerStatus, PowertrainStates
@@ -115,13 +120,31 @@ def drive_overrides(args) -> dict:
 def run_graph(overrides: dict, timeout: float, log_dir: Path, echo: bool, config: str = 'sim_closed_loop.yaml'):
     """Run ``config`` (default sim_closed_loop.yaml) until the plant finishes; returns (recorder, exit code)."""
     from powertrain_sim.demo import record_graph
-    from powertrain_sim.graph import load_graph
-    ov = {k: dict(v) for k, v in overrides.items()}
-    base = load_graph(config).nodes[0].parameters.get('wait_topics', [])
-    # the plant starts once this recorder is subscribed too (else it misses the first seconds)
-    ov['plant']['wait_topics'] = list(base) + ['control/status', 'sim/truth']
-    return record_graph(config, ov, timeout, log_dir, echo=echo,
+    return record_graph(config, with_recorder(config, overrides), timeout, log_dir, echo=echo,
                         recorder_factory=_recorder, progress_every=0.0 if echo else 5.0)
+
+
+def with_recorder(config: str, overrides: dict) -> dict:
+    """The overrides of ``config`` for a run with the demo's recorder (a copy).
+
+    The recorder is one more subscriber of :data:`DEMO_TOPICS`: the start gates that count their
+    subscribers (``wait_subscribers``, the plant's ``wait_topics`` counts) count it too, else it could
+    stand in for a node DDS has not matched yet; and the plant starts once it is subscribed to
+    ``control/status`` and ``sim/truth`` (else it misses the first seconds).
+    """
+    from powertrain_sim.graph import load_graph
+    from powertrain_sim.graph_record import count_extra_subscriber
+    ov = {k: dict(v) for k, v in overrides.items()}
+    spec = load_graph(config, ov)
+    count_extra_subscriber(spec, DEMO_TOPICS)
+    for node in spec.nodes:
+        if 'wait_subscribers' in node.parameters:
+            ov.setdefault(node.name, {})['wait_subscribers'] = node.parameters['wait_subscribers']
+    plant = next(n for n in spec.nodes if n.executable == 'plant')
+    base = list(plant.parameters.get('wait_topics', []))
+    ov.setdefault(plant.name, {})['wait_topics'] = base + [
+        t for t in ('control/status', 'sim/truth') if not any(str(e).partition(':')[0] == t for e in base)]
+    return ov
 
 
 def _contact_switches(state_t, state_mode):

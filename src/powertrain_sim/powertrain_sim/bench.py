@@ -27,6 +27,10 @@ Fleet benchmark (``fleet.json``, :mod:`backlash_estimator.fleet_bench`): the
 batch replay of a generated 8-drive fleet on 1 and 2 local workers and on a
 2-worker Dask LocalCluster -- drives per minute (per core) and the scaling.
 
+Memory benchmark (``memory.json``, :mod:`backlash_estimator.memory_bench`):
+peak memory and speed of ``generate`` and ``replay`` on 60, 600 and 3600 s
+drives (about 15 minutes).
+
 ``--out`` is written whole or not at all: the files go into a temporary
 folder beside it, renamed onto it at the end; an interrupted run (Ctrl-C,
 SIGTERM) leaves a previous result untouched. A finished run replaces the
@@ -71,6 +75,7 @@ BENCHMARKS = (
     ('can', 'backlash_estimator.can_bench:bench_can'),
     ('bag', 'backlash_controller.bag_bench:bench_bag'),
     ('fleet', 'backlash_estimator.fleet_bench:bench_fleet'),
+    ('memory', 'backlash_estimator.memory_bench:bench_memory'),
 )
 
 #: files a benchmark writes besides ``NAME.json`` (kept with it by ``--only``)

@@ -1,0 +1,18 @@
+"""The long-drive benchmark's measurement (backlash_estimator.memory_bench): a child's own peak memory."""
+from __future__ import annotations
+
+import sys
+
+import pytest
+
+from backlash_estimator.memory_bench import measure
+
+
+def test_measure_gives_the_childs_own_peak_memory_and_names_a_failure():
+    # 150 MB touched by the child (bytearray zero-fills): its peak, not this process's nor an earlier child's
+    big = measure([sys.executable, '-c', 'b = bytearray(150_000_000)'])
+    small = measure([sys.executable, '-c', 'pass'])
+    assert 150 <= big['peak_mb'] < 150 + 60 and small['peak_mb'] < 60
+    assert big['wall_s'] > 0 and big['cpu_s'] > 0
+    with pytest.raises(RuntimeError, match=r'exited 4:\n.*nope'):
+        measure([sys.executable, '-c', 'import sys; print("nope"); sys.exit(4)'])

@@ -62,6 +62,8 @@ def _hil(out: Path, *args: str, timeout: float = 240) -> subprocess.CompletedPro
         import shutil
         print('hil: the graph did not come up; once more on another DDS domain:\n' + res.stdout[-1500:])
         shutil.rmtree(out.parent / (out.name + '.failed-logs'), ignore_errors=True)
+        if '--record' in args:          # the first attempt's bag (a bag is never overwritten)
+            shutil.rmtree(args[args.index('--record') + 1], ignore_errors=True)
         res = run()
     return res
 

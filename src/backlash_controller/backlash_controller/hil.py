@@ -408,8 +408,10 @@ def _wait_monitor(monitor: BusMonitor, plant_json: Path, executor, limit: float 
         sent = json.loads(plant_json.read_text())
     except (OSError, ValueError):
         return                                   # no stats: the run fails on them later, named there
-    want = {ident: int(sent.get(f'sent_{name}', 0)) for ident, name in (
-        (0x100, 'ENGINE_PULSES'), (0x101, 'WHEEL_PULSES'), (ECS_ID, 'ECS_TORQUE'), (0x130, 'DRIVER_PEDAL'))}
+    from backlash_common.can_codec import load_dbc
+    db = load_dbc()
+    want = {db.get_message_by_name(name).frame_id: int(sent.get(f'sent_{name}', 0))
+            for name in ('ENGINE_PULSES', 'WHEEL_PULSES', 'ECS_TORQUE', 'DRIVER_PEDAL')}
     end = time.monotonic() + limit
     while time.monotonic() < end and any(monitor.by_id.get(i, 0) < n for i, n in want.items()):
         executor.spin_once(timeout_sec=0.05)

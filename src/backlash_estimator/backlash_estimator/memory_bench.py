@@ -57,7 +57,7 @@ else:
 
 def measure(args: Sequence[str]) -> dict:
     """Run ``python ARGS`` (``['-m', MODULE, ...]`` or ``['-c', CODE]``); its peak resident memory (MB:
-    the VmHWM of its own address space at its exit) and its wall and CPU time (s).
+    the VmHWM of its own address space at its exit) and its wall time (s).
 
     Raises
     ------

@@ -38,7 +38,7 @@ from backlash_common.vehicle import default_vehicle  # noqa: E402
 from powertrain_sim.graph import GraphSpec, NodeSpec, load_graph  # noqa: E402
 from powertrain_sim.run_graph import GraphRunner, node_command  # noqa: E402
 
-from graph_util import domain_fixture, log_tails  # noqa: E402
+from graph_util import domain_fixture, log_tails, use_domain  # noqa: E402
 
 domain = domain_fixture('realtime_graph')
 PERIOD_NS = 10_000_000
@@ -206,10 +206,24 @@ class LoopWatch:
         node.create_subscription(DiagnosticArray, '/diagnostics', self.diag.append, DIAG_QOS)
 
     def sim_t(self) -> float:
+        """Simulated time of the latest tick seen (s): late when this process is (see wall_t)."""
         if not self.ticks:
             return 0.0
         c, s, _ = self.ticks[-1]
         return c * 0.01
+
+    def wall_t(self) -> float:
+        """The plant's simulated time now by the wall clock (s), 0 before the first tick.
+
+        The real-time plant stamps sample k at its epoch + k periods
+        (``stamps: wall``), so the wall clock tells where it is even when this
+        process, below the graph's SCHED_FIFO nodes on a saturated machine,
+        reads the ticks seconds late (measured: 6 s on the VM of 2026-12-24).
+        """
+        if not self.ticks:
+            return 0.0
+        c, s, _ = self.ticks[0]
+        return (time.time_ns() - (s - c * PERIOD_NS)) * 1e-9
 
     def rows(self):
         return [(time_to_ns(m.header.stamp), m.controller, m.fallback, m.decision) for m in self.status]
@@ -222,17 +236,100 @@ def _start_again(runner: GraphRunner, spec: GraphSpec, name: str, tmp_path) -> N
     if node.parameters:
         inline = tmp_path / f'{name}_again.yaml'
         inline.write_text(yaml.safe_dump({'/**': {'ros__parameters': node.parameters}}))
-    runner._spawn(name, node_command(node, spec.namespace, inline))
+    runner._spawn(name, node_command(node, spec.namespace, inline), restart=True)  # log appended
 
 
 def _first_fallback_after(rows, t_ns: int):
     return next((r for r in rows if r[0] > t_ns and r[2]), None)
 
 
+class LoopNeverStarted(AssertionError):
+    """The plant published no tick: the graph's DDS discovery did not complete."""
+
+
+def _lq_back(rows, t_ns: int) -> bool:
+    return any(r[1] == 'lq' and not r[2] for r in rows if r[0] > t_ns)
+
+
+def _run_losing_estimators(spec: GraphSpec, log_dir):
+    """One run of the lossy schedule: (watch, kills, ticks in the last 2 wall s).
+
+    The schedule follows the loop, not fixed times, where a slow machine
+    needs longer: the state estimator is killed 1 s after the configured
+    law came back on the restarted size estimator (at 40 s at the latest);
+    the engine prefilter 4 s later; the run ends 4 s after that.
+    """
+    node = rclpy.create_node('test_loop_watch')
+    w = LoopWatch(node)
+    ex = _events_executor(node)
+    kills = {}
+    try:
+        with GraphRunner(spec, echo=False, log_dir=log_dir) as runner:
+            def at(t, until=None):
+                """Spin until the plant is at ``t`` s by the wall clock (or ``until()`` holds)."""
+                end = time.monotonic() + 120
+                while (w.wall_t() < t and time.monotonic() < end
+                       and runner.poll() in (None, 'size_estimator', 'state_estimator', 'engine_prefilter')):
+                    ex.spin_once(timeout_sec=0.01)
+                    if until is not None and until():
+                        return
+                if not w.ticks:
+                    raise LoopNeverStarted('no tick from the plant in 120 s' + log_tails(log_dir, runner.codes))
+                assert w.wall_t() >= t, f'the loop did not reach {t} s' + log_tails(log_dir, runner.codes)
+
+            # kill times on the wall clock the plant stamps with, not the last tick seen (read late here)
+            def kill(name):
+                kills[name] = (time.time_ns(), time.monotonic())
+                runner.procs[name].send_signal(signal.SIGKILL)
+                runner.procs[name].wait(timeout=10)
+                runner.codes.pop(name, None)
+
+            seen = {'n': 0}
+
+            def lq_back() -> bool:
+                """The configured law ran again after the restart (the status messages read since the last call)."""
+                new, seen['n'] = w.status[seen['n']:], len(w.status)
+                t0 = kills['size_again'][0]
+                return any(m.controller == 'lq' and not m.fallback and time_to_ns(m.header.stamp) > t0 for m in new)
+
+            at(10.0)
+            kill('size_estimator')
+            at(14.0)
+            _start_again(runner, spec, 'size_estimator', tmp_path=log_dir)
+            kills['size_again'] = (time.time_ns(), time.monotonic())
+            # a process start took 5-10 s on a slow, loaded machine; the law needs recover_time of good inputs
+            at(40.0, until=lq_back)
+            at(w.wall_t() + 1.0)
+            kill('state_estimator')
+            at(w.wall_t() + 4.0)
+            kill('engine_prefilter')
+            at(w.wall_t() + 4.0)
+            # read what is still queued here before the graph stops (at most 60 s)
+            _spin_for(ex, 60.0, until=lambda: w.sim_t() >= w.wall_t() - 0.1)
+            runner.stop()
+            _spin_for(ex, 1.0)
+    finally:
+        node.destroy_node()
+    return w, kills
+
+
+def _why_no_lq(w: LoopWatch, t0: int, t1: int, log_dir) -> str:
+    """What the arbiter decided between t0 and t1 (ns), for a failure message."""
+    rows = [r for r in w.rows() if t0 < r[0] < t1]
+    decisions = [(round((r[0] - t0) * 1e-9, 3), r[1], r[3]) for r in rows if r[3]]
+    sizes = [s for s in w.size if t0 < s < t1]
+    log = log_dir / 'size_estimator.log'
+    tail = log.read_text().splitlines()[-15:] if log.exists() else []
+    return (f'\n{len(rows)} periods, {sum(1 for r in rows if r[2])} on the fallback; '
+            f'{len(sizes)} size estimates, the first {round((sizes[0] - t0) * 1e-9, 3) if sizes else None} s '
+            f'after the restart; decisions (s after the restart, law, decision), the last 12: {decisions[-12:]}'
+            + ('\nthe restarted size estimator\'s log:\n' + '\n'.join(tail) if tail else ''))
+
+
 def test_realtime_loop_falls_back_when_an_estimator_is_lost(domain, tmp_path):
     """Kill the size estimator (and start it again), then the state estimator, then a prefilter."""
     v = default_vehicle()
-    seconds = 48.0
+    seconds = 56.0
     spec = load_graph('sim_closed_loop_realtime.yaml', {
         'plant': {'duration': seconds, 'start_delay': 2.0},
         'scenario': {'seconds': seconds},
@@ -240,39 +337,20 @@ def test_realtime_loop_falls_back_when_an_estimator_is_lost(domain, tmp_path):
         # the restarted estimator continues from its persisted alpha_hat (as in the car): on a slow
         # machine a restart from the initial guess had not learnt a plausible one within 10 s
         'size_estimator': {'state_file': str(tmp_path / 'size_state.json'), 'state_period': 0.5}})
-    node = rclpy.create_node('test_loop_watch')
-    w = LoopWatch(node)
-    ex = _events_executor(node)
-    kills = {}
-    with GraphRunner(spec, echo=False, log_dir=tmp_path) as runner:
-        def at(t, until=None):
-            end = time.monotonic() + 120
-            while w.sim_t() < t and time.monotonic() < end and runner.poll() in (None, 'size_estimator',
-                                                                                 'state_estimator',
-                                                                                 'engine_prefilter'):
-                ex.spin_once(timeout_sec=0.01)
-            assert w.sim_t() >= t, f'the loop did not reach {t} s' + log_tails(tmp_path, runner.codes)
-
-        def kill(name):
-            kills[name] = (w.ticks[-1][1], time.monotonic())
-            runner.procs[name].send_signal(signal.SIGKILL)
-            runner.procs[name].wait(timeout=10)
-            runner.codes.pop(name, None)
-
-        at(10.0)
-        kill('size_estimator')
-        at(14.0)
-        _start_again(runner, spec, 'size_estimator', tmp_path)
-        kills['size_again'] = (w.ticks[-1][1], time.monotonic())
-        at(32.0)                # 18 s for the restart: a process start took 5-10 s on a slow, loaded machine
-        kill('state_estimator')
-        at(36.0)
-        kill('engine_prefilter')
-        at(40.0)
-        n_ticks = len(w.ticks)
-        _spin_for(ex, 2.0)
-        ticks_in_2s = len(w.ticks) - n_ticks
-        runner.stop()
+    try:
+        w, kills = _run_losing_estimators(spec, tmp_path)
+    except LoopNeverStarted as e:
+        # seen once in a full CI run (2026-12-24): the plant logged 'plant ready' and never saw its
+        # subscribers matched in 120 s; never in a run on its own. Once more on the block's next domain
+        print(f'the loop never started ({e}); once more on another DDS domain')
+        use_domain('realtime_graph')
+        (tmp_path / 'again').mkdir()
+        spec = load_graph('sim_closed_loop_realtime.yaml', {
+            'plant': {'duration': seconds, 'start_delay': 2.0}, 'scenario': {'seconds': seconds},
+            'arbiter': {'min_traverses': 0},
+            'size_estimator': {'state_file': str(tmp_path / 'again' / 'size_state.json'), 'state_period': 0.5}})
+        tmp_path = tmp_path / 'again'
+        w, kills = _run_losing_estimators(spec, tmp_path)
     rows = w.rows()
     assert rows, log_tails(tmp_path, {'arbiter': 1})
     u = np.array([m.torque for m in w.requests])
@@ -294,7 +372,7 @@ def test_realtime_loop_falls_back_when_an_estimator_is_lost(domain, tmp_path):
     # back: lq again (after recover_time and its traverses)
     t_state = kills['state_estimator'][0]
     assert any(r[1] == 'lq' and not r[2] for r in rows if t_again < r[0] < t_state), \
-        'the configured law returns once the size estimate is back'
+        'the configured law returns once the size estimate is back' + _why_no_lq(w, t_again, t_state, tmp_path)
     # state estimator gone: fallback within one period, named
     last_state = max(s for s in w.state if s <= t_state + PERIOD_NS)
     fb = _first_fallback_after(rows, last_state)
@@ -317,14 +395,18 @@ def test_realtime_loop_falls_back_when_an_estimator_is_lost(domain, tmp_path):
         print('already on the fallback when the state estimator was killed:', began, recent)
     assert any('estimation/powertrain/state' in msg for _, msg, _ in arb)
     assert all(r[2] for r in rows if r[0] > fb[0]), 'on the fallback for the rest of the run'
-    # the real-time plant kept its clock: 100 ECS samples per wall second
-    assert 150 <= ticks_in_2s <= 250, ticks_in_2s
+    # the real-time plant kept its clock with its inputs gone (a plant that waited for requests would fall
+    # seconds behind): simulated / wall time and its lag behind the wall clock, from its /diagnostics
+    # (measured on the VM of 2026-12-24: factor 0.9997, lag p99 6.4 ms, max 28 ms)
+    plant = _diag_of(w.diag, 'plant')[-1][2]
+    print('plant:', {k: plant[k] for k in ('realtime_factor', 'lag_ms_p50', 'lag_ms_p99', 'lag_ms_max', 'sim_time')})
+    assert float(plant['sim_time']) > 20.0 and abs(float(plant['realtime_factor']) - 1.0) < 0.05, plant
+    assert float(plant['lag_ms_p99']) < 100.0, plant
     # the engine prefilter gone too: the size estimator (restarted) stops, named
     t_pf = kills['engine_prefilter'][0]
     later = [msg for level, msg, vals in arb if 'estimation/backlash/size' in msg]
     assert later, 'the size estimate stopped with its engine angle input'
     assert max(s for s in w.size) < t_pf + 3 * PERIOD_NS
-    node.destroy_node()
 
 
 def test_composed_realtime_loop(domain, tmp_path):

@@ -15,20 +15,20 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from array import array
 from typing import Callable, Optional, Sequence
 
 import numpy as np
 
 from backlash_common.vehicle import Vehicle
 
+from .chain_loop import ChainLoop, rows_to_columns
 from .prefilter import make_prefilter
 from .pulses import PulseDecoder
 from .size_estimator import SizeEstimator, SizeParams
-from .state_estimator import CONTACT, StateEstimator, StateParams
+from .state_estimator import StateEstimator, StateParams
 from .tooth_pattern import PATTERN_KEYS, make_pattern_learner, split_pattern_params
 
-__all__ = ['EstimatorChain', 'ChainResult', 'OUTPUT_COLUMNS', 'PREFILTER_KEYS']
+__all__ = ['EstimatorChain', 'ChainResult', 'OUTPUT_COLUMNS', 'PREFILTER_KEYS', 'check_edges']
 
 #: Keys of a sensor's prefilter section (besides the tooth-pattern keys):
 #: :func:`~.prefilter.make_prefilter`'s tuning arguments.
@@ -62,6 +62,9 @@ class ChainResult:
     innovations : dict
         :meth:`SizeEstimator.innovation_consistency` under ``size`` and
         :meth:`StateEstimator.innovation_consistency` under ``state``.
+    size_table : ndarray, shape (n, 6)
+        The size estimator's outputs at its rate (the rows of ``columns`` where it stepped): ``t``,
+        ``alpha_hat``, ``alpha_hat_filtered``, ``theta_o_pos``, ``theta_o_neg``, ``size_mode``.
     """
 
     columns: dict
@@ -70,6 +73,7 @@ class ChainResult:
     counters: dict
     size_inputs: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 5)))
     innovations: dict = dataclasses.field(default_factory=dict)
+    size_table: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 6)))
 
 
 class EstimatorChain:
@@ -153,14 +157,12 @@ class EstimatorChain:
         progress : callable, optional
             Called with the time reached, about once per simulated second.
         """
-        e_ns = np.round(np.asarray(engine_t, dtype=float) * 1e9).astype(np.int64)
-        w_ns = np.round(np.asarray(wheel_t, dtype=float) * 1e9).astype(np.int64)
-        em_t, em_a = _decode(self.dec_m, e_ns)
-        wl_t, wl_a = _decode(self.dec_l, w_ns)
-        counters = {'engine_' + k: v_ for k, v_ in getattr(self.dec_m, 'counters', {}).items()}
-        counters.update({'wheel_' + k: v_ for k, v_ in getattr(self.dec_l, 'counters', {}).items()})
-        return self.run_angles(em_t, em_a, wl_t, wl_a, ecs_t, ecs_u,
-                               t_end=t_end, progress=progress, counters=counters)
+        loop = self.loop(t_end=t_end, progress=progress)
+        loop.push_edge_times('engine', engine_t)
+        loop.push_edge_times('wheel', wheel_t)
+        loop.push_ecs(ecs_t, ecs_u)
+        loop.end()
+        return self.result(loop, loop.decoder_counters())
 
     def run_angles(self, engine_t: Sequence[float], engine_angle: Sequence[float], wheel_t: Sequence[float],
                    wheel_angle: Sequence[float], ecs_t: np.ndarray, ecs_u: np.ndarray, *,
@@ -169,8 +171,8 @@ class EstimatorChain:
                    counters: Optional[dict] = None) -> ChainResult:
         """Run over already decoded edges: (time, tooth angle) per sensor (the estimation loop).
 
-        :meth:`run` calls it after decoding edge times; the CAN-log replay
-        (:mod:`.can_replay`) after decoding the frames' edge counts.
+        :meth:`run` does the same with edge times, decoding them; the replay feeds a
+        :meth:`loop` the same way, in pieces (:mod:`.replay`).
 
         Parameters
         ----------
@@ -198,130 +200,39 @@ class EstimatorChain:
         ValueError
             Fewer than 3 edges of a sensor, or a ``*_next`` of another length than its edges.
         """
-        v = self.vehicle
-        dt = self.state.dt
-        # float64 arrays (8 bytes an edge, not a float object and a list slot: a 300 s drive's
-        # 900 000 engine edges took 230 MB as lists and tuples)
-        em_t, em_a = _doubles(engine_t), _doubles(engine_angle)
-        wl_t, wl_a = _doubles(wheel_t), _doubles(wheel_angle)
-        if len(em_t) < 3 or len(wl_t) < 3:
+        if len(engine_t) < 3 or len(wheel_t) < 3:
             raise ValueError('too few edges to estimate (need at least 3 per sensor)')
-        for name, times, angles, nxt in (('engine', em_t, em_a, engine_next), ('wheel', wl_t, wl_a, wheel_next)):
-            if len(angles) != len(times) or (nxt is not None and len(nxt) != len(times)):
-                raise ValueError(f'{name}: {len(times)} edge times, {len(angles)} angles'
-                                 + ('' if nxt is None else f', {len(nxt)} next angles'))
-        # the learners see each edge once, in time order, as in the node
-        if self.pat_m is not None:
-            em_a = _doubles(self.pat_m.correct_batch(em_t, em_a))
-        if self.pat_l is not None:
-            wl_a = _doubles(self.pat_l.correct_batch(wl_t, wl_a))
-        em_n = _next_angles(em_a, engine_next)
-        wl_n = _next_angles(wl_a, wheel_next)
-        t_start = max(em_t[2], wl_t[2], float(ecs_t[0]) if len(ecs_t) else 0.0)
-        t_stop = float(t_end) if t_end is not None else min(em_t[-1], wl_t[-1])
-        k0 = int(math.ceil(t_start / dt))
-        k1 = int(math.floor(t_stop / dt + 1e-9))
-        n = max(k1 - k0 + 1, 0)
-        rows = array('d')       # 14 values a sample, flat (a tuple of floats each took ~500 bytes)
-        size_in = []
-        size_row = None
-        ie = iw = iu = 0
-        ne, nw, nu = len(em_t), len(wl_t), len(ecs_t)
-        ecs_t = np.asarray(ecs_t, dtype=float)
-        ecs_u = np.asarray(ecs_u, dtype=float)
-        size, state, pf_m, pf_l = self.size, self.state, self.pf_m, self.pf_l
-        next_report = math.floor(k0 * dt) + 1.0
-        for j in range(n):
-            t = (k0 + j) * dt
-            while iu < nu and ecs_t[iu] <= t + 1e-12:
-                size.push_request(float(ecs_t[iu]), float(ecs_u[iu]))
-                state.push_request(float(ecs_t[iu]), float(ecs_u[iu]))
-                iu += 1
-            # the decoder knows the angle of the next tooth (the 60-2 gap):
-            # it bounds the prefilter's prediction between edges
-            while ie < ne and em_t[ie] <= t:
-                nx = em_n[ie]
-                pf_m.edge(em_t[ie], em_a[ie], None if nx != nx else nx)     # NaN: no bound known
-                ie += 1
-            while iw < nw and wl_t[iw] <= t:
-                nx = wl_n[iw]
-                pf_l.edge(wl_t[iw], wl_a[iw], None if nx != nx else nx)
-                iw += 1
-            if self.use_prefilter:
-                th_m, om_m = pf_m.theta_omega_at(t)
-                th_l, om_l = pf_l.theta_omega_at(t)
-            else:  # count-based angle at the sample instant (last edge's angle)
-                th_m = em_a[ie - 1] if ie else 0.0
-                th_l = wl_a[iw - 1] if iw else 0.0
-                om_m = pf_m.x[1]
-                om_l = pf_l.x[1]
-            if j % self.size_every == 0:
-                size_in.append((t, th_m, th_l, om_m, om_l))
-                size.step(t, th_m, th_l, om_m, om_l)
-                state.set_alpha(size.alpha_filtered)
-                state.set_offset(size.theta_o_centre)
-            state.step(t, th_m, th_l + state.theta_o, om_m, om_l)
-            if j % self.size_every == 0:
-                size_row = (size.alpha_hat, size.alpha_filtered, size.theta_o_pos,
-                            size.theta_o_neg, size.mode_index)
-            rows.append(t)
-            rows.extend(size_row)
-            rows.extend(state.x.tolist())
-            rows.append(1.0 if state.mode_at_t == CONTACT else 0.0)
-            if progress is not None and t >= next_report:
-                progress(t)
-                next_report += 1.0
-        arr = np.frombuffer(rows, dtype=float).reshape(-1, 14) if len(rows) else np.zeros((0, 14))
-        cols = {'t': arr[:, 0], 'alpha_hat': arr[:, 1], 'alpha_hat_filtered': arr[:, 2],
-                'theta_o_pos': arr[:, 3], 'theta_o_neg': arr[:, 4], 'size_mode': arr[:, 5],
-                'theta_b_hat': arr[:, 12], 'theta_d_hat': arr[:, 6] / v.i - arr[:, 8],
-                'omega_m_hat': arr[:, 7], 'omega_l_hat': arr[:, 9], 'state_mode': arr[:, 13]}
-        return ChainResult(cols, list(state.contacts), size.traverses, dict(counters or {}),
-                           np.array(size_in, dtype=float).reshape(-1, 5),
+        check_edges('engine', engine_t, engine_angle, engine_next)
+        check_edges('wheel', wheel_t, wheel_angle, wheel_next)
+        loop = self.loop(t_end=t_end, progress=progress)
+        loop.push_edges('engine', engine_t, engine_angle, engine_next)
+        loop.push_edges('wheel', wheel_t, wheel_angle, wheel_next)
+        loop.push_ecs(ecs_t, ecs_u)
+        loop.end()
+        return self.result(loop, counters)
+
+    def loop(self, t_end: Optional[float] = None, sink: Optional[Callable[[np.ndarray], None]] = None,
+             progress: Optional[Callable[[float], None]] = None, chunk_rows: int = 10_000) -> ChainLoop:
+        """A run of this chain fed in pieces (:class:`~.chain_loop.ChainLoop`): raw rows to ``sink``
+        (kept in the loop without one)."""
+        return ChainLoop(self, t_end=t_end, sink=sink, chunk_rows=chunk_rows, progress=progress)
+
+    def result(self, loop: ChainLoop, counters: Optional[dict] = None, columns=None) -> ChainResult:
+        """The :class:`ChainResult` of a finished ``loop``: its kept rows as the columns, or ``columns``
+        (a :class:`~.column_store.ColumnStore` the loop's sink filled)."""
+        if columns is None:
+            columns = rows_to_columns(loop.rows(), self.vehicle.i)
+        size, state = self.size, self.state
+        return ChainResult(columns, list(state.contacts), size.traverses, dict(counters or {}),
+                           loop.size_inputs(),
                            {'size': size.innovation_consistency(),
-                            'state': state.innovation_consistency()})
+                            'state': state.innovation_consistency()},
+                           loop.size_table())
 
 
-def _next_angles(angles: array, given: Optional[Sequence[float]]) -> array:
-    """Per edge, the prefilter's ``next_angle`` bound (rad): as given, else the next edge's (corrected) angle.
-
-    NaN (no bound: the prefilter then assumes one pitch) for a None given, and for the last edge
-    without ``given``.
-    """
-    if given is not None:
-        return array('d', (math.nan if x is None else float(x) for x in given))
-    out = array('d', angles[1:])
-    out.append(math.nan)
-    return out
-
-
-def _doubles(values) -> array:
-    """``values`` as an array('d') (float64, 8 bytes each; indexing gives Python floats, as a list)."""
-    if isinstance(values, array) and values.typecode == 'd':
-        return values
-    if isinstance(values, np.ndarray):
-        out = array('d')
-        out.frombytes(np.ascontiguousarray(values, dtype=float).tobytes())
-        return out
-    return array('d', (float(x) for x in values))
-
-
-#: edges decoded per call in :func:`_decode` (bounds the decoder's output list)
-_DECODE_CHUNK = 65536
-
-
-def _decode(dec: PulseDecoder, stamps_ns: np.ndarray) -> tuple:
-    """Decode edge stamps (ns) in chunks: (times s, angles rad) as array('d').
-
-    The decoder keeps its state between calls (it decodes a node's batches the same way), so the
-    chunks give what one call gives; only the chunk's output list is alive at a time.
-    """
-    ts, angles = array('d'), array('d')
-    for i in range(0, len(stamps_ns), _DECODE_CHUNK):
-        out = dec.push(stamps_ns[i:i + _DECODE_CHUNK].tolist())
-        ts.extend(s[0] * 1e-9 for s in out)
-        angles.extend(s[1] for s in out)
-    out = dec.flush()
-    ts.extend(s[0] * 1e-9 for s in out)
-    angles.extend(s[1] for s in out)
-    return ts, angles
+def check_edges(name: str, times: Sequence[float], angles: Sequence[float],
+                next_angles: Optional[Sequence[float]] = None) -> None:
+    """Refuse decoded edges whose angle (or next-angle) sequence is not as long as their stamps."""
+    if len(angles) != len(times) or (next_angles is not None and len(next_angles) != len(times)):
+        raise ValueError(f'{name}: {len(times)} edge times, {len(angles)} angles'
+                         + ('' if next_angles is None else f', {len(next_angles)} next angles'))

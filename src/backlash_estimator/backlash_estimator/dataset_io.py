@@ -58,18 +58,16 @@ loads first and writes afterwards never presents a half-written result;
 from __future__ import annotations
 
 import dataclasses
-import difflib
-import io
 import os
-import re
-import warnings
 from pathlib import Path
-from typing import Dict, Iterator, Optional, Sequence, Tuple
+from typing import Dict, Optional, Tuple
 
 import numpy as np
 
 from backlash_common.dataset_format import ECS_COLUMNS, TRUTH_COLUMNS
 from backlash_common.vehicle import Vehicle, VehicleError, load_vehicle
+
+from .table_io import CellRange, DatasetError, TableStream, _where, read_table  # noqa: F401
 
 __all__ = ['Dataset', 'DatasetError', 'DatasetInfo', 'load_dataset', 'validate_dataset',
            'read_table', 'EDGE_FILES', 'ECS_FILE', 'TRUTH_FILE', 'VEHICLE_FILE',
@@ -83,14 +81,6 @@ TRUTH_FILE = 'truth.csv'
 VEHICLE_FILE = 'vehicle.yaml'
 ECS_REQUIRED = ('t', 'torque_request', 'engine_torque')
 ECS_OPTIONAL = ('engine_speed',)
-
-
-class DatasetError(ValueError):
-    """A data set is missing or invalid.
-
-    The message names the file and, where it applies, the row (data row and
-    file line) and the column.
-    """
 
 
 @dataclasses.dataclass
@@ -200,273 +190,6 @@ def _span(t: np.ndarray) -> Tuple[float, float]:
     return (float(t[0]), float(t[-1]))
 
 
-# ----------------------------------------------------------------- generic CSV table
-def _where(path: Path, row: Optional[int] = None, line: Optional[int] = None,
-           column: Optional[str] = None) -> str:
-    """'path: data row R (file line L), column 'c'' prefix of a message."""
-    text = str(path)
-    if row is not None:
-        text += f': data row {row}' + (f' (file line {line})' if line is not None else '')
-    elif line is not None:
-        text += f': file line {line}'
-    if column is not None:
-        text += f', column {column!r}' if (row is not None or line is not None) \
-            else f': column {column!r}'
-    return text
-
-
-#: a line the reader skips: blank, or a comment (first non-blank character '#')
-_SKIPPED_LINE = re.compile(r'^[ \t\f\v]*(?:#[^\n]*)?$', re.M)
-
-
-#: what counts as blank (ASCII only, as numpy.loadtxt and _SKIPPED_LINE see it)
-_BLANK = ' \t\f\v\r'
-
-
-def _skipped(line: str) -> bool:
-    """Whether a line is blank or a comment (its first non-blank character is '#')."""
-    stripped = line.strip(_BLANK)
-    return not stripped or stripped.startswith('#')
-
-
-def _header_line(text: str) -> Tuple[int, str]:
-    """(file line, text) of the header: the first line that is neither blank nor a comment.
-
-    (0, '') when there is none.
-    """
-    for line_no, line in enumerate(text.split('\n'), start=1):
-        if not _skipped(line):
-            return line_no, line
-    return 0, ''
-
-
-def _data_lines(text: str) -> Iterator[Tuple[int, int, str]]:
-    """Yield (data row, file line, text) of the data lines: after the header, not blank or comment.
-
-    ``text`` as :func:`_read_text` returns it (line ends translated to '\n').
-    """
-    row = 0
-    header_seen = False
-    for line_no, line in enumerate(text.split('\n'), start=1):
-        if _skipped(line):
-            continue
-        if not header_seen:
-            header_seen = True
-            continue
-        row += 1
-        yield row, line_no, line
-
-
-def _line_of_row(text: str, row: int) -> Optional[int]:
-    """File line (1-based) of a data row (1-based)."""
-    for r, line_no, _ in _data_lines(text):
-        if r == row:
-            return line_no
-    return None
-
-
-def _read_text(path: Path) -> str:
-    """The file's text (BOM dropped, line ends translated to '\n'); DatasetError if unreadable."""
-    try:
-        return path.read_text(encoding='utf-8-sig')
-    except UnicodeDecodeError as exc:
-        raise DatasetError(f'{_where(path)}: not a UTF-8 text file ({exc.reason} at byte '
-                           f'{exc.start})') from None
-    except OSError as exc:
-        raise DatasetError(f'{_where(path)}: cannot read ({exc.strerror or exc})') from None
-
-
-#: delimiters people use instead of ',' (spreadsheet exports), for the hint
-_OTHER_DELIMITERS = ((';', "';'"), ('\t', 'a tab'), ('|', "'|'"))
-
-
-def _parse_header(path: Path, text: str, required: Sequence[str],
-                  optional: Sequence[str]) -> Tuple[list, int]:
-    """Column names and file line of the header (comment and blank lines before it skipped)."""
-    line_no, first = _header_line(text)
-    if not line_no:
-        raise DatasetError(f'{_where(path, line=1)}: no header (expected a header line with '
-                           f'the columns {", ".join(required)}; the file is empty or holds only '
-                           'blank and comment lines)')
-    first = first.rstrip('\r')
-    for delim, name in _OTHER_DELIMITERS:
-        if first.count(delim) > first.count(','):
-            raise DatasetError(f'{_where(path, line=line_no)}: the file seems to use {name} as '
-                               f'delimiter (header {first.strip()!r}); the data-set format is '
-                               'comma-separated, with a point as decimal separator')
-    names = [c.strip() for c in first.split(',')]
-    for k, name in enumerate(names, start=1):
-        if not name:
-            raise DatasetError(f'{_where(path, line=line_no)}: header cell {k} is empty '
-                               f'(header {first.strip()!r})')
-    seen = set()
-    for name in names:
-        if name in seen:
-            raise DatasetError(f'{_where(path, line=line_no, column=name)}: column appears twice '
-                               'in the header')
-        seen.add(name)
-    known = tuple(required) + tuple(optional)
-    for name in names:
-        if name in known:
-            continue
-        near = [k for k in known if k.lower() == name.lower()] or \
-            difflib.get_close_matches(name, known, n=1, cutoff=0.9)
-        if near and near[0] not in names:
-            raise DatasetError(f'{_where(path, line=line_no, column=name)}: unknown column; did you '
-                               f'mean {near[0]!r}? (expected {", ".join(known)})')
-    missing = [c for c in required if c not in names]
-    if missing:
-        hint = ''
-        if all(_is_number(n) for n in names):
-            hint = '; the first line holds numbers: is the header line with the column names missing?'
-        raise DatasetError(f'{_where(path, line=line_no, column=missing[0])}: missing column '
-                           f'(header {first.strip()!r}, required {", ".join(required)}){hint}')
-    return names, line_no
-
-
-def _is_number(cell: str) -> bool:
-    """Whether a cell is a decimal number as numpy.loadtxt reads it."""
-    if '_' in cell or not cell.isascii():  # float() accepts '1_000' and Unicode digits, loadtxt not
-        return False
-    try:
-        float(cell)
-    except ValueError:
-        return False
-    return True
-
-
-def _scan_for_bad_cell(path: Path, text: str, names: Sequence[str], reason: str) -> DatasetError:
-    """Row-by-row scan after a failed fast parse: error naming the first bad cell."""
-    ncol = len(names)
-    for row, line_no, line in _data_lines(text):
-        cells = line.split(',')
-        if len(cells) != ncol:
-            hint = ''
-            if len(cells) == 1 and any(d in line for d, _ in _OTHER_DELIMITERS):
-                hint = '; the data-set format is comma-separated'
-            elif len(cells) > ncol and '.' not in line and re.fullmatch(r'[-+0-9eE ,]+', line.strip()):
-                hint = ('; a decimal comma? the data-set format uses a point as decimal separator '
-                        'and commas between cells')
-            return DatasetError(f'{_where(path, row, line_no)}: {len(cells)} cells, the header '
-                                f'has {ncol} ({", ".join(names)}){hint}')
-        for name, cell in zip(names, cells):
-            value = cell.strip(_BLANK)
-            if not value:
-                return DatasetError(f'{_where(path, row, line_no, name)}: empty cell')
-            if not _is_number(value):
-                shown = repr(value) if len(value) <= 40 else repr(value[:37]) + '...'
-                return DatasetError(f'{_where(path, row, line_no, name)}: {shown} is not a '
-                                    'number')
-    return DatasetError(f'{_where(path)}: cannot parse ({reason})')
-
-
-def _loadtxt(source, skiprows: int) -> np.ndarray:
-    with warnings.catch_warnings():
-        warnings.simplefilter('ignore')  # "input contained no data": checked by the caller
-        return np.loadtxt(source, delimiter=',', skiprows=skiprows, ndmin=2, comments=None,
-                          dtype=np.float64, encoding='utf-8-sig')
-
-
-def read_table(path: str | os.PathLike, required: Sequence[str],
-               optional: Sequence[str] = ()) -> Tuple[Dict[str, np.ndarray], Tuple[str, ...]]:
-    """Read a numeric CSV file with a header line.
-
-    Blank lines and comment lines (first non-blank character ``#``) are
-    skipped anywhere, also before the header; they count as file lines, not
-    as data rows.
-
-    Parameters
-    ----------
-    path : path-like
-        The CSV file.
-    required : sequence of str
-        Columns that must be present.
-    optional : sequence of str
-        Columns that may be present.
-
-    Returns
-    -------
-    columns : dict of ndarray
-        The required and present optional columns (float64, contiguous).
-    ignored : tuple of str
-        Names of the unknown columns that were ignored.
-
-    Raises
-    ------
-    DatasetError
-        Missing file, empty file or no data rows, missing or duplicated
-        column, a near miss of an expected column name, another delimiter
-        than ',', ragged row, empty or non-numeric cell, NaN or infinity;
-        the message names the file, the row (data row and file line) and
-        the column.
-    """
-    path = Path(path)
-    if not path.is_file():
-        what = 'is not a file' if path.exists() else 'missing file'
-        raise DatasetError(f'{_where(path)}: {what}')
-    text = _read_text(path)
-    names, header_line = _parse_header(path, text, required, optional)
-    # fast path: numpy parses the file itself; comment lines (rare) are blanked first
-    # (keeping the line count), as are whitespace-only lines, which loadtxt refuses
-    cleaned = '#' in text
-    try:
-        data = _loadtxt(io.StringIO(_SKIPPED_LINE.sub('', text)) if cleaned else path, header_line)
-    except ValueError as exc:
-        data, reason = None, str(exc)
-        if not cleaned:
-            try:
-                data = _loadtxt(io.StringIO(_SKIPPED_LINE.sub('', text)), header_line)
-            except ValueError as exc2:
-                reason = str(exc2)
-        if data is None:
-            raise _scan_for_bad_cell(path, text, names, reason) from None
-    if data.size == 0:
-        raise DatasetError(f'{_where(path)}: no data rows after the header')
-    if data.shape[1] != len(names):
-        raise _scan_for_bad_cell(path, text, names,
-                                 f'{data.shape[1]} cells per row, the header has {len(names)}')
-    bad = ~np.isfinite(data)
-    if bad.any():
-        r, c = np.unravel_index(int(np.argmax(bad)), bad.shape)
-        row = int(r) + 1
-        line = _line_of_row(text, row)
-        raise DatasetError(f'{_where(path, row, line, names[c])}: {float(data[r, c])!r} is '
-                           'not finite')
-    wanted = [n for n in names if n in tuple(required) + tuple(optional)]
-    columns = {n: np.ascontiguousarray(data[:, names.index(n)]) for n in wanted}
-    ignored = tuple(n for n in names if n not in wanted)
-    return columns, ignored
-
-
-@dataclasses.dataclass(frozen=True)
-class CellRange:
-    """Plausible range of the cells of one column (closed interval).
-
-    Attributes
-    ----------
-    lo, hi : float
-        Bounds, in ``unit``.
-    unit : str
-        SI unit.
-    meaning : str
-        What the column holds (for the message).
-    """
-
-    lo: float
-    hi: float
-    unit: str
-    meaning: str
-
-    def text(self) -> str:
-        """``[lo, hi] unit``."""
-        return f'[{_short(self.lo)}, {_short(self.hi)}] {self.unit}'
-
-
-def _short(x: float) -> str:
-    """Short form of a number: 0.5, 5000, 1e10."""
-    return f'{x:g}'.replace('e+0', 'e').replace('e+', 'e').replace('e-0', 'e-')
-
-
 #: time stamps: |t| <= 1e10 s (a Unix epoch is 1.7e9 s; beyond 1e10 s float64 keeps
 #: under 2 us of resolution, the pulse-timer's)
 TIME_RANGE = CellRange(-1e10, 1e10, 's', 'time stamp')
@@ -501,49 +224,6 @@ CELL_RANGES: Dict[str, Dict[str, CellRange]] = {
 }
 
 
-def _check_ranges(path: Path, cols: Dict[str, np.ndarray], ranges: Dict[str, CellRange]) -> None:
-    """Refuse the first cell (in file order) outside its column's plausible range."""
-    first = None  # (row index, column)
-    for name, rng in ranges.items():
-        x = cols.get(name)
-        if x is None:
-            continue
-        bad = np.flatnonzero((x < rng.lo) | (x > rng.hi))
-        if len(bad) and (first is None or bad[0] < first[0]):
-            first = (int(bad[0]), name)
-    if first is None:
-        return
-    k, name = first
-    rng = ranges[name]
-    row = k + 1
-    line = _line_of_row(_read_text(path), row)
-    hint = ''
-    if rng.unit == 'rad/s':
-        hint = ' (a speed in rpm? the data-set format is rad/s: rpm x 2 pi / 60)'
-    elif name == 't' and float(cols[name][k]) > rng.hi:
-        hint = ' (stamps in microseconds or nanoseconds? the data-set format is seconds)'
-    raise DatasetError(f'{_where(path, row, line, name)}: {float(cols[name][k]):g} {rng.unit} is '
-                       f'outside the plausible range {rng.text()} of the {rng.meaning}{hint}')
-
-
-def _check_increasing(path: Path, t: np.ndarray, column: str = 't') -> None:
-    """Refuse times that are not strictly increasing (first offending row)."""
-    d = np.diff(t)
-    bad = np.flatnonzero(~(d > 0))
-    if not len(bad):
-        return
-    k = int(bad[0]) + 1          # 0-based index of the offending (later) row
-    row = k + 1
-    line = _line_of_row(_read_text(path), row)
-    prev, cur = float(t[k - 1]), float(t[k])
-    if cur == prev:
-        what = f'duplicate time {cur!r} s (same as data row {row - 1})'
-    else:
-        what = f'time {cur!r} s is before the previous row\'s {prev!r} s'
-    raise DatasetError(f'{_where(path, row, line, column)}: {what}; times must strictly '
-                       'increase')
-
-
 # ----------------------------------------------------------------- the data set
 def _folder(folder: str | os.PathLike) -> Path:
     path = Path(folder)
@@ -567,30 +247,40 @@ def _vehicle(folder: Path, vehicle_file: Optional[str | os.PathLike]) -> Tuple[V
         raise DatasetError(str(exc)) from exc
 
 
+def table_stream(path: Path, kind: str) -> TableStream:
+    """The checked block reader of one data-set file: ``kind`` 'edges', 'ecs' or 'truth'."""
+    if kind == 'edges':
+        return TableStream(path, ('t',), ranges=CELL_RANGES.get(path.name, {'t': TIME_RANGE}), increasing='t')
+    if kind == 'ecs':
+        return TableStream(path, ECS_REQUIRED, ECS_OPTIONAL, ranges=CELL_RANGES[ECS_FILE], increasing='t')
+    return TableStream(path, TRUTH_COLUMNS, ranges=CELL_RANGES[TRUTH_FILE], increasing='t')
+
+
+def _whole(stream: TableStream) -> Dict[str, np.ndarray]:
+    parts = list(stream.blocks())
+    return {n: np.concatenate([p[n] for p in parts]) if len(parts) > 1 else parts[0][n] for n in stream.wanted}
+
+
 def _edges(path: Path) -> Tuple[np.ndarray, Tuple[str, ...]]:
-    cols, ignored = read_table(path, ('t',))
-    _check_ranges(path, cols, CELL_RANGES.get(path.name, {'t': TIME_RANGE}))
-    _check_increasing(path, cols['t'])
-    return cols['t'], ignored
+    stream = table_stream(path, 'edges')
+    return _whole(stream)['t'], stream.ignored
 
 
 def _ecs(path: Path) -> Tuple[Dict[str, np.ndarray], bool, Tuple[str, ...]]:
-    cols, ignored = read_table(path, ECS_REQUIRED, ECS_OPTIONAL)
-    _check_ranges(path, cols, CELL_RANGES[ECS_FILE])
-    _check_increasing(path, cols['t'])
+    stream = table_stream(path, 'ecs')
+    cols = _whole(stream)
     has_speed = 'engine_speed' in cols
     if not has_speed:
         cols['engine_speed'] = np.full(len(cols['t']), np.nan)
-    return {c: cols[c] for c in ECS_COLUMNS}, has_speed, ignored
+    return {c: cols[c] for c in ECS_COLUMNS}, has_speed, stream.ignored
 
 
 def _truth(path: Path) -> Tuple[Optional[Dict[str, np.ndarray]], Tuple[str, ...]]:
     if not path.exists():
         return None, ()
-    cols, ignored = read_table(path, TRUTH_COLUMNS)
-    _check_ranges(path, cols, CELL_RANGES[TRUTH_FILE])
-    _check_increasing(path, cols['t'])
-    return {c: cols[c] for c in TRUTH_COLUMNS}, ignored
+    stream = table_stream(path, 'truth')
+    cols = _whole(stream)
+    return {c: cols[c] for c in TRUTH_COLUMNS}, stream.ignored
 
 
 def load_dataset(folder: str | os.PathLike,

@@ -163,6 +163,31 @@ def single_threaded_blas() -> None:
         os.environ.setdefault(var, '1')
 
 
+def return_freed_memory(threshold: int = 256 * 1024) -> bool:
+    """Let freed large blocks go back to the system (glibc): a fixed mmap threshold.
+
+    glibc raises its mmap threshold each time a large block is freed (up to
+    32 MB), after which such blocks come from the heap and stay in the
+    process when freed: a long replay's passing arrays (a block of a file, a
+    piece of the drive) then add up in its resident memory (measured: 168 ->
+    442 MB over a 600 s drive whose live data stayed under 2 MB). A fixed
+    threshold keeps blocks of ``threshold`` bytes and more in mappings of
+    their own, unmapped when freed. Returns whether it took effect (False
+    off glibc).
+    """
+    import ctypes
+    import ctypes.util
+    name = ctypes.util.find_library('c')
+    if not name:
+        return False
+    try:
+        libc = ctypes.CDLL(name)
+        m_mmap_threshold = -3
+        return bool(libc.mallopt(m_mmap_threshold, int(threshold)))
+    except (OSError, AttributeError):
+        return False
+
+
 def run_main(main: Callable[[Optional[Sequence[str]]], int], argv: Optional[Sequence[str]] = None) -> int:
     """Run a CLI main; turn expected errors into one line and exit code 2.
 

@@ -148,9 +148,14 @@ def _as_truth(truth_t: ArrayLike, theta_b: ArrayLike,
 
 
 def _side(tb: np.ndarray, a: np.ndarray) -> np.ndarray:
-    """+1 / -1 in positive / negative contact, 0 in the gap, per sample."""
+    """+1 / -1 in positive / negative contact, 0 in the gap, per sample (int8: a byte a truth row)."""
+    if a.ndim == 1 and len(a) and a.strides[0] == 0:      # one alpha broadcast: compare with a scalar
+        a = a[0]
     level = a * (1.0 - GAP_TOL)
-    return np.where(tb >= level, 1, np.where(tb <= -level, -1, 0))
+    side = np.zeros(tb.shape, dtype=np.int8)
+    side[tb >= level] = 1
+    side[tb <= -level] = -1
+    return side
 
 
 def _crossing(t: np.ndarray, tb: np.ndarray, idx: Sequence[int], level: float, lo: float,

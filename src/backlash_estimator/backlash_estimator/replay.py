@@ -57,7 +57,18 @@ no theta_b / theta_d plots.
 
 The data set is validated completely before anything is computed; a bad
 file stops the replay with a message naming the file, row and column (for
-a CAN log: the frame) and exit code 2, and nothing is written. The results
+a CAN log: the frame) and exit code 2, and nothing is written.
+
+Long drives in bounded memory: a data-set folder is read and checked block
+by block into files in the temporary folder (:mod:`.drive_input`), the
+chain runs on the blocks (:mod:`.chain_loop`) and keeps its 1 kHz rows in
+a column store on disk (:mod:`.column_store`); the CSV is written from it a
+chunk at a time, the metrics against the truth run over blocks
+(:mod:`.replay_truth`), the whole-drive plots draw at most
+:data:`~.column_store.PLOT_POINTS` rows (the envelope of theta_b beyond) and
+the ECS clock is aligned on the first :data:`~.drive_input.SYNC_HEAD_S` s.
+The results of a drive up to that long are those of the replay before it
+streamed, to the bit. The results
 are written into a temporary folder beside DIR and renamed onto it at the
 end: DIR is replaced
 as a whole (a folder not written by backlash needs ``--force``), and an
@@ -78,7 +89,8 @@ import time
 from pathlib import Path
 from typing import Optional, Sequence
 
-from backlash_common.cli import EXIT_INVALID, EXIT_OK, Progress, bounded_int, run_main, single_threaded_blas
+from backlash_common.cli import (EXIT_INVALID, EXIT_OK, Progress, bounded_int, return_freed_memory, run_main,
+                                  single_threaded_blas)
 
 single_threaded_blas()
 
@@ -92,10 +104,13 @@ from backlash_common.bag import is_bag, open_bag  # noqa: E402
 
 from .bag_replay import BagDrive, bag_summary, read_bag  # noqa: E402
 from .can_replay import CanLog, is_can_log, print_progress, read_can_log  # noqa: E402
-from .chain import OUTPUT_COLUMNS, ChainResult, EstimatorChain  # noqa: E402
-from .dataset_io import DatasetError, load_dataset  # noqa: E402
+from .chain import OUTPUT_COLUMNS, ChainResult, EstimatorChain, check_edges  # noqa: E402
+from .chain_loop import rows_to_columns  # noqa: E402
+from .column_store import ColumnStore, MemoryColumns  # noqa: E402
+from .dataset_io import DatasetError  # noqa: E402
+from .drive_input import SYNC_HEAD_S, DriveInput, Edges, in_memory, memory_truth, spill_dataset  # noqa: E402
 from .ecs_sync import estimate_ecs_offset  # noqa: E402
-from .est_metrics import estimation_summary  # noqa: E402
+from .replay_truth import CONVERGED_TOL, traverse_switches, truth_metrics  # noqa: E402,F401
 from .node_path import replay_node_path  # noqa: E402
 from .params import load_estimator_config  # noqa: E402
 from .quality import (DEGRADED, INVALID, LEVELS, OK, Check, QualityThresholds, Verdict,  # noqa: E402
@@ -111,65 +126,10 @@ def default_params_path() -> Path:
     return config_dir() / 'estimator.yaml'
 
 
-def traverse_switches(contacts) -> list:
-    """Contact instants of the estimator that change the contact side.
-
-    A re-contact on the side just left (a bounce or a flicker of the mode at
-    the start of a traverse) is not the traverse's contact.
-    """
-    out = []
-    last = None
-    for t, side in contacts:
-        if side != last:
-            out.append(t)
-        last = side
-    return out
-
-
-#: alpha error (-) the state estimator's alpha must stay within for the
-#: ``*_converged`` figures: the size estimator's accuracy target (issue 3).
-CONVERGED_TOL = 0.03
-
-
-def converged_metrics(truth: dict, alpha_true: float, cols: dict, contacts, m: dict,
-                      tol: float = CONVERGED_TOL) -> dict:
-    """theta_b and contact-time metrics from the first traverse after convergence.
-
-    The estimators start from an initial guess of alpha (half the true one
-    in the benchmarks); until the alpha the state estimator uses -- the
-    low-passed alpha_hat_filtered -- has converged, the position estimate is
-    necessarily off (a 5 % error of a 0.058 rad gap is 4 ms of contact
-    time). These figures cover the traverses after which the filtered
-    estimate stays within ``tol`` of the truth (keys ``*_converged``;
-    ``traverses_to_converge_filtered``).
-    """
-    mf = estimation_summary(truth['t'], truth['theta_b'], alpha_true, alpha_t=cols['t'],
-                            alpha_hat=cols['alpha_hat_filtered'], est_t=cols['t'],
-                            theta_b_hat=cols['theta_b_hat'],
-                            switch_times=traverse_switches(contacts), tol=tol)
-    conv = mf.get('traverses_to_converge')
-    trav = m.get('traverses') or []
-    if conv is None or conv >= len(trav):
-        return {'theta_b_rms_error_converged': None, 'contact_time_error_median_converged': None,
-                'contact_time_error_max_converged': None, 'converged_from_t': None,
-                'traverses_to_converge_filtered': conv}
-    t_from = trav[conv]['t_enter'] - 0.05
-    sel = np.asarray(truth['t']) >= t_from
-    sub = {k: np.asarray(v)[sel] for k, v in truth.items()}
-    mc = estimation_summary(sub['t'], sub['theta_b'], alpha_true, alpha_t=cols['t'],
-                            alpha_hat=cols['alpha_hat'], est_t=cols['t'],
-                            theta_b_hat=cols['theta_b_hat'],
-                            switch_times=[t for t in traverse_switches(contacts) if t >= t_from])
-    return {'theta_b_rms_error_converged': mc['theta_b_rms_error'],
-            'contact_time_error_median_converged': mc['contact_time_error_median'],
-            'contact_time_error_max_converged': mc['contact_time_error_max'],
-            'converged_from_t': t_from, 'traverses_to_converge_filtered': conv}
-
-
-def _spans(ds, ecs_t: np.ndarray) -> dict:
+def _spans(drive: DriveInput, ecs_t: np.ndarray) -> dict:
     """First and last stamp (s) of each stream, the ECS on the pulse time base."""
-    return {'engine_pulses.csv': (float(ds.engine_t[0]), float(ds.engine_t[-1])),
-            'wheel_pulses.csv': (float(ds.wheel_t[0]), float(ds.wheel_t[-1])),
+    return {'engine_pulses.csv': (drive.engine.first, drive.engine.last),
+            'wheel_pulses.csv': (drive.wheel.first, drive.wheel.last),
             'ecs.csv': (float(ecs_t[0]), float(ecs_t[-1]))}
 
 
@@ -228,13 +188,15 @@ def _finish(where, setup: _Setup, chain: EstimatorChain, res: ChainResult, spans
             ecs_u: np.ndarray, sync, has_speed: bool, can_log: Optional[CanLog] = None) -> tuple:
     """Uncertainty, quality verdict and the common summary of a chain run: (verdict, summary)."""
     cols = res.columns
-    if not len(cols['t']):
+    if not cols.rows:
         raise DatasetError(f'{where}: no estimator step in the common time window of the '
                            'pulse and ECS logs (' + ', '.join(
                                f'{k} {a:.6g}..{b:.6g} s' for k, (a, b) in spans.items()) + ')')
     vehicle, size_p, state_p = setup.vehicle, setup.size_p, setup.state_p
-    unc = alpha_uncertainty(cols, chain.size_every, chain.size, res.traverses, res.size_inputs,
-                            ecs_t, ecs_u)
+    st = res.size_table     # the size estimator's outputs at its rate (the 1 kHz rows repeat them)
+    last = cols.last()
+    unc = alpha_uncertainty({'t': st[:, 0], 'alpha_hat': st[:, 1], 'size_mode': st[:, 5]}, 1, chain.size,
+                            res.traverses, res.size_inputs, ecs_t, ecs_u)
     verdict = assess(spans=spans, counters=res.counters, vehicle=vehicle, cols=cols, sync=sync,
                      has_speed=has_speed, traverses=res.traverses,
                      innovations=res.innovations, uncertainty=unc, size_params=size_p,
@@ -248,12 +210,12 @@ def _finish(where, setup: _Setup, chain: EstimatorChain, res: ChainResult, spans
         'quality_checks': [c.as_dict() for c in verdict.checks],
         'alpha_is_estimate': is_estimate,
         # never the initial guess presented as an estimate
-        'alpha_hat': float(cols['alpha_hat'][-1]) if is_estimate else None,
-        'alpha_hat_filtered': float(cols['alpha_hat_filtered'][-1]) if is_estimate else None,
-        'alpha_filter_output_rad': float(cols['alpha_hat'][-1]),
+        'alpha_hat': last['alpha_hat'] if is_estimate else None,
+        'alpha_hat_filtered': last['alpha_hat_filtered'] if is_estimate else None,
+        'alpha_filter_output_rad': last['alpha_hat'],
         'alpha_initial_guess': vehicle.alpha, 'traverses_detected': res.traverses,
         'alpha_uncertainty': unc, 'innovations': res.innovations,
-        'estimator_contacts': len(res.contacts), 'samples': int(len(cols['t'])),
+        'estimator_contacts': len(res.contacts), 'samples': int(cols.rows),
         'rate_hz': state_p.rate, 'size_rate_hz': size_p.rate, 'prefilter': setup.use_prefilter,
         'ecs_sync': None if sync is None else {
             'offset_s': sync.offset, 'ok': sync.ok, 'reason': sync.reason,
@@ -270,78 +232,135 @@ def _finish(where, setup: _Setup, chain: EstimatorChain, res: ChainResult, spans
     return verdict, summary
 
 
+def _chain_run(setup: _Setup, feed, progress) -> tuple:
+    """A new chain fed by ``feed(loop)`` (which returns the decoder counters): (chain, ChainResult),
+    the 1 kHz columns in a :class:`~.column_store.ColumnStore` (on disk: bounded memory)."""
+    chain = setup.chain()
+    store = ColumnStore(OUTPUT_COLUMNS)
+    i_gear = setup.vehicle.i
+
+    def sink(rows: np.ndarray) -> None:
+        c = rows_to_columns(rows, i_gear)
+        store.append(np.column_stack([c[k] for k in OUTPUT_COLUMNS]))
+    loop = chain.loop(sink=sink, progress=progress)
+    try:
+        counters = feed(loop)
+    except BaseException:
+        store.close()
+        raise
+    return chain, chain.result(loop, counters, columns=store)
+
+
+def _feed_edge_times(engine: Edges, wheel: Edges, ecs_t: np.ndarray, ecs_u: np.ndarray):
+    """Feed of raw edge stamps: the ECS log at once, then the two sensors' blocks, the one that
+    reaches less far first (the loop runs what each piece completes); the decoders' counters."""
+    def feed(loop) -> dict:
+        loop.push_ecs(ecs_t, ecs_u)
+        blocks = {'engine': engine.blocks(), 'wheel': wheel.blocks()}
+        reached = {'engine': -math.inf, 'wheel': -math.inf}
+        while blocks:
+            sensor = min(blocks, key=reached.get)
+            block = next(blocks[sensor], None)
+            if block is None:
+                del blocks[sensor]
+                continue
+            loop.push_edge_times(sensor, block)
+            reached[sensor] = float(block[-1])
+            loop.run()
+        loop.end()
+        return loop.decoder_counters()
+    return feed
+
+
+def _feed_edges(edges: dict, ecs_t: np.ndarray, ecs_u: np.ndarray, counters: Optional[dict]):
+    """Feed of decoded edges (a CAN log's or a bridge bag's: time, angle, next angle per sensor)."""
+    def feed(loop) -> Optional[dict]:
+        for name in ('engine', 'wheel'):
+            check_edges(name, edges[name].t, edges[name].angle, edges[name].next_angle)
+        loop.push_ecs(ecs_t, ecs_u)
+        for name in ('engine', 'wheel'):
+            e = edges[name]
+            loop.push_edges(name, e.t, e.angle, e.next_angle)
+        loop.end()
+        return counters
+    return feed
+
+
+def _sync(drive: DriveInput, ecs_t: np.ndarray):
+    """ECS clock alignment on the first :data:`~.drive_input.SYNC_HEAD_S` s of the engine edges."""
+    speed = np.asarray(drive.ecs['engine_speed'], dtype=float)
+    head = drive.engine.head(SYNC_HEAD_S)
+    if len(head) < drive.engine.count:
+        sel = ecs_t <= head[-1]
+        ecs_t, speed = ecs_t[sel], speed[sel]
+    v = drive.vehicle
+    return estimate_ecs_offset(head, v.engine_teeth, v.engine_missing_teeth, ecs_t, speed)
+
+
 def replay(ds, params_file=None, use_prefilter: bool = True, ecs_sync: bool = True,
            progress=None, initial_alpha: Optional[float] = None,
            thresholds: Optional[QualityThresholds] = None, counted: Optional[dict] = None,
            counters: Optional[dict] = None) -> dict:
-    """Run the estimators over a loaded data set (:func:`.dataset_io.load_dataset`).
+    """Run the estimators over a data set: loaded (:func:`.dataset_io.load_dataset`) or spilled
+    (:func:`.drive_input.spill_dataset`, a :class:`~.drive_input.DriveInput`).
 
     ``counted`` (a CAN bridge's bag, :attr:`.bag_replay.BagDrive.counted`): the stamped edges with
-    their angles and bounds per sensor; the chain runs on them (:meth:`.EstimatorChain.run_angles`)
-    with ``counters`` for the quality gates, and the ECS stamps are taken as they are (the bridge
-    stamps ECS frames and pulses on one clock).
+    their angles and bounds per sensor; the chain runs on them with ``counters`` for the quality
+    gates, and the ECS stamps are taken as they are (the bridge stamps ECS frames and pulses on one
+    clock).
 
-    Returns a dict with 'columns' (the estimates), 'summary' (with the
-    quality verdict, :mod:`.quality`), 'verdict', 'dataset', 'contacts',
-    'vehicle', and for the plots 'truth' (or None), 'ecs_t' and 'ecs_u'.
+    Returns a dict with 'columns' (the estimates: a :class:`~.column_store.ColumnStore`, whose
+    ``close()`` deletes its file), 'size_table', 'summary' (with the quality verdict,
+    :mod:`.quality`), 'verdict', 'dataset', 'contacts', 'vehicle', and for the plots 'truth' (or
+    None), 'ecs_t' and 'ecs_u'.
 
     Raises
     ------
     DatasetError
         When the pulse and ECS logs share no time window.
     """
-    setup = _Setup(ds.vehicle, params_file, use_prefilter, initial_alpha, thresholds)
-    vehicle = setup.vehicle
-    ecs_t = np.asarray(ds.ecs['t'], dtype=float)
-    _check_common_window(ds.folder, _spans(ds, ecs_t))
+    drive = ds if isinstance(ds, DriveInput) else in_memory(ds)
+    setup = _Setup(drive.vehicle, params_file, use_prefilter, initial_alpha, thresholds)
+    ecs_t = np.asarray(drive.ecs['t'], dtype=float)
+    _check_common_window(drive.folder, _spans(drive, ecs_t))
     sync = None
-    if counted is None and ecs_sync and 'engine_speed' in ds.ecs and np.any(np.isfinite(ds.ecs['engine_speed'])):
-        sync = estimate_ecs_offset(ds.engine_t, vehicle.engine_teeth, vehicle.engine_missing_teeth,
-                                   ecs_t, np.asarray(ds.ecs['engine_speed'], dtype=float))
+    if counted is None and ecs_sync and 'engine_speed' in drive.ecs and np.any(np.isfinite(drive.ecs['engine_speed'])):
+        sync = _sync(drive, ecs_t)
         if sync.ok:
             ecs_t = ecs_t + sync.offset
-    spans = _spans(ds, ecs_t)
-    _check_common_window(ds.folder, spans)
-    chain = setup.chain()
-    ecs_u = np.asarray(ds.ecs['torque_request'], float)
-    if counted is None:
-        res = chain.run(ds.engine_t, ds.wheel_t, ecs_t, ecs_u, progress=progress)
-    else:
-        e, w = counted['engine'], counted['wheel']
-        res = chain.run_angles(e.t, e.angle, w.t, w.angle, ecs_t, ecs_u, engine_next=e.next_angle,
-                               wheel_next=w.next_angle, progress=progress, counters=counters)
-    verdict, summary = _finish(ds.folder, setup, chain, res, spans, ecs_t, ecs_u, sync,
-                               ds.has_engine_speed and ecs_sync and counted is None)
-    cols = res.columns
-    if ds.truth is not None:
-        tr = ds.truth
-        alpha_true = float(np.asarray(tr['alpha'])[0])
-        m = estimation_summary(tr['t'], tr['theta_b'], alpha_true, alpha_t=cols['t'],
-                               alpha_hat=cols['alpha_hat'], est_t=cols['t'],
-                               theta_b_hat=cols['theta_b_hat'],
-                               switch_times=traverse_switches(res.contacts))
-        summary['alpha_true'] = alpha_true
-        summary.update(m)
-        summary.update(converged_metrics(tr, alpha_true, cols, res.contacts, m))
-    return {'columns': cols, 'summary': summary, 'verdict': verdict, 'dataset': ds,
-            'contacts': res.contacts, 'vehicle': vehicle, 'truth': ds.truth,
-            'ecs_t': np.asarray(ds.ecs['t']), 'ecs_u': np.asarray(ds.ecs['torque_request'])}
+    spans = _spans(drive, ecs_t)
+    _check_common_window(drive.folder, spans)
+    ecs_u = np.asarray(drive.ecs['torque_request'], float)
+    feed = _feed_edge_times(drive.engine, drive.wheel, ecs_t, ecs_u) if counted is None else \
+        _feed_edges(counted, ecs_t, ecs_u, counters)
+    chain, res = _chain_run(setup, feed, progress)
+    try:
+        verdict, summary = _finish(drive.folder, setup, chain, res, spans, ecs_t, ecs_u, sync,
+                                   drive.has_engine_speed and ecs_sync and counted is None)
+        if drive.truth is not None:
+            summary.update(truth_metrics(drive.truth, res.columns, res.size_table, res.contacts))
+    except BaseException:
+        res.columns.close()
+        raise
+    return {'columns': res.columns, 'size_table': res.size_table, 'summary': summary, 'verdict': verdict,
+            'dataset': ds, 'contacts': res.contacts, 'vehicle': setup.vehicle, 'truth': drive.truth,
+            'ecs_t': np.asarray(drive.ecs['t']), 'ecs_u': np.asarray(drive.ecs['torque_request'])}
 
 
 def replay_can(log: CanLog, params_file=None, use_prefilter: bool = True, progress=None,
                initial_alpha: Optional[float] = None, thresholds: Optional[QualityThresholds] = None) -> dict:
     """Run the estimators over a decoded CAN log (:func:`.can_replay.read_can_log`).
 
-    The chain runs on the edges the bridge's core decoded (:meth:`.EstimatorChain.run_angles`, with each
-    Edge's ``next_angle`` as the prefilter's bound) and on the ECS_TORQUE samples at their receive times
-    (the pulse frames' clock: no ECS clock alignment). Same outputs as :func:`replay`, with the decode in
+    The chain runs on the edges the bridge's core decoded (each Edge's ``next_angle`` as the
+    prefilter's bound) and on the ECS_TORQUE samples at their receive times (the pulse frames' clock:
+    no ECS clock alignment). Same outputs as :func:`replay`, with the decode in
     ``summary['can_log']`` (see the module docstring); no truth.
 
     Returns
     -------
     dict
-        As :func:`replay` ('columns', 'summary', 'verdict', 'contacts', 'vehicle', 'truth' None, 'ecs_t',
-        'ecs_u'), and 'can_log'.
+        As :func:`replay` ('columns', 'size_table', 'summary', 'verdict', 'contacts', 'vehicle',
+        'truth' None, 'ecs_t', 'ecs_u'), and 'can_log'.
 
     Raises
     ------
@@ -351,16 +370,18 @@ def replay_can(log: CanLog, params_file=None, use_prefilter: bool = True, progre
     setup = _Setup(log.vehicle, params_file, use_prefilter, initial_alpha, thresholds)
     spans = log.spans()
     _check_common_window(log.path, spans)
-    chain = setup.chain()
-    e, w = log.edges['engine'], log.edges['wheel']
-    res = chain.run_angles(e.t, e.angle, w.t, w.angle, log.ecs_t, log.ecs_u, engine_next=e.next_angle,
-                           wheel_next=w.next_angle, progress=progress, counters=log.chain_counters)
-    verdict, summary = _finish(log.path, setup, chain, res, spans, log.ecs_t, log.ecs_u, None, False, log)
+    chain, res = _chain_run(setup, _feed_edges(log.edges, log.ecs_t, log.ecs_u, log.chain_counters), progress)
+    try:
+        verdict, summary = _finish(log.path, setup, chain, res, spans, log.ecs_t, log.ecs_u, None, False, log)
+    except BaseException:
+        res.columns.close()
+        raise
     summary['can_log'] = log.summary()
     summary['ecs_clock'] = 'ECS_TORQUE receive times, the clock of the pulse frames (no alignment)'
     summary['tooth_pattern'] = _pattern_note(log, setup.sections.get('prefilter') or {})
-    return {'columns': res.columns, 'summary': summary, 'verdict': verdict, 'contacts': res.contacts,
-            'vehicle': setup.vehicle, 'truth': None, 'ecs_t': log.ecs_t, 'ecs_u': log.ecs_u, 'can_log': log}
+    return {'columns': res.columns, 'size_table': res.size_table, 'summary': summary, 'verdict': verdict,
+            'contacts': res.contacts, 'vehicle': setup.vehicle, 'truth': None, 'ecs_t': log.ecs_t,
+            'ecs_u': log.ecs_u, 'can_log': log}
 
 
 def _pattern_note(log: CanLog, prefilter: dict) -> dict:
@@ -421,10 +442,12 @@ def _can_frames_check(log: CanLog, th: QualityThresholds) -> Check:
 _CSV_CHUNK = 20_000
 
 
-def _write_csv(path: Path, cols: dict, quality: str = 'ok') -> None:
-    """``estimates.csv`` (``NAME.part``, renamed when complete), written ``_CSV_CHUNK`` rows at a time:
-    a one-hour drive's 3.6 million rows are not held as text at once."""
-    n = len(cols['t'])
+def _write_csv(path: Path, cols, quality: str = 'ok') -> None:
+    """``estimates.csv`` (``NAME.part``, renamed when complete), written ``_CSV_CHUNK`` rows at a time
+    from the columns (a column store, or a dict of arrays): a one-hour drive's 3.6 million rows are
+    never held at once."""
+    if not hasattr(cols, 'chunks'):
+        cols = MemoryColumns(cols)
     num = [c for c in OUTPUT_COLUMNS if c not in ('size_mode', 'state_mode')]
     fmt = ['%.6f'] + ['%.9g'] * (len(num) - 1)
     idx = {c: k for k, c in enumerate(num)}
@@ -436,13 +459,12 @@ def _write_csv(path: Path, cols: dict, quality: str = 'ok') -> None:
             f.write('# quality: invalid (see summary.json quality_reasons); these estimates '
                     'are not to be used as they are\n')
         f.write(','.join(OUTPUT_COLUMNS) + '\n')
-        for a in range(0, n, _CSV_CHUNK):
-            b = min(a + _CSV_CHUNK, n)
-            size_mode = np.asarray(cols['size_mode'][a:b], dtype=int)
-            state_mode = np.asarray(cols['state_mode'][a:b], dtype=int)
-            data = np.column_stack([np.asarray(cols[c][a:b]) for c in num])
+        for chunk in cols.chunks(rows=_CSV_CHUNK):
+            size_mode = np.asarray(chunk['size_mode'], dtype=int)
+            state_mode = np.asarray(chunk['state_mode'], dtype=int)
+            data = np.column_stack([np.asarray(chunk[c]) for c in num])
             lines = []
-            for j in range(b - a):
+            for j in range(len(data)):
                 row = [fmt[idx[c]] % data[j, idx[c]] if c in idx else
                        (MODES[size_mode[j]] if c == 'size_mode' else
                         ('contact' if state_mode[j] else 'backlash')) for c in OUTPUT_COLUMNS]
@@ -451,25 +473,39 @@ def _write_csv(path: Path, cols: dict, quality: str = 'ok') -> None:
     os.replace(tmp, path)
 
 
-def _plots(out: Path, result: dict, baseline: Optional[dict]) -> list:
+#: truth margin around a plot window (s): np.interp of the estimates' instants takes the same truth
+#: neighbours from the window as from the whole truth (1 kHz)
+_TRUTH_MARGIN = 0.01
+
+
+def _plots(out: Path, result: dict, baseline) -> list:
+    """The PNGs: the whole-drive plots from the columns' plot view (decimated beyond
+    :data:`~.column_store.PLOT_POINTS` rows), the traverse plots from windows of the columns."""
     from . import plots
     cols = result['columns']
-    truth = result['truth']
-    alpha_true = float(truth['alpha'][0]) if truth is not None else None
+    if not hasattr(cols, 'view'):
+        cols = MemoryColumns(cols)
+    truth = memory_truth(result['truth'])
+    if baseline is not None and not hasattr(baseline, 'window'):
+        baseline = MemoryColumns(baseline)
+    alpha_true = (truth.first()['alpha'] if truth is not None else None)
     trav = result['summary'].get('traverses') or []
     t_contacts = [tv['t_contact'] for tv in trav] if trav else []
-    paths = [plots.plot_alpha(cols, out / 'alpha.png', alpha_true, t_contacts,
+    view = cols.view()
+    paths = [plots.plot_alpha(view, out / 'alpha.png', alpha_true, t_contacts,
                               result['summary']['alpha_uncertainty'], result['summary']['quality']),
-             plots.plot_startup(cols, out / 'startup.png', alpha_true),
-             plots.plot_switching(cols, out / 'switching.png', np.asarray(result['ecs_t']),
+             plots.plot_startup(view, out / 'startup.png', alpha_true),
+             plots.plot_switching(view, out / 'switching.png', np.asarray(result['ecs_t']),
                                   np.asarray(result['ecs_u']))]
+    del view
     if truth is not None and trav:
         # a converged traverse late in the drive, as the thesis shows
         tv = trav[len(trav) * 3 // 4]
-        w = (tv['t_enter'] - 0.1, tv['t_contact'] + 0.1)
-        paths.append(plots.plot_theta_b(cols, truth, out / 'theta_b.png', w, alpha_true, baseline))
-        w2 = (tv['t_enter'] - 1.0, tv['t_contact'] + 1.0)
-        paths.append(plots.plot_theta_d(cols, truth, out / 'theta_d.png', w2, alpha_true, baseline))
+        for name, half, fn in (('theta_b.png', 0.1, plots.plot_theta_b), ('theta_d.png', 1.0, plots.plot_theta_d)):
+            w = (tv['t_enter'] - half, tv['t_contact'] + half)
+            tw = truth.window(w[0] - _TRUTH_MARGIN, w[1] + _TRUTH_MARGIN)
+            paths.append(fn(cols.window(*w), tw, out / name, w, alpha_true,
+                            None if baseline is None else baseline.window(*w)))
     return paths
 
 
@@ -656,6 +692,20 @@ def replay_input(path: Path, out: Path, *, vehicle: Optional[Path] = None, dbc: 
     check_input_options(path, vehicle, dbc)
     if thresholds is None:
         thresholds = load_thresholds()
+    cleanup = []        # the spilled inputs and the column stores, deleted at the end
+    try:
+        return _replay_one(path, out, cleanup, vehicle=vehicle, dbc=dbc, params=params, thresholds=thresholds,
+                           initial_alpha=initial_alpha, use_prefilter=use_prefilter, ecs_sync=ecs_sync,
+                           compare_no_prefilter=compare_no_prefilter, plots=plots, force=force, quiet=quiet,
+                           node_path=node_path)
+    finally:
+        for c in cleanup:
+            c.close()
+
+
+def _replay_one(path: Path, out: Path, cleanup: list, *, vehicle, dbc, params, thresholds, initial_alpha,
+                use_prefilter, ecs_sync, compare_no_prefilter, plots, force, quiet, node_path) -> dict:
+    """:func:`replay_input`'s work; what is to be deleted at the end goes into ``cleanup``."""
     wall = wall0 = time.monotonic()
     prog = None
     if not quiet:
@@ -675,26 +725,29 @@ def replay_input(path: Path, out: Path, *, vehicle: Optional[Path] = None, dbc: 
     else:
         if is_bag(path):
             bag = read_bag(path, vehicle)       # validates every message first
-            ds = bag.dataset
+            drive = in_memory(bag.dataset)
             if not quiet:
                 _print_bag(bag)
         else:
-            ds = load_dataset(path, vehicle_file=vehicle)  # validates everything first
-        duration = float(ds.engine_t[-1] - ds.engine_t[0]) if len(ds.engine_t) else 0.0
+            drive = spill_dataset(path, vehicle_file=vehicle)  # validates everything first, keeps blocks
+        cleanup.append(drive)
+        duration = drive.engine.last - drive.engine.first if drive.engine.count else 0.0
         if not quiet:
-            prog = Progress(float(ds.engine_t[-1]), 'replaying')
+            prog = Progress(drive.engine.last, 'replaying')
 
         counted = bag.counted if bag is not None else None
         counters = bag.chain_counters() if bag is not None else None
 
         def run(prefilter, progress):
-            return replay(ds, params, prefilter, ecs_sync, progress, initial_alpha, thresholds, counted, counters)
+            return replay(drive, params, prefilter, ecs_sync, progress, initial_alpha, thresholds, counted, counters)
     result = run(use_prefilter, prog)
+    cleanup.append(result['columns'])
     if prog is not None:
         prog(prog.total)  # the last line (the chain reports whole seconds only)
     baseline = None
     if compare_no_prefilter:
         baseline = run(False, None)
+        cleanup.append(baseline['columns'])
         result['summary']['without_prefilter'] = {
             k: baseline['summary'].get(k) for k in ('alpha_hat', 'alpha_error', 'theta_b_rms_error',
                                                     'contact_time_error_median',
@@ -723,6 +776,7 @@ def replay_input(path: Path, out: Path, *, vehicle: Optional[Path] = None, dbc: 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point; returns the exit code (0 ok/degraded, 3 invalid or a drive of a batch failed, 2 bad input)."""
     args = build_parser().parse_args(argv)
+    return_freed_memory()       # a long drive's passing blocks must not pile up in the process
     from . import batch  # (imports the batch machinery only here)
     if batch.is_batch(args.input):
         return batch.main_batch(args)

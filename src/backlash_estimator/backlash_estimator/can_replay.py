@@ -48,6 +48,7 @@ edges that is (the ABS wheel below ~1000 edges/s: all).
 from __future__ import annotations
 
 import dataclasses
+from array import array
 import math
 import sys
 import time
@@ -81,9 +82,8 @@ def is_can_log(path: Union[str, Path]) -> bool:
     return p.suffix.lower() in CAN_LOG_EXTENSIONS and not p.is_dir()
 
 
-@dataclasses.dataclass
 class SensorEdges:
-    """The stamped edges of one sensor.
+    """The stamped edges of one sensor: arrays, or a column store on disk (a long log, read in blocks).
 
     Attributes
     ----------
@@ -94,11 +94,50 @@ class SensorEdges:
     next_angle : ndarray of float
         The prefilter's bound after each edge: the next stamped edge's angle, or for the
         latest of a frame the next real tooth's (rad).
+    count : int
+        Edges.
+    first, last : float
+        First and last edge time (s; NaN without edges).
+
+    With a store, ``t``, ``angle`` and ``next_angle`` load the whole column (8 bytes an edge);
+    :meth:`blocks` gives the edges a block at a time.
     """
 
-    t: np.ndarray
-    angle: np.ndarray
-    next_angle: np.ndarray
+    _COLUMNS = ('t', 'angle', 'next_angle')
+
+    def __init__(self, t=None, angle=None, next_angle=None, *, store=None):
+        self._store = store
+        if store is None:
+            self._cols = {'t': np.asarray(t, dtype=float), 'angle': np.asarray(angle, dtype=float),
+                          'next_angle': np.asarray(next_angle, dtype=float)}
+            self.count = len(self._cols['t'])
+            self.first = float(self._cols['t'][0]) if self.count else math.nan
+            self.last = float(self._cols['t'][-1]) if self.count else math.nan
+        else:
+            self.count = store.rows
+            self.first = store.first()['t'] if self.count else math.nan
+            self.last = store.last()['t'] if self.count else math.nan
+
+    def _col(self, name: str) -> np.ndarray:
+        return self._cols[name] if self._store is None else self._store[name]
+
+    t = property(lambda self: self._col('t'))
+    angle = property(lambda self: self._col('angle'))
+    next_angle = property(lambda self: self._col('next_angle'))
+
+    def blocks(self):
+        """(t, angle, next_angle) arrays in time order: all at once, or a store's blocks."""
+        if self._store is None:
+            yield self._cols['t'], self._cols['angle'], self._cols['next_angle']
+            return
+        from .drive_input import EDGE_BLOCK
+        for c in self._store.chunks(rows=EDGE_BLOCK):
+            yield c['t'], c['angle'], c['next_angle']
+
+    def close(self) -> None:
+        """Delete the store's file (nothing for arrays)."""
+        if self._store is not None:
+            self._store.close()
 
 
 @dataclasses.dataclass
@@ -152,6 +191,11 @@ class CanLog:
     timestamps_backwards: int = 0
     wall_s: float = 0.0
 
+    def close(self) -> None:
+        """Delete the spilled edges (idempotent)."""
+        for e in self.edges.values():
+            e.close()
+
     def stamped_share(self, sensor: str) -> float:
         """Stamped edges / edges counted of a sensor (-): the share the estimators see one by one."""
         stamped = int(self.health.get(f'edges_{sensor}', 0))
@@ -160,7 +204,7 @@ class CanLog:
 
     def spans(self) -> dict:
         """First and last time (s, from the origin) of the decoded edges and ECS samples, by frame name."""
-        out = {frame: (float(self.edges[s].t[0]), float(self.edges[s].t[-1]))
+        out = {frame: (self.edges[s].first, self.edges[s].last)
                for s, frame in (('engine', 'ENGINE_PULSES'), ('wheel', 'WHEEL_PULSES'))}
         out['ECS_TORQUE'] = (float(self.ecs_t[0]), float(self.ecs_t[-1]))
         return out
@@ -173,7 +217,7 @@ class CanLog:
                 'rejected_frames': list(self.rejected_frames),
                 'timestamps_backwards': self.timestamps_backwards,
                 'stamped_share': {s: self.stamped_share(s) for s in _SENSORS},
-                'edges': {s: int(len(self.edges[s].t)) for s in _SENSORS},
+                'edges': {s: int(self.edges[s].count) for s in _SENSORS},
                 'ecs_samples': int(len(self.ecs_t)), 'decode_wall_s': self.wall_s}
 
 
@@ -244,89 +288,115 @@ def read_can_log(path: Union[str, Path], vehicle: Vehicle, dbc: Union[str, Path,
         raise ValueError(f'drain_every must be within [1, 5000] frames, got {drain_every!r}')
     # python-can and cantools only when a log is read (0.15 s of import for the data-set replay otherwise)
     from backlash_common.can_codec import default_dbc_path, load_dbc
-
-    from .can_bridge_core import CanBridgeCore
     dbc_path = Path(dbc) if dbc is not None else default_dbc_path()
-    db = load_dbc(dbc_path)
-    now = [0]
-    core = CanBridgeCore(db, vehicle, now_ns=lambda: now[0])
-    dec = core.decoder
-    edges: Dict[str, list] = {s: [] for s in _SENSORS}
-    ecs: list = []
-    rejected: List[dict] = []
-    n = 0
-    backwards = 0
-    origin: Optional[float] = None
-    last = -math.inf
-    rejects = 0
-    seen = dict(dec.counters)
-    next_report = wall + progress_every
+    decode = _LogDecode(path, load_dbc(dbc_path), vehicle)
+    try:
+        decode.read(int(drain_every), progress, progress_every)
+        log = decode.log(dbc_path, wall)
+        _check_usable(log)
+    except BaseException:
+        decode.close()
+        raise
+    return log
 
-    def drain() -> None:
+
+class _LogDecode:
+    """The frames of a log through :class:`CanBridgeCore`; the decoded edges into stores at each drain
+    (a one-hour log has millions of edges: they never sit in memory as objects)."""
+
+    def __init__(self, path: Path, db, vehicle: Vehicle):
+        from .can_bridge_core import CanBridgeCore
+        from .column_store import ColumnStore
+        self.path, self.vehicle = path, vehicle
+        self.now = [0]
+        self.core = CanBridgeCore(db, vehicle, now_ns=lambda: self.now[0])
+        self.stores = {s: ColumnStore(SensorEdges._COLUMNS) for s in _SENSORS}
+        self.ecs_ns, self.ecs_u, self.ecs_tq = array('q'), array('d'), array('d')
+        self.rejected: List[dict] = []
+        self.frames = 0
+        self.backwards = 0
+        self.origin: Optional[float] = None
+
+    def drain(self) -> None:
+        core, o = self.core, (0.0 if self.origin is None else self.origin)
         for sensor in core.chains:              # a second wheel (WHEEL2_PULSES) is drained, not used
             taken = core.take_edges(sensor)
-            if sensor in edges:
-                edges[sensor].extend(taken)
-        ecs.extend(core.take_ecs())
+            if sensor in self.stores and taken:
+                self.stores[sensor].append(np.column_stack([
+                    np.array([x.stamp_ns for x in taken], dtype=np.int64) * 1e-9 - o,
+                    np.array([x.angle for x in taken], dtype=float),
+                    np.array([x.next_angle for x in taken], dtype=float)]))
+        for x in core.take_ecs():
+            self.ecs_ns.append(x.stamp_ns)
+            self.ecs_u.append(x.torque_request)
+            self.ecs_tq.append(x.engine_torque)
         core.take_pedal()
 
-    reader = _reader(path)
-    try:
-        it = iter(reader)
-        while True:
-            try:
-                msg = next(it)
-            except StopIteration:
-                break
-            except Exception as exc:  # noqa: BLE001 - a truncated BLF, a malformed line, ...
-                raise CanLogError(f'{path}: unreadable after frame {n}: {type(exc).__name__}: {exc}') from None
-            n += 1
-            ts = float(msg.timestamp)
-            if origin is None:
-                origin = math.floor(ts) if ts > 0 else 0.0
-            if ts < last:
-                backwards += 1
-            last = ts
-            now[0] = round(ts * 1e9)
-            core.on_message_received(msg)
-            total = sum(dec.counters.values())
-            if total != rejects:
-                rejects = total
-                if len(rejected) < MAX_LISTED_REJECTS:
-                    reason = next(k for k, v in dec.counters.items() if v != seen[k])
-                    rejected.append({'frame': n, 't_s': ts, 'id': f'0x{msg.arbitration_id:03X}', 'reason': reason})
-                seen = dict(dec.counters)
-            if n % drain_every == 0:
-                drain()
-                if progress is not None and time.monotonic() >= next_report:
-                    progress(n, ts - origin)
-                    next_report = time.monotonic() + progress_every
-    finally:
-        reader.stop()
-    drain()
-    values, problems = core.health(now[0])
-    overflow = {k: v for k, v in values.items() if k.startswith('queue_overflow_') and v}
-    if overflow:
-        raise RuntimeError(f'{path}: CanBridgeCore queues overflowed while reading ({overflow}): drain more often')
-    if values['handler_errors']:
-        raise RuntimeError(f'{path}: CanBridgeCore failed on {values["handler_errors"]} frames: '
-                           f'{values["last_handler_error"]}')
-    origin = 0.0 if origin is None else origin
-    sensors = {}
-    for sensor in _SENSORS:
-        e = edges[sensor]
-        sensors[sensor] = SensorEdges(np.array([x.stamp_ns for x in e], dtype=np.int64) * 1e-9 - origin,
-                                      np.array([x.angle for x in e], dtype=float),
-                                      np.array([x.next_angle for x in e], dtype=float))
-    log = CanLog(path=path, dbc_path=dbc_path, vehicle=vehicle, time_origin=origin, edges=sensors,
-                 ecs_t=np.array([s.stamp_ns for s in ecs], dtype=np.int64) * 1e-9 - origin,
-                 ecs_u=np.array([s.torque_request for s in ecs], dtype=float),
-                 ecs_torque=np.array([s.engine_torque for s in ecs], dtype=float),
-                 frames=n, health=values, problems=problems, rejected_frames=rejected,
-                 chain_counters=_chain_counters(core), timestamps_backwards=backwards,
-                 wall_s=time.monotonic() - wall)
-    _check_usable(log)
-    return log
+    def read(self, drain_every: int, progress, progress_every: float) -> None:
+        path, core = self.path, self.core
+        dec = core.decoder
+        last, rejects = -math.inf, 0
+        seen = dict(dec.counters)
+        next_report = time.monotonic() + progress_every
+        reader = _reader(path)
+        try:
+            it = iter(reader)
+            while True:
+                try:
+                    msg = next(it)
+                except StopIteration:
+                    break
+                except Exception as exc:  # noqa: BLE001 - a truncated BLF, a malformed line, ...
+                    raise CanLogError(f'{path}: unreadable after frame {self.frames}: {type(exc).__name__}: '
+                                      f'{exc}') from None
+                self.frames += 1
+                n = self.frames
+                ts = float(msg.timestamp)
+                if self.origin is None:
+                    self.origin = math.floor(ts) if ts > 0 else 0.0
+                if ts < last:
+                    self.backwards += 1
+                last = ts
+                self.now[0] = round(ts * 1e9)
+                core.on_message_received(msg)
+                total = sum(dec.counters.values())
+                if total != rejects:
+                    rejects = total
+                    if len(self.rejected) < MAX_LISTED_REJECTS:
+                        reason = next(k for k, v in dec.counters.items() if v != seen[k])
+                        self.rejected.append({'frame': n, 't_s': ts, 'id': f'0x{msg.arbitration_id:03X}',
+                                              'reason': reason})
+                    seen = dict(dec.counters)
+                if n % drain_every == 0:
+                    self.drain()
+                    if progress is not None and time.monotonic() >= next_report:
+                        progress(n, ts - self.origin)
+                        next_report = time.monotonic() + progress_every
+        finally:
+            reader.stop()
+        self.drain()
+
+    def log(self, dbc_path: Path, wall: float) -> CanLog:
+        values, problems = self.core.health(self.now[0])
+        overflow = {k: v for k, v in values.items() if k.startswith('queue_overflow_') and v}
+        if overflow:
+            raise RuntimeError(f'{self.path}: CanBridgeCore queues overflowed while reading ({overflow}): drain '
+                               'more often')
+        if values['handler_errors']:
+            raise RuntimeError(f'{self.path}: CanBridgeCore failed on {values["handler_errors"]} frames: '
+                               f'{values["last_handler_error"]}')
+        origin = 0.0 if self.origin is None else self.origin
+        ecs_ns = np.frombuffer(self.ecs_ns, dtype=np.int64) if len(self.ecs_ns) else np.zeros(0, dtype=np.int64)
+        return CanLog(path=self.path, dbc_path=dbc_path, vehicle=self.vehicle, time_origin=origin,
+                      edges={s: SensorEdges(store=st) for s, st in self.stores.items()},
+                      ecs_t=ecs_ns * 1e-9 - origin, ecs_u=np.array(self.ecs_u, dtype=float),
+                      ecs_torque=np.array(self.ecs_tq, dtype=float), frames=self.frames, health=values,
+                      problems=problems, rejected_frames=self.rejected, chain_counters=_chain_counters(self.core),
+                      timestamps_backwards=self.backwards, wall_s=time.monotonic() - wall)
+
+    def close(self) -> None:
+        for st in self.stores.values():
+            st.close()
 
 
 def _check_usable(log: CanLog) -> None:
@@ -334,13 +404,13 @@ def _check_usable(log: CanLog) -> None:
     h = log.health
     missing = []
     for sensor, frame in (('engine', 'ENGINE_PULSES'), ('wheel', 'WHEEL_PULSES')):
-        if len(log.edges[sensor].t) < 3:
+        if log.edges[sensor].count < 3:
             why = f'{h.get(f"accepted_{frame}", 0)} {frame} frames accepted'
             if sensor == 'engine' and log.vehicle.engine_missing_teeth:
                 why += (f', {log.chain_counters["engine_waiting_for_sync"]} stamped edges waiting for the '
                         f'{log.vehicle.engine_teeth}-{log.vehicle.engine_missing_teeth} gap phase (found only at '
                         'low speed, fewer than one edge per frame; vehicle file right?)')
-            missing.append(f'{len(log.edges[sensor].t)} {sensor} edges decoded ({why})')
+            missing.append(f'{log.edges[sensor].count} {sensor} edges decoded ({why})')
     if len(log.ecs_t) < 1:
         missing.append(f'no ECS_TORQUE sample ({h.get("accepted_ECS_TORQUE", 0)} frames accepted)')
     if missing:

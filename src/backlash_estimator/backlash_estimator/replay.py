@@ -251,37 +251,43 @@ def _chain_run(setup: _Setup, feed, progress) -> tuple:
     return chain, chain.result(loop, counters, columns=store)
 
 
+def _interleave(loop, blocks: dict, push) -> None:
+    """Give the loop both sensors' blocks, the sensor that reaches less far first (the loop runs what
+    each piece completes), then end it. ``push(sensor, block)``; a block's first item is its stamps."""
+    reached = {name: -math.inf for name in blocks}
+    while blocks:
+        sensor = min(blocks, key=reached.get)
+        block = next(blocks[sensor], None)
+        if block is None:
+            del blocks[sensor]
+            continue
+        push(sensor, block)
+        reached[sensor] = float(block[0][-1])
+        loop.run()
+    loop.end()
+
+
 def _feed_edge_times(engine: Edges, wheel: Edges, ecs_t: np.ndarray, ecs_u: np.ndarray):
-    """Feed of raw edge stamps: the ECS log at once, then the two sensors' blocks, the one that
-    reaches less far first (the loop runs what each piece completes); the decoders' counters."""
+    """Feed of raw edge stamps (a data set): the ECS log at once, the edge blocks decoded by the chain;
+    returns the decoders' counters."""
     def feed(loop) -> dict:
         loop.push_ecs(ecs_t, ecs_u)
-        blocks = {'engine': engine.blocks(), 'wheel': wheel.blocks()}
-        reached = {'engine': -math.inf, 'wheel': -math.inf}
-        while blocks:
-            sensor = min(blocks, key=reached.get)
-            block = next(blocks[sensor], None)
-            if block is None:
-                del blocks[sensor]
-                continue
-            loop.push_edge_times(sensor, block)
-            reached[sensor] = float(block[-1])
-            loop.run()
-        loop.end()
+        _interleave(loop, {'engine': ((b,) for b in engine.blocks()), 'wheel': ((b,) for b in wheel.blocks())},
+                    lambda sensor, block: loop.push_edge_times(sensor, block[0]))
         return loop.decoder_counters()
     return feed
 
 
 def _feed_edges(edges: dict, ecs_t: np.ndarray, ecs_u: np.ndarray, counters: Optional[dict]):
-    """Feed of decoded edges (a CAN log's or a bridge bag's: time, angle, next angle per sensor)."""
+    """Feed of decoded edges (a CAN log's or a bridge bag's :class:`~.can_replay.SensorEdges`: time,
+    angle, next angle), a block at a time; returns ``counters``."""
     def feed(loop) -> Optional[dict]:
-        for name in ('engine', 'wheel'):
-            check_edges(name, edges[name].t, edges[name].angle, edges[name].next_angle)
         loop.push_ecs(ecs_t, ecs_u)
-        for name in ('engine', 'wheel'):
-            e = edges[name]
-            loop.push_edges(name, e.t, e.angle, e.next_angle)
-        loop.end()
+
+        def push(sensor, block):
+            check_edges(sensor, *block)
+            loop.push_edges(sensor, *block)
+        _interleave(loop, {name: edges[name].blocks() for name in ('engine', 'wheel')}, push)
         return counters
     return feed
 
@@ -714,8 +720,9 @@ def _replay_one(path: Path, out: Path, cleanup: list, *, vehicle, dbc, params, t
     if is_can_log(path):
         log = read_can_log(path, load_vehicle(vehicle, purpose='offline'), dbc,
                            progress=None if quiet else print_progress)
-        t_last = float(log.edges['engine'].t[-1])
-        duration = t_last - float(log.edges['engine'].t[0])
+        cleanup.append(log)
+        t_last = log.edges['engine'].last
+        duration = t_last - log.edges['engine'].first
         if not quiet:
             _print_can(log)
             prog = Progress(t_last, 'replaying')

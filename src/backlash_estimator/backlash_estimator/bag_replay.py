@@ -1,8 +1,9 @@
 """A recorded rosbag2 bag as the estimator chain's input (``replay BAG``).
 
 The bag's sensor and ECS topics (:data:`~backlash_common.bag_topics.ESTIMATOR_INPUTS`) become a
-:class:`~.dataset_io.Dataset`, the same object a raw pulse data set folder gives, so the offline
-replay runs the very same path (prefilters, size and state estimators, quality verdict, plots):
+:class:`~.drive_input.DriveInput`, the same object a raw pulse data set folder gives (the edges and
+the truth spilled to column stores on disk as they are read: a long bag is held in blocks), so the
+offline replay runs the very same path (prefilters, size and state estimators, quality verdict, plots):
 
 - ``powertrain/engine/pulses``, ``powertrain/wheel/pulses`` (PulseEvents batches): the edges'
   stamps (``edge_stamps_ns``), in message order, form ``engine_t`` / ``wheel_t``; the tooth counts
@@ -38,7 +39,8 @@ from backlash_common.bag import BagError, open_bag
 from backlash_common.bag_topics import ESTIMATOR_INPUTS
 from backlash_common.vehicle import Vehicle, load_vehicle, reference_vehicle_path
 
-from .dataset_io import Dataset, DatasetError
+from .dataset_io import DatasetError
+from .drive_input import DriveInput, Edges
 
 __all__ = ['BagDrive', 'read_bag', 'bag_summary']
 
@@ -51,8 +53,9 @@ class BagDrive:
 
     Attributes
     ----------
-    dataset : Dataset
-        Edges, ECS log, vehicle and (if recorded) truth, times in s from ``time_origin_ns``.
+    dataset : DriveInput
+        Edges, ECS log, vehicle and (if recorded) truth, times in s from ``time_origin_ns``; the edges
+        and the truth in column stores on disk (:meth:`close` deletes them).
     time_origin_ns : int
         The stamp (ns) that is t = 0.
     topics : dict
@@ -70,13 +73,17 @@ class BagDrive:
         any bag: ``'ecs'``, the ECS samples dropped for a stamp not after the previous one (absent: none).
     """
 
-    dataset: Dataset
+    dataset: DriveInput
     time_origin_ns: int
     topics: Dict[str, tuple]
     recovered: str
     live_size: Optional[Dict[str, np.ndarray]]
     counted: Optional[dict] = None
     dropped: Dict[str, int] = dataclasses.field(default_factory=dict)
+
+    def close(self) -> None:
+        """Delete the spilled edges and truth (idempotent)."""
+        self.dataset.close()
 
     def chain_counters(self) -> dict:
         """Counters of a counted bag for the quality gates (``engine_counted``: the tooth indexes came
@@ -85,7 +92,7 @@ class BagDrive:
             return {}
         out = {}
         for sensor, e in self.counted.items():
-            out.update({f'{sensor}_accepted': int(len(e.t)), f'{sensor}_counted': 1, f'{sensor}_lost': 0,
+            out.update({f'{sensor}_accepted': int(e.count), f'{sensor}_counted': 1, f'{sensor}_lost': 0,
                         f'{sensor}_spurious': 0, f'{sensor}_duplicates': 0,
                         f'{sensor}_backwards': int(self.dropped.get(sensor, 0))})
         return out
@@ -95,60 +102,107 @@ def _stamp(msg) -> int:
     return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
 
 
-def _edges(reader, topic: str, vehicle: Vehicle, sensor: str, dropped: Optional[dict] = None) -> tuple:
-    """The edge stamps (ns) of a pulse topic, and the sender's tooth indexes (None: every edge stamped).
+class _Spill:
+    """Edge rows into a column store a batch at a time (t s from the origin; with tooth indexes also the
+    angle and the next real tooth's angle, as :func:`counted_edges`)."""
 
-    Counted pulses: an edge not after the previous one in stamp or tooth index (the bridge's clock
-    mapping corrected backwards, a repeated frame) is dropped, as the node drops it, and counted in
-    ``dropped[sensor]``; every edge stamped: an error naming the message.
+    def __init__(self, vehicle: Vehicle, sensor: str):
+        self.teeth = vehicle.engine_teeth if sensor == 'engine' else vehicle.wheel_teeth
+        self.missing = vehicle.engine_missing_teeth if sensor == 'engine' else 0
+        self.parts, self.teeth_parts, self.n = [], [], 0
+        self.store = None
+        self.counted = None
+
+    def add(self, stamps: np.ndarray, teeth: Optional[np.ndarray]) -> None:
+        self.parts.append(stamps)
+        if teeth is not None:
+            self.teeth_parts.append(teeth)
+        self.n += len(stamps)
+
+    def flush(self, origin: Optional[int], force: bool = False) -> None:
+        if origin is None or not self.parts or (self.n < 65536 and not force):
+            return
+        from .column_store import ColumnStore
+        t = (np.concatenate(self.parts) - origin) * 1e-9
+        if self.counted:
+            e = counted_edges(t, np.concatenate(self.teeth_parts), self.teeth, self.missing)
+            rows = np.column_stack([e.t, e.angle, e.next_angle])
+        else:
+            rows = t[:, None]
+        if self.store is None:
+            self.store = ColumnStore(('t', 'angle', 'next_angle') if self.counted else ('t',))
+        self.store.append(rows)
+        self.parts, self.teeth_parts, self.n = [], [], 0
+
+
+def _edges(reader, topic: str, vehicle: Vehicle, sensor: str, dropped: Optional[dict] = None,
+           origin: Optional[int] = None) -> tuple:
+    """The edges of a pulse topic in a column store, the bag's time origin (ns) and whether the sender
+    gave tooth indexes (counted pulses; else every edge stamped).
+
+    ``origin``: t = 0 (ns); None: the first edge's second (the engine topic sets it). Counted pulses: an
+    edge not after the previous one in stamp or tooth index (the bridge's clock mapping corrected
+    backwards, a repeated frame) is dropped, as the node drops it, and counted in ``dropped[sensor]``;
+    every edge stamped: an error naming the message.
     """
     want = (vehicle.engine_teeth, vehicle.engine_missing_teeth) if sensor == 'engine' else \
         (vehicle.wheel_teeth, 0)
-    parts, teeth = [], []
+    spill = _Spill(vehicle, sensor)
     last = last_tooth = None
     counted = None
     n_dropped = 0
-    for k, m in enumerate(reader.messages([topic])):
-        msg = m.msg
-        if (int(msg.teeth), int(msg.missing_teeth)) != want and sensor == 'engine' or \
-                sensor == 'wheel' and int(msg.teeth) != want[0]:
-            raise DatasetError(f'{reader.path}: {topic} message {k}: a {msg.teeth}-tooth wheel with '
-                               f'{msg.missing_teeth} missing teeth, the vehicle file says {want[0]} and {want[1]}')
-        s = np.asarray(msg.edge_stamps_ns, dtype=np.int64)
-        if len(s) == 0:
-            continue
-        has_teeth = len(msg.edge_teeth) > 0
-        if counted is None:
-            counted = has_teeth
-        elif has_teeth != counted:
-            raise DatasetError(f'{reader.path}: {topic} message {k} (seq {msg.seq}) '
-                               + ('gives' if has_teeth else 'lacks') + ' tooth indexes (edge_teeth), the messages '
-                               'before it ' + ('did not' if has_teeth else 'did') + ': two senders on one topic?')
-        if has_teeth:
-            n = np.asarray(msg.edge_teeth, dtype=np.int64)
-            if len(n) != len(s):
-                raise DatasetError(f'{reader.path}: {topic} message {k} (seq {msg.seq}): {len(n)} tooth indexes '
-                                   f'for {len(s)} edges')
-            keep = []
-            for j in range(len(s)):
-                if (last is None or s[j] > last) and (last_tooth is None or n[j] > last_tooth):
-                    keep.append(j)
-                    last, last_tooth = int(s[j]), int(n[j])
-            n_dropped += len(s) - len(keep)
-            if keep:
-                teeth.append(n[keep])
-                parts.append(s[keep])
-            continue
-        if np.any(np.diff(s) <= 0) or (last is not None and s[0] <= last):
-            raise DatasetError(f'{reader.path}: {topic} message {k} (seq {msg.seq}): edge stamps not strictly '
-                               'increasing')
-        last = int(s[-1])
-        parts.append(s)
-    if not parts:
-        raise DatasetError(f'{reader.path}: {topic} holds no tooth edge')
+    try:
+        for k, m in enumerate(reader.messages([topic])):
+            msg = m.msg
+            if (int(msg.teeth), int(msg.missing_teeth)) != want and sensor == 'engine' or \
+                    sensor == 'wheel' and int(msg.teeth) != want[0]:
+                raise DatasetError(f'{reader.path}: {topic} message {k}: a {msg.teeth}-tooth wheel with '
+                                   f'{msg.missing_teeth} missing teeth, the vehicle file says {want[0]} and {want[1]}')
+            s = np.asarray(msg.edge_stamps_ns, dtype=np.int64)
+            if len(s) == 0:
+                continue
+            has_teeth = len(msg.edge_teeth) > 0
+            if counted is None:
+                counted = spill.counted = has_teeth
+            elif has_teeth != counted:
+                raise DatasetError(f'{reader.path}: {topic} message {k} (seq {msg.seq}) '
+                                   + ('gives' if has_teeth else 'lacks') + ' tooth indexes (edge_teeth), the '
+                                   'messages before it ' + ('did not' if has_teeth else 'did')
+                                   + ': two senders on one topic?')
+            if has_teeth:
+                n = np.asarray(msg.edge_teeth, dtype=np.int64)
+                if len(n) != len(s):
+                    raise DatasetError(f'{reader.path}: {topic} message {k} (seq {msg.seq}): {len(n)} tooth '
+                                       f'indexes for {len(s)} edges')
+                keep = []
+                for j in range(len(s)):
+                    if (last is None or s[j] > last) and (last_tooth is None or n[j] > last_tooth):
+                        keep.append(j)
+                        last, last_tooth = int(s[j]), int(n[j])
+                n_dropped += len(s) - len(keep)
+                if not keep:
+                    continue
+                s, n = s[keep], n[keep]
+            else:
+                if np.any(np.diff(s) <= 0) or (last is not None and s[0] <= last):
+                    raise DatasetError(f'{reader.path}: {topic} message {k} (seq {msg.seq}): edge stamps not '
+                                       'strictly increasing')
+                last = int(s[-1])
+                n = None
+            if origin is None:
+                origin = int(s[0]) // 1_000_000_000 * 1_000_000_000
+            spill.add(s, n)
+            spill.flush(origin)
+        if spill.store is None and not spill.parts:
+            raise DatasetError(f'{reader.path}: {topic} holds no tooth edge')
+        spill.flush(origin, force=True)
+    except BaseException:
+        if spill.store is not None:
+            spill.store.close()
+        raise
     if dropped is not None:
         dropped[sensor] = n_dropped
-    return np.concatenate(parts), (np.concatenate(teeth) if counted else None)
+    return spill.store, origin, bool(counted)
 
 
 def counted_edges(t: np.ndarray, teeth: np.ndarray, n_teeth: int, missing: int):
@@ -187,21 +241,36 @@ def _ecs(reader, origin: int, dropped: dict) -> Dict[str, np.ndarray]:
     return {'t': a[:, 0], 'torque_request': a[:, 1], 'engine_torque': a[:, 2], 'engine_speed': a[:, 3]}
 
 
-def _truth(reader, origin: int) -> Optional[Dict[str, np.ndarray]]:
-    """The plant's truth batches (PlantTruth: columns of simulated time since ``epoch_ns``)."""
+def _truth(reader, origin: int):
+    """The plant's truth batches (PlantTruth: columns of simulated time since ``epoch_ns``) in a column
+    store, in time order (batches out of order, rare: sorted in memory, stably)."""
     if reader.topics.get('sim/truth', ('', 0))[1] == 0:
         return None
-    cols = {k: [] for k in ('t',) + _TRUTH}
-    for m in reader.messages(['sim/truth']):
-        msg = m.msg
-        t = np.asarray(msg.t, dtype=float)
-        cols['t'].append((int(msg.epoch_ns) - origin) * 1e-9 + t)
-        for k in _TRUTH[:-1]:
-            cols[k].append(np.asarray(getattr(msg, k), dtype=float))
-        cols['alpha'].append(np.full(len(t), float(msg.alpha)))
-    out = {k: np.concatenate(v) if v else np.zeros(0) for k, v in cols.items()}
-    order = np.argsort(out['t'], kind='stable')
-    return {k: v[order] for k, v in out.items()}
+    from .column_store import ColumnStore
+    names = ('t',) + _TRUTH
+    store = ColumnStore(names)
+    try:
+        last, ordered = -math.inf, True
+        for m in reader.messages(['sim/truth']):
+            msg = m.msg
+            t = (int(msg.epoch_ns) - origin) * 1e-9 + np.asarray(msg.t, dtype=float)
+            if not len(t):
+                continue
+            cols = [t] + [np.asarray(getattr(msg, k), dtype=float) for k in _TRUTH[:-1]] + \
+                [np.full(len(t), float(msg.alpha))]
+            store.append(np.column_stack(cols))
+            ordered = ordered and bool(t[0] >= last) and bool(np.all(np.diff(t) >= 0))
+            last = float(t[-1])
+        if not ordered:
+            cols = {k: store[k] for k in names}
+            order = np.argsort(cols['t'], kind='stable')
+            store.close()
+            store = ColumnStore(names)
+            store.append(np.column_stack([cols[k][order] for k in names]))
+    except BaseException:
+        store.close()
+        raise
+    return store
 
 
 def _live_size(reader, origin: int) -> Optional[Dict[str, np.ndarray]]:
@@ -239,27 +308,36 @@ def read_bag(path: Path, vehicle_file: Optional[Path] = None) -> BagDrive:
     if vehicle_file is None:
         vehicle_file = folder / 'vehicle.yaml' if (folder / 'vehicle.yaml').is_file() else reference_vehicle_path()
     vehicle = load_vehicle(vehicle_file, purpose='offline')
+    stores = []
     try:
         dropped: dict = {}
-        eng, eng_teeth = _edges(reader, 'powertrain/engine/pulses', vehicle, 'engine', dropped)
-        whl, whl_teeth = _edges(reader, 'powertrain/wheel/pulses', vehicle, 'wheel', dropped)
-        if (eng_teeth is None) != (whl_teeth is None):
-            raise DatasetError(f'{reader.path}: only the ' + ('engine' if whl_teeth is None else 'wheel')
+        eng, origin, eng_counted = _edges(reader, 'powertrain/engine/pulses', vehicle, 'engine', dropped)
+        stores.append(eng)
+        whl, _, whl_counted = _edges(reader, 'powertrain/wheel/pulses', vehicle, 'wheel', dropped, origin)
+        stores.append(whl)
+        if eng_counted != whl_counted:
+            raise DatasetError(f'{reader.path}: only the ' + ('engine' if eng_counted else 'wheel')
                                + ' pulses give tooth indexes (edge_teeth): two kinds of sender in one bag')
-        origin = int(eng[0]) // 1_000_000_000 * 1_000_000_000
         ecs = _ecs(reader, origin, dropped)
         truth = _truth(reader, origin)
+        if truth is not None:
+            stores.append(truth)
         live = _live_size(reader, origin)
     except BagError as exc:
+        for st in stores:
+            st.close()
         raise DatasetError(str(exc)) from None
-    ds = Dataset(folder=folder, name=folder.name, engine_t=(eng - origin) * 1e-9, wheel_t=(whl - origin) * 1e-9,
-                 ecs=ecs, vehicle=vehicle, truth=truth, has_engine_speed=bool(np.any(np.isfinite(ecs['engine_speed']))
-                                                                             and np.any(ecs['engine_speed'] != 0)),
-                 vehicle_path=Path(vehicle_file))
+    except BaseException:
+        for st in stores:
+            st.close()
+        raise
+    speed = ecs['engine_speed']
+    ds = DriveInput(folder, folder.name, vehicle, Path(vehicle_file), Edges(store=eng), Edges(store=whl), ecs,
+                    bool(np.any(np.isfinite(speed)) and np.any(speed != 0)), truth, {}, stores)
     counted = None
-    if eng_teeth is not None:
-        counted = {'engine': counted_edges(ds.engine_t, eng_teeth, vehicle.engine_teeth, vehicle.engine_missing_teeth),
-                   'wheel': counted_edges(ds.wheel_t, whl_teeth, vehicle.wheel_teeth, 0)}
+    if eng_counted:
+        from .can_replay import SensorEdges
+        counted = {'engine': SensorEdges(store=eng), 'wheel': SensorEdges(store=whl)}
     return BagDrive(ds, origin, dict(reader.topics), reader.recovered, live, counted, dropped)
 
 

@@ -109,6 +109,16 @@ class DriveInput:
     ignored_columns: Dict[str, Tuple[str, ...]] = dataclasses.field(default_factory=dict)
     stores: list = dataclasses.field(default_factory=list)
 
+    @property
+    def engine_t(self) -> np.ndarray:
+        """Every engine edge stamp (s) as one array."""
+        return self.engine.whole()
+
+    @property
+    def wheel_t(self) -> np.ndarray:
+        """Every wheel edge stamp (s) as one array."""
+        return self.wheel.whole()
+
     def close(self) -> None:
         """Delete the spilled files (idempotent)."""
         for s in self.stores:

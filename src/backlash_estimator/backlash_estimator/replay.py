@@ -731,8 +731,8 @@ def _replay_one(path: Path, out: Path, cleanup: list, *, vehicle, dbc, params, t
             return replay_can(log, params, prefilter, progress, initial_alpha, thresholds)
     else:
         if is_bag(path):
-            bag = read_bag(path, vehicle)       # validates every message first
-            drive = in_memory(bag.dataset)
+            bag = read_bag(path, vehicle)       # validates every message first, spills edges and truth
+            drive = bag.dataset
             if not quiet:
                 _print_bag(bag)
         else:

@@ -105,3 +105,22 @@ def test_a_bad_row_late_in_a_file_writes_nothing(drive, tmp_path):
                                                     rf'\(file line {len(lines) - 2}\), column .t.: .* is not a number'):
         replay_mod.replay_input(bad, tmp_path / 'out', quiet=True)
     assert not (tmp_path / 'out').exists()
+
+
+def test_a_can_log_replays_the_same_in_small_blocks(drive, tmp_path, monkeypatch):
+    """A CAN log's decoded edges are spilled at each drain and fed back in blocks: 300-edge blocks give
+    the estimates.csv of one block, and the spilled files are gone afterwards."""
+    import tempfile
+    from backlash_estimator.can_log import write_log
+    log = tmp_path / 'drive.blf'
+    write_log(drive, log, time_offset=100.0)
+    vehicle = drive / 'vehicle.yaml'
+    whole = replay_mod.replay_input(log, tmp_path / 'whole', vehicle=vehicle, quiet=True, plots=False)
+    monkeypatch.setattr(drive_input, 'EDGE_BLOCK', 300)
+    monkeypatch.setattr(tempfile, 'tempdir', str(tmp_path / 'tmp'))
+    (tmp_path / 'tmp').mkdir()
+    small = replay_mod.replay_input(log, tmp_path / 'small', vehicle=vehicle, quiet=True, plots=False)
+    assert (tmp_path / 'small' / 'estimates.csv').read_bytes() == (tmp_path / 'whole' / 'estimates.csv').read_bytes()
+    assert small['summary']['can_log']['edges']['engine'] > 3000
+    assert small['summary']['alpha_hat'] == whole['summary']['alpha_hat']
+    assert list((tmp_path / 'tmp').iterdir()) == []

@@ -137,3 +137,32 @@ def test_memory_columns_have_the_same_interface():
     assert mem.rows == 5_000 and np.array_equal(mem['k'], data[:, 2])
     assert mem.window(1.5, 2.0)['k'][[0, -1]].tolist() == [500.0, 1000.0]
     assert sum(len(c['t']) for c in mem.chunks(rows=1234)) == 5_000
+
+
+def test_envelope_keeps_the_extremes_and_the_ends():
+    from backlash_estimator.column_store import envelope
+    t = np.arange(100_001) * 1e-3
+    y = np.sin(7 * t)
+    tt, yy = envelope(t, y, 2_000)
+    assert len(tt) <= 2_003 and np.all(np.diff(tt) >= 0)
+    assert yy.max() == y.max() and yy.min() == y.min() and tt[0] == t[0] and tt[-1] == t[-1]
+    assert np.array_equal(yy, np.sin(7 * tt))                     # real samples
+    short = envelope(t[:1500], y[:1500], 2_000)
+    assert short[0] is not None and len(short[0]) == 1500
+
+
+def test_the_gear_ratio_check_reads_the_store_in_pieces(tmp_path):
+    """The same median ratio from the store (65 536 rows at a time) as from the arrays."""
+    from backlash_estimator.quality import check_gear_ratio, load_thresholds
+    from backlash_common.vehicle import default_vehicle
+    v = default_vehicle()
+    rng = np.random.default_rng(1)
+    om_l = np.concatenate([np.zeros(1000), rng.uniform(2.0, 30.0, 150_000)])
+    om_m = om_l * v.i * (1 + rng.normal(0, 0.01, len(om_l)))
+    th = load_thresholds()
+    store = ColumnStore(('t', 'omega_m_hat', 'omega_l_hat'), folder=tmp_path)
+    store.append(np.column_stack([np.arange(len(om_l)) * 1e-3, om_m, om_l]))
+    a = check_gear_ratio({'omega_m_hat': om_m, 'omega_l_hat': om_l}, v, th)
+    b = check_gear_ratio(store, v, th)
+    assert a.value == b.value and a.level == b.level == 'ok'
+    store.close()

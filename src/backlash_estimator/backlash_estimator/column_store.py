@@ -30,7 +30,7 @@ from typing import Iterator, Optional, Sequence
 
 import numpy as np
 
-__all__ = ['ColumnStore', 'MemoryColumns', 'PLOT_POINTS']
+__all__ = ['ColumnStore', 'MemoryColumns', 'PLOT_POINTS', 'envelope']
 
 #: rows of a whole-drive plot before it is decimated (100 s at 1 kHz: the 60 s drives are drawn whole;
 #: 400 000 took 200 MB in matplotlib for the three plots)
@@ -227,3 +227,21 @@ def _remove(f, folder: Path) -> None:
         f.close()
     finally:
         shutil.rmtree(folder, ignore_errors=True)
+
+
+def envelope(t: np.ndarray, y: np.ndarray, max_points: Optional[int] = None) -> tuple:
+    """A signal for a plot: as it is up to ``max_points`` samples (default :data:`PLOT_POINTS`), else per
+    bucket its minimum's and maximum's samples in time order, plus the first and the last sample."""
+    t, y = np.asarray(t), np.asarray(y)
+    max_points = max_points or PLOT_POINTS
+    n = len(t)
+    if n <= max_points:
+        return t, y
+    bucket = int(math.ceil(n / (max_points // 2)))
+    m = n // bucket * bucket
+    yb = y[:m].reshape(-1, bucket)
+    lo, hi = np.argmin(yb, axis=1), np.argmax(yb, axis=1)
+    base = np.arange(len(yb)) * bucket
+    idx = np.stack([base + np.minimum(lo, hi), base + np.maximum(lo, hi)], axis=1).ravel()
+    idx = np.concatenate([[0], idx, [n - 1]]).astype(np.int64)
+    return t[idx], y[idx]

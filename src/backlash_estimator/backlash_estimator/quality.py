@@ -263,13 +263,20 @@ def check_gap_pattern(counters: dict, vehicle: Vehicle, th: QualityThresholds) -
 
 def check_gear_ratio(cols: dict, vehicle: Vehicle, th: QualityThresholds) -> Check:
     """Median pulse-derived omega_m / omega_l while driving against ``i``."""
-    om_m = np.asarray(cols['omega_m_hat'], float)
-    om_l = np.asarray(cols['omega_l_hat'], float)
-    sel = np.abs(om_l) > th.ratio_min_speed
-    if sel.sum() < 100:
+    from .column_store import MemoryColumns
+    if not hasattr(cols, 'chunks'):
+        cols = MemoryColumns({k: cols[k] for k in ('omega_m_hat', 'omega_l_hat')})
+    ratios = []             # over the columns a piece at a time: only the moving samples' ratios are held
+    for c in cols.chunks(rows=65536):
+        om_m = np.asarray(c['omega_m_hat'], float)
+        om_l = np.asarray(c['omega_l_hat'], float)
+        sel = np.abs(om_l) > th.ratio_min_speed
+        ratios.append(om_m[sel] / om_l[sel])
+    ratios = np.concatenate(ratios) if ratios else np.zeros(0)
+    if len(ratios) < 100:
         return Check('gear_ratio', DEGRADED, f'the wheels turned faster than {th.ratio_min_speed:g} '
                      'rad/s for fewer than 100 samples: tooth counts not checked', None)
-    ratio = float(np.median(om_m[sel] / om_l[sel]))
+    ratio = float(np.median(ratios))
     err = ratio / vehicle.i - 1.0
     text = (f'pulse speeds give omega_m / omega_l = {ratio:.3f}, the vehicle file i = '
             f'{vehicle.i:g} ({100 * err:+.1f} %)')

@@ -106,7 +106,7 @@ from .bag_replay import BagDrive, bag_summary, read_bag  # noqa: E402
 from .can_replay import CanLog, is_can_log, print_progress, read_can_log  # noqa: E402
 from .chain import OUTPUT_COLUMNS, ChainResult, EstimatorChain, check_edges  # noqa: E402
 from .chain_loop import rows_to_columns  # noqa: E402
-from .column_store import ColumnStore, MemoryColumns  # noqa: E402
+from .column_store import ColumnStore, MemoryColumns, envelope  # noqa: E402
 from .dataset_io import DatasetError  # noqa: E402
 from .drive_input import SYNC_HEAD_S, DriveInput, Edges, in_memory, memory_truth, spill_dataset  # noqa: E402
 from .ecs_sync import estimate_ecs_offset  # noqa: E402
@@ -501,8 +501,7 @@ def _plots(out: Path, result: dict, baseline) -> list:
     paths = [plots.plot_alpha(view, out / 'alpha.png', alpha_true, t_contacts,
                               result['summary']['alpha_uncertainty'], result['summary']['quality']),
              plots.plot_startup(view, out / 'startup.png', alpha_true),
-             plots.plot_switching(view, out / 'switching.png', np.asarray(result['ecs_t']),
-                                  np.asarray(result['ecs_u']))]
+             plots.plot_switching(view, out / 'switching.png', *envelope(result['ecs_t'], result['ecs_u']))]
     del view
     if truth is not None and trav:
         # a converged traverse late in the drive, as the thesis shows

@@ -189,6 +189,7 @@ class ColumnStore(_Columns):
             raise ValueError(f'ColumnStore.append: rows of {self._width} values expected, got shape {block.shape}')
         self._f.seek(0, 2)
         block.tofile(self._f)
+        self._f.flush()         # readable at once by offset (no flush per read)
         self._rows_n += len(block)
 
     @property
@@ -198,21 +199,12 @@ class ColumnStore(_Columns):
     def _rows(self, a: int, b: int) -> np.ndarray:
         if b <= a:
             return np.zeros((0, self._width))
-        self._f.flush()
         self._f.seek(a * self._width * 8)
         data = np.fromfile(self._f, dtype=np.float64, count=(b - a) * self._width)
         return data.reshape(-1, self._width)
 
     def __getitem__(self, name: str) -> np.ndarray:
-        if name not in self.names:
-            raise KeyError(name)
-        k = self.names.index(name)
-        out = np.empty(self._rows_n)
-        step = 65536
-        for a in range(0, self._rows_n, step):
-            b = min(a + step, self._rows_n)
-            out[a:b] = self._rows(a, b)[:, k]
-        return out
+        return self.rows_between(0, self._rows_n, (name,))[name]
 
     def __contains__(self, name) -> bool:
         return name in self.names

@@ -258,8 +258,15 @@ def test_a_recorder_stopped_behind_records_its_backlog_before_it_closes(tmp_path
     m = re.search(r'recorded (\d+) messages queued at the stop in [\d.]+ s \(until ([^)]*)\)', out)
     assert m and int(m.group(1)) > 0, out
     r = open_bag(bag)
-    assert r.recovered == '' and r.topics['powertrain/engine/torque'][1] == sent == 8000, (m.group(0), r.topics)
-    assert [x.msg.counter for x in r.messages()] == list(range(sent))
+    got = [x.msg.counter for x in r.messages()]
+    missing = sorted(set(range(sent)) - set(got))
+    runs = []                                   # the missing counters as (first, last) runs
+    for c in missing:
+        if runs and runs[-1][1] == c - 1:
+            runs[-1][1] = c
+        else:
+            runs.append([c, c])
+    assert r.recovered == '' and sent == 8000 and got == list(range(sent)), (m.group(0), r.topics, 'missing', runs)
 
 
 def test_bag_player_publishes_a_bag_with_its_timing_and_a_clock(lockstep_bag):

@@ -535,7 +535,8 @@ def run_node(factory: Callable[[], Node], args=None, ordered_stop: bool = False)
 
 def drain(node: Node, count: Callable[[], int], quiet: float = 0.5, limit: float = 30.0,
           executor=None, stop: Optional[Callable[[], bool]] = None,
-          take: Optional[Callable[[], int]] = None) -> str:
+          take: Optional[Callable[[], int]] = None,
+          publishers: Optional[Callable[[], int]] = None, linger: float = 2.0) -> str:
     """Spin ``node`` until ``count()`` (messages handled) is unchanged for ``quiet`` s.
 
     For recorders after the graph stopped: the messages still queued for
@@ -543,13 +544,26 @@ def drain(node: Node, count: Callable[[], int], quiet: float = 0.5, limit: float
     ``executor``: the executor the node is on (default: rclpy's global one).
     ``stop()`` True ends it at once (a second signal); ``take()`` is tried
     before each spin (a node reading its queues itself; the spin runs when it
-    took nothing). Returns why it ended: ``'quiet'``, ``'limit'`` or ``'stop'``.
+    took nothing). ``publishers()``: how many publishers are still matched;
+    while one is, the quiet time is ``linger`` s (at least ``quiet``): a
+    reliable writer resends what its reader's full queue dropped only after
+    its next heartbeat and the reader's request, so a live writer can still
+    deliver after a silence (seen: 125 of 8 000 messages of a burst lost to
+    a 0.5 s quiet). Once quiet, the queues are read once more. Returns why
+    it ended: ``'quiet'``, ``'limit'`` or ``'stop'``.
     """
     import time
     end = time.monotonic() + limit
     last = time.monotonic()
     seen = count()
-    while time.monotonic() - last < quiet:
+
+    def window() -> float:
+        return max(quiet, linger) if publishers is not None and publishers() > 0 else quiet
+
+    while True:
+        if time.monotonic() - last >= window():
+            if take is None or not take():
+                return 'quiet'
         if stop is not None and stop():
             return 'stop'
         if time.monotonic() >= end:
@@ -563,4 +577,3 @@ def drain(node: Node, count: Callable[[], int], quiet: float = 0.5, limit: float
         if now != seen:
             seen = now
             last = time.monotonic()
-    return 'quiet'

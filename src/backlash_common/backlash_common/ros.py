@@ -536,7 +536,7 @@ def run_node(factory: Callable[[], Node], args=None, ordered_stop: bool = False)
 def drain(node: Node, count: Callable[[], int], quiet: float = 0.5, limit: float = 30.0,
           executor=None, stop: Optional[Callable[[], bool]] = None,
           take: Optional[Callable[[], int]] = None,
-          publishers: Optional[Callable[[], int]] = None, linger: float = 2.0) -> str:
+          publishers: Optional[Callable[[], int]] = None, linger: float = 5.0) -> str:
     """Spin ``node`` until ``count()`` (messages handled) is unchanged for ``quiet`` s.
 
     For recorders after the graph stopped: the messages still queued for
@@ -547,10 +547,11 @@ def drain(node: Node, count: Callable[[], int], quiet: float = 0.5, limit: float
     took nothing). ``publishers()``: how many publishers are still matched;
     while one is, the quiet time is ``linger`` s (at least ``quiet``): a
     reliable writer resends what its reader's full queue dropped only after
-    its next heartbeat and the reader's request, so a live writer can still
-    deliver after a silence (seen: 125 of 8 000 messages of a burst lost to
-    a 0.5 s quiet). Once quiet, the queues are read once more. Returns why
-    it ended: ``'quiet'``, ``'limit'`` or ``'stop'``.
+    its next heartbeat (Fast DDS's default period: 3 s) and the reader's
+    request, so a live writer can still deliver after a silence (seen in CI:
+    the last 125 of an 8 000-message burst lost to a 0.5 s quiet, the last
+    567 to a 2 s quiet). Once quiet, the queues are read once more. Returns
+    why it ended: ``'quiet'``, ``'limit'`` or ``'stop'``.
     """
     import time
     end = time.monotonic() + limit

@@ -40,6 +40,8 @@ from backlash_common.timing import Budget
 
 #: the recorder's subscriptions: reliable (every publisher of the graph is), deep enough for seconds of
 #: 100 Hz batches when the disk stalls
+#: quiet time (s) of the stop's drain while a publisher is still matched (longer than Fast DDS's 3 s heartbeat)
+LINGER = 5.0
 RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
 
@@ -185,15 +187,16 @@ class BagRecorder(Node):
         Each subscription's queue is read directly as well (:meth:`_take_queued`): the events executor
         hears of a message only through its event, and on this stop path some never came (measured:
         145 of 8 000 messages acknowledged to the writer but never handed to the node). While a
-        publisher is still matched the quiet time is 2 s: its resends of what a full queue dropped
-        come after its heartbeat (:func:`backlash_common.ros.drain`)."""
+        publisher is still matched the quiet time is :data:`LINGER` s: its resends of what a full
+        queue dropped come after its heartbeat (:func:`backlash_common.ros.drain`)."""
         count = lambda: sum(self.bag.counts.values())  # noqa: E731
         n0, t0 = count(), time.monotonic()
         why = drain(self, count, quiet, self.drain_limit, executor, stop=stopping,
                     take=lambda: self._take_queued(stopping),
-                    publishers=lambda: sum(s.get_publisher_count() for s in list(self.subs.values())))
+                    publishers=lambda: sum(s.get_publisher_count() for s in list(self.subs.values())),
+                    linger=LINGER)
         why = {'stop': 'a second signal', 'limit': f'drain_limit {self.drain_limit:g} s',
-               'quiet': f'{quiet:g} s without a message, 2 s while a publisher was there'}[why]
+               'quiet': f'{quiet:g} s without a message, {LINGER:g} s while a publisher was there'}[why]
         print(f'bag_recorder: stopping: recorded {count() - n0} messages queued at the stop in '
               f'{time.monotonic() - t0:.2f} s (until {why})', flush=True)
 

@@ -39,7 +39,7 @@ import tempfile
 from pathlib import Path
 from typing import Optional, Union
 
-__all__ = ['MARKER', 'ResultDir', 'OutputError', 'check_target', 'atomic_write']
+__all__ = ['MARKER', 'ResultDir', 'OutputError', 'check_target', 'check_file_target', 'temp_beside', 'atomic_write']
 
 #: file that marks a folder as a backlash result (command, time, argv)
 MARKER = '.backlash-result.json'
@@ -212,6 +212,40 @@ class ResultDir:
             raise
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
+
+
+def check_file_target(path: PathLike, option: str, example: str = '') -> Path:
+    """Refuse, before any computation, an output *file* path that cannot be written.
+
+    Parameters
+    ----------
+    path : path-like
+        The file to write.
+    option : str
+        The command-line option that gave it (named in the message).
+    example : str
+        A file name to suggest when ``path`` is a folder.
+
+    Raises
+    ------
+    OutputError
+        ``path`` is an existing folder, or its nearest existing parent is not a folder.
+    """
+    out = Path(path)
+    if out.is_dir():
+        hint = f' (e.g. {out / example})' if example else ''
+        raise OutputError(f'{option} {out}: is a folder; give a file path{hint}')
+    parent = out.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise OutputError(f'{option} {out}: {parent} is not a folder')
+    return out
+
+
+def temp_beside(path: Path) -> Path:
+    """A temporary name beside ``path`` that keeps its suffix (matplotlib picks the format by it)."""
+    return path.with_name(f'.{path.stem}.part-{os.getpid()}{path.suffix}')
 
 
 def atomic_write(path: PathLike, data: Union[str, bytes]) -> Path:

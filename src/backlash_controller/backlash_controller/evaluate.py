@@ -43,6 +43,7 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 from backlash_common.cli import bounded_float, run_main, seed_int, single_threaded_blas
+from backlash_common.outdir import check_file_target, temp_beside
 
 single_threaded_blas()   # before numpy is imported (by closed_loop), else it does not take effect
 
@@ -99,31 +100,6 @@ def evaluate_drive(vehicle, controller: str, estimated: bool = False, alpha_scal
     return out, res
 
 
-def _check_file_target(path: str, option: str) -> Path:
-    """Refuse, before any computation, an output file path that cannot be written.
-
-    Raises
-    ------
-    ValueError
-        ``path`` is an existing folder, or its parent exists and is not a folder.
-    """
-    out = Path(path)
-    if out.is_dir():
-        raise ValueError(f'{option} {out}: is a folder; give a file path (e.g. {out / "evaluate"}'
-                         f'{".png" if option == "--plot" else ".json"})')
-    parent = out.parent
-    while not parent.exists() and parent != parent.parent:
-        parent = parent.parent
-    if not parent.is_dir():
-        raise ValueError(f'{option} {out}: {parent} is not a folder')
-    return out
-
-
-def _temp_beside(path: Path) -> Path:
-    """A temporary name beside ``path`` that keeps its suffix (matplotlib picks the format by it)."""
-    return path.with_name(f'.{path.stem}.part-{os.getpid()}{path.suffix}')
-
-
 def write_outputs(out: Path, summary: dict, plot: Optional[Path] = None, draw=None) -> Path:
     """Write the JSON (and the PNG) whole or not at all.
 
@@ -150,12 +126,12 @@ def write_outputs(out: Path, summary: dict, plot: Optional[Path] = None, draw=No
     temps = []
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        tmp_json = _temp_beside(out)
+        tmp_json = temp_beside(out)
         temps.append(tmp_json)
         tmp_json.write_text(json.dumps(summary, indent=2) + '\n')
         if plot is not None:
             plot.parent.mkdir(parents=True, exist_ok=True)
-            tmp_png = _temp_beside(plot)
+            tmp_png = temp_beside(plot)
             temps.append(tmp_png)
             draw(tmp_png)
             os.replace(tmp_png, plot)
@@ -249,8 +225,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                         'steps per period)')
     p.add_argument('--seed', type=seed_int(), default=0, help='seed (an integer within [0, 2^32-1])')
     args = p.parse_args(argv)
-    out = _check_file_target(args.out, '--out')
-    plot = _check_file_target(args.plot, '--plot') if args.plot else None
+    out = check_file_target(args.out, '--out', 'evaluate.json')
+    plot = check_file_target(args.plot, '--plot', 'evaluate.png') if args.plot else None
     if plot is not None and plot.resolve() == out.resolve():
         raise ValueError(f'--plot {plot}: the same file as --out')
     if args.controller == ALL and plot is not None and args.scenario == 'drive':

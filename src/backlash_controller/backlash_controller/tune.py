@@ -55,6 +55,7 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 from backlash_common.cli import bounded_float, bounded_int, run_main, seed_int, single_threaded_blas
+from backlash_common.outdir import check_file_target
 
 # before numpy is imported, else it does not take effect (measured: one evaluation
 # 5.7 s with the threaded OpenBLAS on the 2-core machine, 1.0 s single-threaded)
@@ -388,14 +389,7 @@ def check_out(path: Path, force: bool) -> Path:
         shipped config folder (:func:`backlash_common.vehicle.config_dir`)
         and ``force`` is not set.
     """
-    out = Path(path)
-    if out.is_dir():
-        raise ValueError(f'--out {out}: is a folder; give a parameter file path (e.g. {out / "NAME.yaml"})')
-    parent = out.parent
-    while not parent.exists() and parent != parent.parent:
-        parent = parent.parent
-    if not parent.is_dir():
-        raise ValueError(f'--out {out}: {parent} is not a folder')
+    out = check_file_target(path, '--out', 'NAME.yaml')
     try:
         shipped = config_dir().resolve()
     except FileNotFoundError:

@@ -39,40 +39,17 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 from backlash_common.cli import EXIT_INTERNAL, bounded_float, run_main
+from backlash_common.outdir import check_file_target, temp_beside
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path
 
 from .problem import JERK_ACCEPTED, VARIANTS
 from .traverse import OcpSolverError, solve_traverse
 
-__all__ = ['main', 'check_file_target', 'write_outputs']
+__all__ = ['main', 'write_outputs']
 
 A_FINAL = bounded_float('--a-final', 0, None, 'm/s^2', lo_open=True)
 JERK = bounded_float('--jerk-level', 0, None, 'm/s^3', lo_open=True)
 IMPACT = bounded_float('--impact-speed', 0, None, 'rad/s', lo_open=True)
-
-
-def check_file_target(path: str, option: str) -> Path:
-    """Refuse, before any computation, an output file path that cannot be written (as evaluate.py does).
-
-    Raises
-    ------
-    ValueError
-        ``path`` is an existing folder, or its nearest existing parent is not a folder.
-    """
-    out = Path(path)
-    if out.is_dir():
-        raise ValueError(f'{option} {out}: is a folder; give a file path')
-    parent = out.parent
-    while not parent.exists() and parent != parent.parent:
-        parent = parent.parent
-    if not parent.is_dir():
-        raise ValueError(f'{option} {out}: {parent} is not a folder')
-    return out
-
-
-def _temp_beside(path: Path) -> Path:
-    """A temporary name beside ``path`` that keeps its suffix (matplotlib picks the format by it)."""
-    return path.with_name(f'.{path.stem}.part-{os.getpid()}{path.suffix}')
 
 
 def write_outputs(files: list) -> None:
@@ -85,7 +62,7 @@ def write_outputs(files: list) -> None:
     try:
         for path, writer in files:
             path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = _temp_beside(path)
+            tmp = temp_beside(path)
             temps.append((tmp, path))
             writer(tmp)
         for tmp, path in reversed(temps):

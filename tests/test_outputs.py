@@ -304,11 +304,12 @@ def test_evaluate_all_drive_table(tmp_path, capsys):
     assert evaluate_mod.main(['--controller', 'all', '--scenario', 'drive', '--seconds', '8',
                               '--out', str(out)]) == 0
     d = json.loads(out.read_text())
-    assert d['seconds'] == 8 and len(d['records']) == 6 and all('summary' in r for r in d['records'])
+    from backlash_controller.laws import CONTROLLERS
+    assert d['seconds'] == 8 and len(d['records']) == len(CONTROLLERS) and all('summary' in r for r in d['records'])
     text = capsys.readouterr().out
     assert 'worst c.jerk in' in text and 'mean rise out' in text and 'chatter' in text
     from backlash_controller.report import fmt
-    lq = d['records'][-1]['summary']
+    lq = next(r for r in d['records'] if r['controller'] == 'lq')['summary']
     assert fmt(lq['tip_in']['rise_time_mean']) in [ln for ln in text.splitlines() if ln.startswith('lq ')][0]
 
 

@@ -59,6 +59,7 @@ class Controller:
 
     name = 'base'
     switching = False  #: whether the law has a backlash-mode part (uses the mode)
+    step_budget_ms = 2.0   #: CPU time budget of one update() (ms): the arbiter node's control_step budget
 
     def __init__(self, vehicle, params, dt: float):
         if not (math.isfinite(dt) and dt > 0):

@@ -96,6 +96,9 @@ TUNED_KEYS = {
     'switching': ('k1', 'k2', 'k3', 'k4', 'landing_offset'),
     'switching_mod': ('kp', 'ki', 'kd', 'K', 'k5', 'k6', 'k7', 'landing_offset'),
     'lq': ('q_int', 'q_osc', 'r_u', 'k5', 'k6', 'k7', 'landing_offset', 'landing_offset_out', 'contact_lead'),
+    # the MPC's almost-contact set and impact bound, and its lq back-up's weights
+    'mpc_b': ('theta_band', 'impact_speed', 'torque_tol', 'w_max', 'q_int', 'q_osc', 'r_u'),
+    'mpc_c': ('theta_band', 'impact_speed', 'torque_tol', 'w_max', 'w_tol_c', 'dw_tol_c', 'q_int', 'q_osc', 'r_u'),
 }
 
 

@@ -1,10 +1,12 @@
 """The control laws of thesis chapter 3 / Paper I (and the LQ of Paper III §4).
 
 Each law by its CLI name: ``industrial``, ``pid``, ``pid_comp``,
-``switching``, ``switching_mod``, ``lq``; see :data:`CONTROLLERS`.
+``switching``, ``switching_mod``, ``lq``, and the MPC laws of Paper III
+``mpc_b``, ``mpc_c`` (:mod:`.mpc`); see :data:`CONTROLLERS`.
 """
 from .industrial import Industrial, IndustrialParams
 from .lq import LQ, LQParams
+from .mpc import MPCB, MPCC, MPCParams
 from .pid import PID, PIDComp, PIDCompParams, PIDParams
 from .switching import Switching, SwitchingMod, SwitchingModParams, SwitchingParams
 
@@ -16,11 +18,13 @@ CONTROLLERS = {
     'switching': (Switching, SwitchingParams),
     'switching_mod': (SwitchingMod, SwitchingModParams),
     'lq': (LQ, LQParams),
+    'mpc_b': (MPCB, MPCParams),
+    'mpc_c': (MPCC, MPCParams),
 }
 
 __all__ = ['CONTROLLERS', 'Industrial', 'IndustrialParams', 'PID', 'PIDParams', 'PIDComp',
            'PIDCompParams', 'Switching', 'SwitchingParams', 'SwitchingMod', 'SwitchingModParams',
-           'LQ', 'LQParams', 'make_controller']
+           'LQ', 'LQParams', 'MPCB', 'MPCC', 'MPCParams', 'make_controller']
 
 
 def make_controller(name: str, vehicle, params=None, dt: float = 0.01):

@@ -70,6 +70,7 @@ from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa
 
 from ..arbiter import Arbiter, ArbiterParams  # noqa: E402
 from ..config import load_law_params  # noqa: E402
+from ..laws import CONTROLLERS  # noqa: E402
 from ..signals import ControlInput, from_estimate  # noqa: E402
 
 _PARAMS = ('controller', 'rate', 'a_released', 'a_full', 'tip_hysteresis', 'mode_hysteresis', 'min_dwell',
@@ -126,7 +127,8 @@ class ArbiterNode(Node):
         self.gates = {k: StampGate(k, tolerance) for k in ('pedal', 'state', 'size', 'tick')}
         self.seqs = {k: SeqCounter(f'{k}_msgs') for k in ('pedal', 'state', 'size')}
         self.timing = TimingLog(timing_dir, 'arbiter')
-        self.budget = Budget('control_step', 2.0)   # ms per control period (10 ms)
+        # ms per control period (10 ms): the configured law's (2 ms, an online MPC's 5 ms)
+        self.budget = Budget('control_step', CONTROLLERS[self.params.controller][0].step_budget_ms)
         self.input = None          # newest ControlInput
         self.input_stamp = -1
         self.size_alpha = math.nan

@@ -1,0 +1,96 @@
+"""The MPC laws' own figures for the control benchmark: Paper III's model and the compute per step.
+
+- :func:`pwa_tip_in`: a law in closed loop on the PWA model of Paper III §5.1
+  (its own model: dead zone, no damping, no delay, b_l = 5.6; exact
+  continuous-time simulation), from the tip-in start; the times the thesis
+  gives for approach B (Fig. 5: the almost-contact set at 0.17 s, a >=
+  1.5 m/s^2 at 0.28 s).
+- :func:`step_times`: ``time.perf_counter`` around every ``update()`` of the
+  law in the closed-loop tip-in on the full plant, from 0.5 s before the
+  tip-in to the end of the scenario: all periods, and the periods the MPC
+  itself ran (phase 1 or 2, the LPs), in ms.
+"""
+from __future__ import annotations
+
+import time
+from typing import Optional
+
+import numpy as np
+
+from backlash_common.vehicle import Vehicle
+
+from .base import CONTACT
+from .laws import CONTROLLERS
+from .laws.mpc_model import PWASimulator, pwa_input, tip_in_state
+
+__all__ = ['pwa_tip_in', 'step_times', 'MPC_LAWS']
+
+#: the MPC laws of :data:`~.laws.CONTROLLERS`
+MPC_LAWS = ('mpc_b', 'mpc_c')
+
+
+def pwa_tip_in(vehicle: Vehicle, name: str = 'mpc_b', params=None, t_end: float = 0.5,
+               a_ref: float = 1.5, dt: float = 0.01):
+    """Run ``name`` (``params``: its parameter object or a mapping) on the PWA model; (law, SimResult, figures).
+
+    The model has no engine delay (Paper III's has none): the law sees the
+    vehicle with L_e = 0. Figures (s from the tip-in): ``t_almost_contact``
+    (the first period of phase 2), ``t_accel`` (a >= a_ref), ``t_handover``
+    (the first period the law's status is 'lq' after phase 2), None if not reached.
+    """
+    cls, pcls = CONTROLLERS[name]
+    v0 = vehicle.replace(L_e=0.0)
+    if not isinstance(params, pcls):
+        params = pcls.from_mapping(params or {}, f'controller {name}')
+    law = cls(v0, params, dt)
+    m = law.model
+    alpha = vehicle.alpha
+    x0, u0 = tip_in_state(m, alpha)
+    law.reset(pwa_input(m, 0.0, x0, 0.0, alpha, -0.5), u0)
+    lo, hi = vehicle.u_min, vehicle.T_m_max
+
+    def control(t, x, theta_l, accel):
+        u = law.update(pwa_input(m, t, x, theta_l, alpha, accel), a_ref, 60.0, CONTACT, 1)
+        applied = min(max(u, lo), hi)
+        law.track(applied)
+        return applied, (law.last_status, u)
+
+    res = PWASimulator(m, alpha).run(x0, t_end, control)
+    st = [(t, info[0]) for t, info in res.log]
+    t2 = next((t for t, s in st if s == 'phase2'), None)
+    t_hand = next((t for (t, s), (_, nxt) in zip(st, st[1:]) if s == 'phase2' and nxt == 'lq'), None)
+    reached = np.flatnonzero(res.accel >= a_ref)
+    figs = {'t_almost_contact': t2, 't_accel': float(res.t[reached[0]]) if len(reached) else None,
+            't_handover': None if t_hand is None else t_hand + dt}
+    return law, res, figs
+
+
+def _pct(ms: list) -> dict:
+    a = np.asarray(ms)
+    if not len(a):
+        return {'n': 0, 'p50_ms': None, 'p99_ms': None, 'max_ms': None}
+    return {'n': int(len(a)), 'p50_ms': float(np.percentile(a, 50)), 'p99_ms': float(np.percentile(a, 99)),
+            'max_ms': float(a.max())}
+
+
+def step_times(vehicle: Vehicle, name: str, law_params: Optional[dict] = None, estimated: bool = False) -> dict:
+    """CPU time per ``update()`` of ``name`` in the closed-loop tip-in (ms): ``all`` and ``mpc`` periods."""
+    from .closed_loop import run_closed_loop
+    cls = CONTROLLERS[name][0]
+    rec = []
+    orig = cls.update
+
+    def timed(self, inp, *a, **k):
+        t = time.perf_counter()
+        out = orig(self, inp, *a, **k)
+        rec.append((inp.t, (time.perf_counter() - t) * 1e3, getattr(self, 'last_status', '')))
+        return out
+
+    cls.update = timed
+    try:
+        res = run_closed_loop(vehicle, name, law_params, estimated=estimated)
+    finally:
+        cls.update = orig
+    win = [(d, s) for t, d, s in rec if t >= res.t0 - 0.5]
+    return {'all': _pct([d for d, _ in win]), 'mpc': _pct([d for d, s in win if s in ('phase1', 'phase2')]),
+            'metrics': {k: res.metrics.get(k) for k in ('time_to_contact', 'rise_time', 'contact_jerk')}}

@@ -31,6 +31,7 @@ torque noise from state feedback on estimates).
 from __future__ import annotations
 
 import time
+from typing import Optional
 
 from backlash_common.bench import Figure, machine_info
 from backlash_common.vehicle import default_vehicle
@@ -38,6 +39,8 @@ from backlash_common.vehicle import default_vehicle
 from .closed_loop import finish_loop, prepare_loop, run_drive
 from .config import load_law_params
 from .laws import CONTROLLERS
+from .limit import LimitTable, add_limit_columns, plot_traverses, trace
+from .mpc_bench import MPC_LAWS, pwa_tip_in, step_times
 from .report import fmt
 
 __all__ = ['bench_control', 'bench_drives', 'ACTIVE', 'DRIVE_SEEDS', 'CHATTER_LIMIT']
@@ -52,7 +55,8 @@ KEYS = ('rise_time', 'contact_jerk', 'time_to_contact', 'traverse_time', 'impact
         'max_jerk')
 
 
-def _run_grid(vehicle, law_params, progress=None) -> list[dict]:
+def _run_grid(vehicle, law_params, progress=None, traces: Optional[dict] = None) -> list[dict]:
+    """The 72 runs' rows; ``traces`` gets each law's tip-in on true states, nominal alpha, no noise."""
     rows = []
     for estimated in (False, True):
         for scale in ALPHAS:
@@ -67,6 +71,8 @@ def _run_grid(vehicle, law_params, progress=None) -> list[dict]:
                     row['fallback_periods'] = int(sum(1 for tt, f in zip(res.status['t'], res.status['fallback'])
                                                       if tt >= t0 and f))
                     rows.append(row)
+                    if traces is not None and not estimated and scale == 1.0 and noise == 0.0:
+                        traces[name] = trace(res, t0)
                 if progress:
                     progress(f'{"estimated" if estimated else "true"} states, alpha x{scale}, noise {noise}: '
                              f'{time.monotonic() - t:.1f} s')
@@ -135,13 +141,15 @@ def format_grid(rows: list[dict]) -> str:
     """The 72 runs as a table (one line per controller x states x alpha x noise)."""
     f = fmt
     head = (f'{"controller":<14} {"states":<9} {"alpha":>5} {"noise":>5} {"rise s":>7} {"c.jerk":>7} '
-            f'{"contact s":>9} {"trav s":>7} {"impact":>7} {"settle s":>8} {"max jerk":>8}')
+            f'{"contact s":>9} {"trav s":>7} {"impact":>7} {"settle s":>8} {"max jerk":>8} {"ttc/lim":>7} '
+            f'{"rise/lim":>8}')
     lines = [head, '-' * len(head)]
     for r in rows:
         lines.append(f'{r["controller"]:<14} {r["states"]:<9} {r["alpha_scale"]:>4}x {r["noise"]:>5.2f} '
                      f'{f(r["rise_time"]):>7} {f(r["contact_jerk"], 1):>7} {f(r["time_to_contact"]):>9} '
                      f'{f(r["traverse_time"]):>7} {f(r["impact_speed"], 2):>7} {f(r["settling_time"]):>8} '
-                     f'{f(r["max_jerk"], 1):>8}')
+                     f'{f(r["max_jerk"], 1):>8} {f(r.get("time_to_contact_over_limit"), 2):>7} '
+                     f'{f(r.get("rise_time_over_limit"), 2):>8}')
     return '\n'.join(lines)
 
 
@@ -172,6 +180,49 @@ def plot_grid(rows: list[dict], path) -> None:
     plt.close(fig)
 
 
+def _mpc_figures(v, law_params, say) -> dict:
+    """The MPC laws on Paper III's model (thesis Fig. 5) and their compute per control step."""
+    out: dict = {'pwa': {}, 'step_times': {}}
+    figs = []
+    for name in MPC_LAWS:
+        _, _, f = pwa_tip_in(v, name, (law_params or {}).get(name))
+        out['pwa'][name] = f
+        ta, tc = f['t_almost_contact'], f['t_accel']
+        ok = (ta is not None and tc is not None and abs(ta - 0.17) <= 0.2 * 0.17 and abs(tc - 0.28) <= 0.2 * 0.28)
+        figs.append(Figure(f'{name} on the Paper III model: almost-contact set / a >= 1.5 m/s^2 (s)',
+                           f'{fmt(ta)} / {fmt(tc)}', '0.17 / 0.28 s within 20 % (approach B)' if name == 'mpc_b'
+                           else None, ok if name == 'mpc_b' else None))
+        for est in (False, True):
+            st = step_times(v, name, law_params, est)
+            states = 'estimated' if est else 'true'
+            out['step_times'][f'{name}/{states}'] = st
+            say(f'{name} ({states} states): update p99 {fmt(st["all"]["p99_ms"], 2)} ms, '
+                f'on its MPC periods {fmt(st["mpc"]["p99_ms"], 2)} ms')
+            p99 = st['mpc']['p99_ms']
+            figs.append(Figure(f'{name} compute per control step, {states} states: p99 of all / of the MPC periods '
+                               f'(max)', f'{fmt(st["all"]["p99_ms"], 2)} / {fmt(p99, 2)} '
+                               f'({fmt(st["mpc"]["max_ms"], 2)}) ms', 'MPC periods p99 <= 5 ms',
+                               p99 is not None and p99 <= 5.0))
+    out['figures'] = figs
+    return out
+
+
+def _limit_figures(rows: list[dict], limits: LimitTable) -> list:
+    """Distance to the limit per law (nominal alpha, no noise), true and estimated states."""
+    figs = []
+    for name in CONTROLLERS:
+        parts = []
+        for states in ('true', 'estimated'):
+            r = _find(rows, name, states)
+            tl, rl = r.get('time_to_contact_over_limit'), r.get('rise_time_over_limit')
+            parts.append(f'{states} {fmt(tl, 2)} / {fmt(rl, 2)}')
+        figs.append(Figure(f'{name}: time_to_contact / limit, rise_time / limit (at its contact jerk)',
+                           ', '.join(parts), None, None))
+    figs.append(Figure(f'optimal traverses solved for the limit ({len(limits.solved)})', limits.solve_time,
+                       None, None, 's'))
+    return figs
+
+
 def _find(rows, name, states='true', scale=1.0, noise=0.0):
     for r in rows:
         if (r['controller'], r['states'], r['alpha_scale'], r['noise']) == (name, states, scale, noise):
@@ -190,14 +241,18 @@ def bench_control(progress=None, out_dir='results/bench') -> dict:
     law_params = load_law_params()
     say = progress or (lambda msg: print(f'bench control: {msg}', file=sys.stderr, flush=True))
     t_all = time.monotonic()
-    rows = _run_grid(v, law_params, say)
+    traces: dict = {}
+    rows = _run_grid(v, law_params, say, traces)
     wall = time.monotonic() - t_all
+    limits = LimitTable(v, 1.5, say)
+    add_limit_columns(rows, limits)
     print(format_grid(rows), flush=True)
-    png = f'{out_dir}/control.png'
-    try:
-        plot_grid(rows, png)
-    except OSError as exc:   # a read-only working directory: the JSON still holds everything
-        say(f'could not write {png} ({exc})')
+    for png, draw in ((f'{out_dir}/control.png', lambda p: plot_grid(rows, p)),
+                      (f'{out_dir}/limit.png', lambda p: plot_traverses(traces, limits, p, rows))):
+        try:
+            draw(png)
+        except OSError as exc:   # a read-only working directory: the JSON still holds everything
+            say(f'could not write {png} ({exc})')
     figs = []
     ind = _find(rows, 'industrial', 'estimated')
     ok_rows = [(_find(rows, n, 'estimated'), n) for n in ACTIVE]
@@ -234,6 +289,9 @@ def bench_control(progress=None, out_dir='results/bench') -> dict:
         figs.append(Figure(f'{n} traverse_time vs pid / pid_comp (true states)', r['traverse_time'],
                            f'< {lin:.3f} s', r['traverse_time'] is not None and r['traverse_time'] < lin, 's'))
     figs.append(Figure('control benchmark wall time (72 runs)', wall, None, None, 's'))
+    figs += _limit_figures(rows, limits)
+    mpc = _mpc_figures(v, law_params, say)
+    figs += mpc.pop('figures')
     t_d = time.monotonic()
     drives = bench_drives(v, law_params, best, progress=say)
     print(format_drives(drives), flush=True)
@@ -241,4 +299,4 @@ def bench_control(progress=None, out_dir='results/bench') -> dict:
     figs.append(Figure(f'drive benchmark wall time ({len(drives)} drives of 30 s)', time.monotonic() - t_d,
                        None, None, 's'))
     return {'benchmark': 'control', 'machine': machine_info(), 'runs': rows, 'best_active': best,
-            'drives': drives, 'figures': figs}
+            'drives': drives, 'mpc': mpc, 'figures': figs}

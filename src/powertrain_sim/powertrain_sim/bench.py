@@ -79,7 +79,7 @@ BENCHMARKS = (
 )
 
 #: files a benchmark writes besides ``NAME.json`` (kept with it by ``--only``)
-EXTRA_FILES = {'control': ('control.png',)}
+EXTRA_FILES = {'control': ('control.png', 'limit.png')}
 
 GRAPH_SECONDS = bounded_float('--graph-seconds', 30, 3600, 's')
 

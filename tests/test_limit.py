@@ -18,6 +18,8 @@ def test_impact_bound_is_the_rounded_impact_speed_of_the_jerk():
     assert t.impact_bound(1.0, 35.0) == pytest.approx(0.68)
     assert t.impact_bound(1.0, 0.1) == 0.0                     # below half a step: the soft traverse
     assert t.impact_bound(1.0, 35.0) % IMPACT_STEP == pytest.approx(0.0, abs=1e-9)
+    assert t.impact_bound(1.0, 35.0, 0.83) == pytest.approx(0.84)    # a faster impact than its jerk says
+    assert t.impact_bound(1.0, 35.0, 0.1) == pytest.approx(0.68)
 
 
 def test_no_feedback_law_beats_its_limit_and_rows_without_contact_get_none(tmp_path):
@@ -31,7 +33,7 @@ def test_no_feedback_law_beats_its_limit_and_rows_without_contact_get_none(tmp_p
     add_limit_columns(rows, table)
     lim = rows[0]['limit']
     assert lim['status'] == 'Solve_Succeeded' and lim['variant'] == 'jerk'
-    assert lim['impact_speed_bound'] == table.impact_bound(1.0, m['contact_jerk'])
+    assert lim['impact_speed_bound'] == table.impact_bound(1.0, m['contact_jerk'], m['impact_speed'])
     # the optimum (with the 10 ms engine delay) reaches contact and 0.9 a_ref sooner than the feedback law
     assert 1.0 < rows[0]['time_to_contact_over_limit'] < 3.0
     assert 1.0 < rows[0]['rise_time_over_limit'] < 3.0
@@ -39,7 +41,7 @@ def test_no_feedback_law_beats_its_limit_and_rows_without_contact_get_none(tmp_p
     assert rows[1]['limit'] is None and rows[1]['rise_time_over_limit'] is None
     # the same (alpha, bound) is solved once
     n = len(table.solved)
-    assert table.limit(1.0, m['contact_jerk']) is lim and len(table.solved) == n == 1
+    assert table.limit(1.0, m['contact_jerk'], m['impact_speed']) is lim and len(table.solved) == n == 1
     png = tmp_path / 'limit.png'
     plot_traverses({'lq': trace(res, res.t0)}, table, png, rows)
     assert png.stat().st_size > 10_000

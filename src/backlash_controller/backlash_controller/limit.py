@@ -7,11 +7,15 @@ start (steady retardation -0.5 m/s^2 at 5 m/s, SPEC section 6) to the same
 acceleration (a_ref), on the plant's true alpha, with the engine delay, *at
 comparable contact jerk*: the optimum may hit the contact no faster than
 the impact speed whose 10 ms contact jerk is the controller's
-(:func:`~backlash_controller.ocp.problem.impact_speed_for_jerk`; rounded
-to :data:`IMPACT_STEP` so that runs of similar jerk share a solve; 0: the
-``soft`` traverse, no impact). A ratio of 1 is the limit; every feedback
-law is above it (it reacts to what it measures, and the optimum knows the
-whole future).
+(:func:`~backlash_controller.ocp.problem.impact_speed_for_jerk`), or than
+the controller's own impact speed where that is higher (a law that cuts
+its torque at the contact hits faster than its jerk says); rounded to
+:data:`IMPACT_STEP` so that runs of similar jerk share a solve; 0: the
+``soft`` traverse, no impact. A ratio of 1 is the limit; a feedback law is
+above it (it reacts to what it measures, and the optimum knows the whole
+future). Runs on estimated states start from the end of their warm-up
+drive (near, not at, the optimum's steady start): a ratio there can come
+out a little below 1.
 
 Differences to the closed loop, kept: the optimum's plant has no road load
 and the vehicle file's b_l (0 on the reference car: the retardation is all
@@ -55,24 +59,29 @@ class LimitTable:
         self.results: dict = {}
         self.solve_time = 0.0
 
-    def impact_bound(self, alpha_scale: float, contact_jerk: float) -> float:
-        """Impact speed (rad/s, a multiple of IMPACT_STEP) of the controller's contact jerk (m/s^3)."""
+    def impact_bound(self, alpha_scale: float, contact_jerk: float, impact_speed: Optional[float] = None) -> float:
+        """Impact-speed bound (rad/s, a multiple of IMPACT_STEP) of the optimum: that of the controller's
+        contact jerk (m/s^3), or the controller's ``impact_speed`` (rad/s) where higher."""
         from .ocp.problem import impact_speed_for_jerk
         w = impact_speed_for_jerk(self._vehicle(alpha_scale), contact_jerk)
+        if impact_speed is not None and math.isfinite(impact_speed):
+            w = max(w, impact_speed)
         return round(round(w / IMPACT_STEP) * IMPACT_STEP, 6)
 
     def _vehicle(self, alpha_scale: float) -> Vehicle:
         return self.vehicle.replace(alpha=self.vehicle.alpha * alpha_scale)
 
-    def limit(self, alpha_scale: float, contact_jerk: Optional[float]) -> Optional[dict]:
-        """The optimum's figures at the controller's contact jerk; None without a contact jerk.
+    def limit(self, alpha_scale: float, contact_jerk: Optional[float],
+              impact_speed: Optional[float] = None) -> Optional[dict]:
+        """The optimum's figures at the controller's contact jerk (and impact speed); None without a
+        contact jerk.
 
         A solver failure is kept as ``{'status': ..., 'error': ...}`` (no figures), not raised: one
         failed optimum must not cost the benchmark its other rows.
         """
         if contact_jerk is None or not math.isfinite(contact_jerk):
             return None
-        w = self.impact_bound(alpha_scale, contact_jerk)
+        w = self.impact_bound(alpha_scale, contact_jerk, impact_speed)
         key = (float(alpha_scale), w)
         if key not in self.solved:
             self.solved[key] = self._solve(alpha_scale, w)
@@ -108,7 +117,7 @@ def _ratio(a: Optional[float], b: Optional[float]) -> Optional[float]:
 def add_limit_columns(rows: list[dict], table: LimitTable) -> None:
     """Add ``limit`` (the optimum's figures) and the two ratio columns to every benchmark row."""
     for r in rows:
-        lim = table.limit(r['alpha_scale'], r.get('contact_jerk'))
+        lim = table.limit(r['alpha_scale'], r.get('contact_jerk'), r.get('impact_speed'))
         r['limit'] = lim
         ok = lim is not None and 'time_to_contact' in lim
         r['time_to_contact_over_limit'] = _ratio(r.get('time_to_contact'), lim['time_to_contact']) if ok else None

@@ -18,6 +18,8 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <!-- casadi (the ocp tool, IPOPT) and highspy (the mpc_b / mpc_c laws) have no rosdep keys:
+       pip-installed from requirements/base.txt -->
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
 

@@ -56,7 +56,10 @@ KEYS = ('rise_time', 'contact_jerk', 'time_to_contact', 'traverse_time', 'impact
 
 
 def _run_grid(vehicle, law_params, progress=None, traces: Optional[dict] = None) -> list[dict]:
-    """The 72 runs' rows; ``traces`` gets each law's tip-in on true states, nominal alpha, no noise."""
+    """The runs' rows (every law x states x alpha x noise).
+
+    ``traces`` gets each law's tip-in on true states, nominal alpha, no noise.
+    """
     rows = []
     for estimated in (False, True):
         for scale in ALPHAS:
@@ -138,7 +141,7 @@ def _drive_figures(drives: list[dict], law: str) -> list:
 
 
 def format_grid(rows: list[dict]) -> str:
-    """The 72 runs as a table (one line per controller x states x alpha x noise)."""
+    """The runs as a table (one line per controller x states x alpha x noise)."""
     f = fmt
     head = (f'{"controller":<14} {"states":<9} {"alpha":>5} {"noise":>5} {"rise s":>7} {"c.jerk":>7} '
             f'{"contact s":>9} {"trav s":>7} {"impact":>7} {"settle s":>8} {"max jerk":>8} {"ttc/lim":>7} '
@@ -288,7 +291,7 @@ def bench_control(progress=None, out_dir='results/bench') -> dict:
         r = _find(rows, n)
         figs.append(Figure(f'{n} traverse_time vs pid / pid_comp (true states)', r['traverse_time'],
                            f'< {lin:.3f} s', r['traverse_time'] is not None and r['traverse_time'] < lin, 's'))
-    figs.append(Figure('control benchmark wall time (72 runs)', wall, None, None, 's'))
+    figs.append(Figure(f'control benchmark wall time ({len(rows)} runs)', wall, None, None, 's'))
     figs += _limit_figures(rows, limits)
     mpc = _mpc_figures(v, law_params, say)
     figs += mpc.pop('figures')

@@ -141,16 +141,23 @@ def plot_traverses(traces: dict, table: LimitTable, path, rows: list[dict]) -> N
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     names = list(traces)
-    fig, axes = plt.subplots(2, len(names), figsize=(2.6 * len(names), 5.2), sharex=True, sharey='row',
+    cols = min(len(names), 4)
+    groups = -(-len(names) // cols)
+    fig, axes = plt.subplots(2 * groups, cols, figsize=(3.2 * cols, 3.3 * groups + 0.6), sharex=True, sharey='row',
                              squeeze=False)
+    for ax in axes.flat:
+        ax.set_visible(False)
     alpha = table.vehicle.alpha
-    for j, name in enumerate(names):
+    for n, name in enumerate(names):
+        g, j = divmod(n, cols)
         tr = traces[name]
         row = next(r for r in rows if r['controller'] == name and r['states'] == 'true'
                    and r['alpha_scale'] == 1.0 and r['noise'] == 0.0)
         lim = row.get('limit') or {}
         res = table.results.get((1.0, lim.get('impact_speed_bound')))
-        ax_a, ax_b = axes[0, j], axes[1, j]
+        ax_a, ax_b = axes[2 * g, j], axes[2 * g + 1, j]
+        ax_a.set_visible(True)
+        ax_b.set_visible(True)
         ax_a.plot(tr['t'], tr['accel'], color='C0', lw=1.2, label=name)
         ax_b.plot(tr['t'], tr['theta_b'] / alpha, color='C0', lw=1.2)
         if res is not None:
@@ -164,11 +171,12 @@ def plot_traverses(traces: dict, table: LimitTable, path, rows: list[dict]) -> N
         ax_a.axhline(table.a_final, color='0.6', lw=0.6, ls=':')
         for ax in (ax_a, ax_b):
             ax.grid(alpha=0.3)
-        ax_b.set_xlabel('time from the request [s]')
+        ax_b.tick_params(labelbottom=True)
+        ax_b.set_xlabel('time from the request [s]', fontsize=8)
         if j == 0:
             ax_a.set_ylabel('chassis acc. [m/s$^2$]')
             ax_b.set_ylabel(r'$\theta_b / \alpha$')
-            ax_a.legend(fontsize=7, loc='lower right')
+        ax_a.legend(fontsize=7, loc='upper left')
     fig.suptitle('Tip-ins (true states, nominal alpha) over the optimal traverse at the same contact jerk\n'
                  '(dashed: Paper II, engine delay included)', fontsize=9)
     fig.tight_layout()

@@ -43,10 +43,11 @@ on an iterative solver's tolerance (OSQP, tried first, did not converge on
 these badly scaled problems). Measured on the project's 2-core machine in
 the closed-loop tip-in on the full plant (``time.perf_counter`` around
 ``update``, the 300 periods from 0.5 s before the tip-in): p50 0.02 ms
-(``lq`` runs in contact), p99 3-5.5 ms; over the MPC's own periods p50
-1-2.5 ms, p99 3.5-8 ms (true / estimated states; about 1 ms per LP in the
-loop, 2-3 ms for the first periods in the old contact). The arbiter node's
-``control_step`` budget is 2 ms: the node reports the overruns.
+(``lq`` runs in contact), p99 2.3-4 ms; over the MPC's own periods p50
+1-2 ms, p99 2.5-5.3 ms (``mpc_b``) and 3.7-7.9 ms (``mpc_c``) on true /
+estimated states (about 1.3 ms per LP, 1.7-2 ms in approach C's phase 2;
+BENCHMARKS.md). The arbiter node's ``control_step`` budget for these laws
+is :attr:`MPCB.step_budget_ms`: the node reports the overruns.
 
 **Minimum time** (eq. 10): the arrival step T is searched within a budget
 of ``max_solves`` LPs per period (:class:`.mpc_lp.MinTimeSearch`): the plan's
@@ -111,6 +112,7 @@ class MPCParams(LQParams):
     """Tuning of ``mpc_b`` / ``mpc_c``; the ``lq`` keys tune the back-up and the contact law."""
 
     horizon: int = 20               #: N, longest predicted arrival per phase (periods)
+    horizon_2: int = 0              #: N of phase 2 (periods; 0: the law's own, see HORIZON_2)
     a_min: float = 1.5              #: phase-2 target acceleration of tip-ins (m/s^2), eq. 27
     a_min_out: float = 0.5          #: the same on tip-outs (deceleration, m/s^2)
     theta_margin: float = 0.0005    #: almost-contact set: theta_d <= alpha - this (rad), eq. 28
@@ -123,7 +125,7 @@ class MPCParams(LQParams):
     dw_tol_c: float = 3.0           #: approach C target: |d(omega_m/i - omega_l)/dt| <= this (rad/s^2), eq. 33
     w_du: float = 1.0e-3            #: LP cost per Nm of request step (-)
     max_solves: int = 2             #: LPs per period beyond the one that keeps a plan (the search's budget)
-    max_schedules: int = 3          #: mode schedules tried per arrival step
+    max_schedules: int = 2          #: mode schedules tried per arrival step
     recheck_faster: bool = False    #: each period also try arriving one period earlier than planned
     lp_time_limit: float = 0.0      #: HiGHS time limit per LP (s; 0: none), a solve cut short counts as infeasible
     max_phase_time: float = 0.5     #: a phase lasting longer hands over to lq (s)
@@ -137,6 +139,7 @@ class MPCParams(LQParams):
     SOURCE = 'controller mpc'
     SPEC = dict(LQParams.SPEC, **{
         'horizon': _rng('longest predicted arrival (periods)', 2, 100, whole=True),
+        'horizon_2': _rng('longest predicted arrival of phase 2 (periods; 0: the law\'s own)', 0, 100, whole=True),
         'a_min': _rng('phase-2 target acceleration, tip-ins (m/s^2)', 0.05, 5.0),
         'a_min_out': _rng('phase-2 target deceleration, tip-outs (m/s^2)', 0.05, 5.0),
         'theta_margin': _rng('almost-contact set: distance below alpha (rad)', 0.0, 0.02),
@@ -159,6 +162,8 @@ class MPCParams(LQParams):
     })
 
     def __post_init__(self):
+        if self.horizon_2 == 1:
+            raise ValueError(f"{self.SOURCE}: parameter 'horizon_2': must be 0 (the law's own) or >= 2, got 1")
         if self.theta_band <= self.theta_margin:
             raise ValueError(f"{self.SOURCE}: parameter 'theta_band': must be > theta_margin "
                              f'({self.theta_margin!r}), got {self.theta_band!r}')
@@ -177,6 +182,11 @@ class MPCB(Controller):
     name = 'mpc_b'
     switching = True
     step_budget_ms = 5.0  #: the online MPC's target per step (issue 13): one to a few LPs of ~1-2 ms
+    #: phase 2's horizon when ``horizon_2`` is 0 (None: ``horizon``). 14 periods cover approach B's
+    #: phase 2 (about 0.12 s) and halve its LP time against 20 (p99 per step on estimates 3.7 against
+    #: 5.5-6.6 ms here, same Paper III times); approach C needs the full horizon to reach its damped
+    #: target from the almost-contact set (with 14 its phase 1 lasts 0.04 s longer)
+    HORIZON_2 = 14
     damped = False        #: approach C's phase-2 target
 
     def __init__(self, vehicle, params: MPCParams = MPCParams(), dt: float = 0.01):
@@ -190,9 +200,10 @@ class MPCB(Controller):
         self.p1 = [ScheduleLP(self.model, n, GAP, GAP, 0, 1, time_limit=tl)] + [
             ScheduleLP(self.model, n, CO_NEG, GAP, s, 1, time_limit=tl)
             for s in range(1, min(int(p.contact_steps), n - 1) + 1)]
-        self.p2 = [ScheduleLP(self.model, n, CO_POS, CO_POS, 0, 2, self.damped, tl)] + [
-            ScheduleLP(self.model, n, GAP, CO_POS, s, 2, self.damped, tl)
-            for s in range(1, min(int(p.gap_steps), n - 1) + 1)]
+        n2 = int(p.horizon_2) or (self.HORIZON_2 or n)
+        self.p2 = [ScheduleLP(self.model, n2, CO_POS, CO_POS, 0, 2, self.damped, tl)] + [
+            ScheduleLP(self.model, n2, GAP, CO_POS, s, 2, self.damped, tl)
+            for s in range(1, min(int(p.gap_steps), n2 - 1) + 1)]
         self.search = {ph: MinTimeSearch(self.model, lps, ph, int(p.max_solves), int(p.max_schedules),
                                          p.recheck_faster, p.w_du) for ph, lps in ((1, self.p1), (2, self.p2))}
         self.delay = int(round(vehicle.L_e / dt)) if p.delay_compensation else 0
@@ -386,6 +397,7 @@ class MPCC(MPCB):
 
     name = 'mpc_c'
     damped = True
+    HORIZON_2 = None
 
 
 def plan_summary(law: MPCB) -> Optional[dict]:

@@ -368,3 +368,17 @@ def test_parameters_refused_by_name(name):
             make_controller(name, V, bad)
     law = make_controller(name, V, {'horizon': 12, 'a_min': 1.0, 'q_int': 1e5})
     assert law.n == 12 and law.lq.params.q_int == 1e5 and isinstance(law, MPCC if name == 'mpc_c' else MPCB)
+
+
+def test_step_timer_times_every_update_and_puts_the_class_back():
+    from backlash_controller.mpc_bench import StepTimer
+    own_b = MPCB.__dict__['update']
+    with StepTimer('mpc_c') as tm:
+        assert MPCC.__dict__['update'] is not own_b
+        _, res, _ = pwa_tip_in(V, 'mpc_c', t_end=0.3)
+    assert 'update' not in MPCC.__dict__ and MPCB.__dict__['update'] is own_b      # inherited again
+    s = tm.summary(0.0)
+    assert s['all']['n'] == len(res.log) == 30
+    n_mpc = sum(1 for _, info in res.log if info[0] in ('phase1', 'phase2'))
+    assert 0 < s['mpc']['n'] == n_mpc
+    assert 0 < s['all']['p50_ms'] <= s['all']['p99_ms'] <= s['all']['max_ms']

@@ -558,11 +558,10 @@ def drain(node: Node, count: Callable[[], int], quiet: float = 0.5, limit: float
     last = time.monotonic()
     seen = count()
 
-    def window() -> float:
-        return max(quiet, linger) if publishers is not None and publishers() > 0 else quiet
-
     while True:
-        if time.monotonic() - last >= window():
+        silent = time.monotonic() - last
+        # the graph query (publishers) only once quiet is over
+        if silent >= quiet and (silent >= linger or publishers is None or publishers() == 0):
             if take is None or not take():
                 return 'quiet'
         if stop is not None and stop():

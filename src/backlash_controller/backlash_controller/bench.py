@@ -30,6 +30,7 @@ torque noise from state feedback on estimates).
 """
 from __future__ import annotations
 
+import contextlib
 import time
 from typing import Optional
 
@@ -40,7 +41,7 @@ from .closed_loop import finish_loop, prepare_loop, run_drive
 from .config import load_law_params
 from .laws import CONTROLLERS
 from .limit import LimitTable, add_limit_columns, plot_traverses, trace
-from .mpc_bench import MPC_LAWS, pwa_tip_in, step_times
+from .mpc_bench import MPC_LAWS, StepTimer, pwa_tip_in
 from .report import fmt
 
 __all__ = ['bench_control', 'bench_drives', 'ACTIVE', 'DRIVE_SEEDS', 'CHATTER_LIMIT']
@@ -58,7 +59,8 @@ KEYS = ('rise_time', 'contact_jerk', 'time_to_contact', 'traverse_time', 'impact
 def _run_grid(vehicle, law_params, progress=None, traces: Optional[dict] = None) -> list[dict]:
     """The runs' rows (every law x states x alpha x noise).
 
-    ``traces`` gets each law's tip-in on true states, nominal alpha, no noise.
+    ``traces`` gets each law's tip-in on true states, nominal alpha, no noise; the MPC laws' rows at
+    nominal alpha, no noise, get ``step_times`` (:class:`~.mpc_bench.StepTimer`).
     """
     rows = []
     for estimated in (False, True):
@@ -67,12 +69,16 @@ def _run_grid(vehicle, law_params, progress=None, traces: Optional[dict] = None)
                 t = time.monotonic()
                 loop, _, t0, a_ref = prepare_loop(vehicle, estimated, scale, noise)
                 for name in CONTROLLERS:
-                    res = finish_loop(loop, name, law_params, t0, a_ref)
+                    timed = name in MPC_LAWS and scale == 1.0 and noise == 0.0
+                    with StepTimer(name) if timed else contextlib.nullcontext() as timer:
+                        res = finish_loop(loop, name, law_params, t0, a_ref)
                     row = {'controller': name, 'states': 'estimated' if estimated else 'true',
                            'alpha_scale': scale, 'noise': noise}
                     row.update({k: res.metrics.get(k) for k in KEYS})
                     row['fallback_periods'] = int(sum(1 for tt, f in zip(res.status['t'], res.status['fallback'])
                                                       if tt >= t0 and f))
+                    if timed:
+                        row['step_times'] = timer.summary(t0 - 0.5)
                     rows.append(row)
                     if traces is not None and not estimated and scale == 1.0 and noise == 0.0:
                         traces[name] = trace(res, t0)
@@ -183,8 +189,9 @@ def plot_grid(rows: list[dict], path) -> None:
     plt.close(fig)
 
 
-def _mpc_figures(v, law_params, say) -> dict:
-    """The MPC laws on Paper III's model (thesis Fig. 5) and their compute per control step."""
+def _mpc_figures(v, law_params, rows: list[dict], say) -> dict:
+    """The MPC laws on Paper III's model (thesis Fig. 5) and their compute per control step (timed in the
+    grid's nominal tip-ins, ``rows``)."""
     out: dict = {'pwa': {}, 'step_times': {}}
     figs = []
     for name in MPC_LAWS:
@@ -195,9 +202,8 @@ def _mpc_figures(v, law_params, say) -> dict:
         figs.append(Figure(f'{name} on the Paper III model: almost-contact set / a >= 1.5 m/s^2 (s)',
                            f'{fmt(ta)} / {fmt(tc)}', '0.17 / 0.28 s within 20 % (approach B)' if name == 'mpc_b'
                            else None, ok if name == 'mpc_b' else None))
-        for est in (False, True):
-            st = step_times(v, name, law_params, est)
-            states = 'estimated' if est else 'true'
+        for states in ('true', 'estimated'):
+            st = _find(rows, name, states)['step_times']
             out['step_times'][f'{name}/{states}'] = st
             say(f'{name} ({states} states): update p99 {fmt(st["all"]["p99_ms"], 2)} ms, '
                 f'on its MPC periods {fmt(st["mpc"]["p99_ms"], 2)} ms')
@@ -293,7 +299,7 @@ def bench_control(progress=None, out_dir='results/bench') -> dict:
                            f'< {lin:.3f} s', r['traverse_time'] is not None and r['traverse_time'] < lin, 's'))
     figs.append(Figure(f'control benchmark wall time ({len(rows)} runs)', wall, None, None, 's'))
     figs += _limit_figures(rows, limits)
-    mpc = _mpc_figures(v, law_params, say)
+    mpc = _mpc_figures(v, law_params, rows, say)
     figs += mpc.pop('figures')
     t_d = time.monotonic()
     drives = bench_drives(v, law_params, best, progress=say)

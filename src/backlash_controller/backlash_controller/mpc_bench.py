@@ -5,15 +5,14 @@
   continuous-time simulation), from the tip-in start; the times the thesis
   gives for approach B (Fig. 5: the almost-contact set at 0.17 s, a >=
   1.5 m/s^2 at 0.28 s).
-- :func:`step_times`: ``time.perf_counter`` around every ``update()`` of the
-  law in the closed-loop tip-in on the full plant, from 0.5 s before the
-  tip-in to the end of the scenario: all periods, and the periods the MPC
-  itself ran (phase 1 or 2, the LPs), in ms.
+- :class:`StepTimer`: ``time.perf_counter`` around every ``update()`` of a
+  law (the control benchmark times the MPC laws in its own nominal tip-ins,
+  from 0.5 s before the tip-in to the end of the scenario): all periods, and
+  the periods the MPC itself ran (phase 1 or 2, the LPs), in ms.
 """
 from __future__ import annotations
 
 import time
-from typing import Optional
 
 import numpy as np
 
@@ -23,7 +22,7 @@ from .base import CONTACT
 from .laws import CONTROLLERS
 from .laws.mpc_model import PWASimulator, pwa_input, tip_in_state
 
-__all__ = ['pwa_tip_in', 'step_times', 'MPC_LAWS']
+__all__ = ['pwa_tip_in', 'StepTimer', 'MPC_LAWS']
 
 #: the MPC laws of :data:`~.laws.CONTROLLERS`
 MPC_LAWS = ('mpc_b', 'mpc_c')
@@ -73,24 +72,38 @@ def _pct(ms: list) -> dict:
             'max_ms': float(a.max())}
 
 
-def step_times(vehicle: Vehicle, name: str, law_params: Optional[dict] = None, estimated: bool = False) -> dict:
-    """CPU time per ``update()`` of ``name`` in the closed-loop tip-in (ms): ``all`` and ``mpc`` periods."""
-    from .closed_loop import run_closed_loop
-    cls = CONTROLLERS[name][0]
-    rec = []
-    orig = cls.update
+class StepTimer:
+    """Times every ``update()`` of law ``name``'s class while active (``with StepTimer('mpc_b') as tm:``).
 
-    def timed(self, inp, *a, **k):
-        t = time.perf_counter()
-        out = orig(self, inp, *a, **k)
-        rec.append((inp.t, (time.perf_counter() - t) * 1e3, getattr(self, 'last_status', '')))
-        return out
+    ``time.perf_counter`` around the call (wall time of the law's arithmetic and LPs, ms); the class's
+    own ``update`` is put back on exit.
+    """
 
-    cls.update = timed
-    try:
-        res = run_closed_loop(vehicle, name, law_params, estimated=estimated)
-    finally:
-        cls.update = orig
-    win = [(d, s) for t, d, s in rec if t >= res.t0 - 0.5]
-    return {'all': _pct([d for d, _ in win]), 'mpc': _pct([d for d, s in win if s in ('phase1', 'phase2')]),
-            'metrics': {k: res.metrics.get(k) for k in ('time_to_contact', 'rise_time', 'contact_jerk')}}
+    def __init__(self, name: str):
+        self.cls = CONTROLLERS[name][0]
+        self.rec: list = []           # (t of the input (s), ms, the law's last_status)
+
+    def __enter__(self) -> 'StepTimer':
+        cls, rec = self.cls, self.rec
+        self._own = cls.__dict__.get('update')      # None: inherited (MPCC from MPCB)
+        orig = cls.update
+
+        def timed(law, inp, *a, **k):
+            t = time.perf_counter()
+            out = orig(law, inp, *a, **k)
+            rec.append((inp.t, (time.perf_counter() - t) * 1e3, getattr(law, 'last_status', '')))
+            return out
+
+        cls.update = timed
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._own is None:
+            del self.cls.update
+        else:
+            self.cls.update = self._own
+
+    def summary(self, t_from: float) -> dict:
+        """ms per update from ``t_from`` (s) on: ``all`` periods and the ``mpc`` ones (phase 1 or 2, the LPs)."""
+        win = [(d, s) for t, d, s in self.rec if t >= t_from]
+        return {'all': _pct([d for d, _ in win]), 'mpc': _pct([d for d, s in win if s in ('phase1', 'phase2')])}

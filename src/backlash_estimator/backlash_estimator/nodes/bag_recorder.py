@@ -38,10 +38,10 @@ from backlash_common.bag_topics import GRAPH_TOPICS, READY_TOPIC
 from backlash_common.ros import DIAG_QOS, declare, drain, run_node
 from backlash_common.timing import Budget
 
-#: the recorder's subscriptions: reliable (every publisher of the graph is), deep enough for seconds of
-#: 100 Hz batches when the disk stalls
 #: quiet time (s) of the stop's drain while a publisher is still matched (longer than Fast DDS's 3 s heartbeat)
 LINGER = 5.0
+#: the recorder's subscriptions: reliable (every publisher of the graph is), deep enough for seconds of
+#: 100 Hz batches when the disk stalls
 RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
 

@@ -218,3 +218,24 @@ def test_cli_failures_write_nothing(tmp_path, monkeypatch, soft, capsys):
     assert list(tmp_path.iterdir()) == []
     assert run_main(cli.main, ['--variant', 'soft', '--out', str(tmp_path)]) == 2     # a folder
     assert run_main(cli.main, ['--variant', 'soft', '--jerk-level', '20', '--out', str(out)]) == 2
+
+
+def test_model_jerk_is_the_derivative_of_the_acceleration():
+    """M.jerk (the jerk bound of the `jerk` variant) against a finite difference of M.acceleration."""
+    v = default_vehicle()
+    x = np.array([v.alpha + 0.01, 0.8, 5.0 / v.r_wheel, 60.0, v.alpha])     # in positive contact, moving
+    for u in (200.0, -100.0):
+        h = 1e-6
+        fd = (M.acceleration(v, 'contact_pos', M.propagate(v, 'contact_pos', x, u, h))
+              - M.acceleration(v, 'contact_pos', x)) / h
+        assert float(M.jerk(v, 'contact_pos', x)) == pytest.approx(fd, rel=1e-3)
+
+
+def test_steady_torque_of_a_final_matches_the_feedforward():
+    """check_request's steady T_m against the arbiter's rigid-body feed-forward (an independent formula)."""
+    from backlash_common.feedforward import feedforward_torque
+    from backlash_common.road import RoadLoad, RoadParams
+    for v in (default_vehicle(), default_vehicle().replace(b_l=5.6, b_m=0.1)):
+        road = RoadLoad(RoadParams(c_rr=0.0, cd_a=0.0), v.r_wheel, v.J_l)
+        for a in (0.5, 1.5, 3.0):
+            assert check_request(v, a) == pytest.approx(feedforward_torque(v, road, a, 5.0), rel=1e-9)

@@ -39,7 +39,8 @@ import tempfile
 from pathlib import Path
 from typing import Optional, Union
 
-__all__ = ['MARKER', 'ResultDir', 'OutputError', 'check_target', 'check_file_target', 'temp_beside', 'atomic_write']
+__all__ = ['MARKER', 'ResultDir', 'OutputError', 'check_target', 'check_file_target', 'temp_beside', 'write_files',
+           'atomic_write']
 
 #: file that marks a folder as a backlash result (command, time, argv)
 MARKER = '.backlash-result.json'
@@ -246,6 +247,28 @@ def check_file_target(path: PathLike, option: str, example: str = '') -> Path:
 def temp_beside(path: Path) -> Path:
     """A temporary name beside ``path`` that keeps its suffix (matplotlib picks the format by it)."""
     return path.with_name(f'.{path.stem}.part-{os.getpid()}{path.suffix}')
+
+
+def write_files(files: list) -> None:
+    """Write [(path, writer)] whole or not at all: ``writer(tmp_path)`` each, then rename all.
+
+    On any failure, Ctrl-C or SIGTERM the temporary files (:func:`temp_beside`) are removed and the
+    targets stay untouched. The first file is renamed last (a command's summary after its plots).
+    """
+    temps = []
+    try:
+        for path, writer in files:
+            path = Path(path)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = temp_beside(path)
+            temps.append((tmp, path))
+            writer(tmp)
+        for tmp, path in reversed(temps):
+            os.replace(tmp, path)
+    except BaseException:
+        for tmp, _ in temps:
+            tmp.unlink(missing_ok=True)
+        raise
 
 
 def atomic_write(path: PathLike, data: Union[str, bytes]) -> Path:

@@ -36,14 +36,13 @@ from __future__ import annotations
 import argparse
 import functools
 import json
-import os
 import sys
 import time
 from pathlib import Path
 from typing import Optional, Sequence
 
 from backlash_common.cli import bounded_float, run_main, seed_int, single_threaded_blas
-from backlash_common.outdir import check_file_target, temp_beside
+from backlash_common.outdir import check_file_target, write_files
 
 single_threaded_blas()   # before numpy is imported (by closed_loop), else it does not take effect
 
@@ -123,23 +122,10 @@ def write_outputs(out: Path, summary: dict, plot: Optional[Path] = None, draw=No
     Path
         ``out``.
     """
-    temps = []
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp_json = temp_beside(out)
-        temps.append(tmp_json)
-        tmp_json.write_text(json.dumps(summary, indent=2) + '\n')
-        if plot is not None:
-            plot.parent.mkdir(parents=True, exist_ok=True)
-            tmp_png = temp_beside(plot)
-            temps.append(tmp_png)
-            draw(tmp_png)
-            os.replace(tmp_png, plot)
-        os.replace(tmp_json, out)
-    except BaseException:
-        for t in temps:
-            t.unlink(missing_ok=True)
-        raise
+    files = [(out, lambda tmp: tmp.write_text(json.dumps(summary, indent=2) + '\n'))]
+    if plot is not None:
+        files.append((plot, draw))
+    write_files(files)
     return out
 
 

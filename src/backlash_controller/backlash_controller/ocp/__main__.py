@@ -33,44 +33,22 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 from typing import Optional, Sequence
 
 from backlash_common.cli import EXIT_INTERNAL, bounded_float, run_main
-from backlash_common.outdir import check_file_target, temp_beside
+from backlash_common.outdir import check_file_target, write_files
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path
 
 from .problem import JERK_ACCEPTED, VARIANTS
 from .traverse import OcpSolverError, solve_traverse
 
-__all__ = ['main', 'write_outputs']
+__all__ = ['main']
 
 A_FINAL = bounded_float('--a-final', 0, None, 'm/s^2', lo_open=True)
 JERK = bounded_float('--jerk-level', 0, None, 'm/s^3', lo_open=True)
 IMPACT = bounded_float('--impact-speed', 0, None, 'rad/s', lo_open=True)
-
-
-def write_outputs(files: list) -> None:
-    """Write [(path, writer)] whole or not at all: ``writer(tmp_path)`` each, then rename all.
-
-    On any failure, Ctrl-C or SIGTERM the temporary files are removed and the
-    targets stay untouched. The first file is renamed last.
-    """
-    temps = []
-    try:
-        for path, writer in files:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = temp_beside(path)
-            temps.append((tmp, path))
-            writer(tmp)
-        for tmp, path in reversed(temps):
-            os.replace(tmp, path)
-    except BaseException:
-        for tmp, _ in temps:
-            tmp.unlink(missing_ok=True)
-        raise
 
 
 def _progress(variant: str):
@@ -133,7 +111,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         files.append((out['--plot'], write_plot))
     if '--csv' in out:
         files.append((out['--csv'], lambda tmp: tmp.write_text(res.csv_text())))
-    write_outputs(files)
+    write_files(files)
     f = res.figures
     print(f'ocp {args.variant}: gap {f["t_enter"]:.4f}-{f["t_contact"]:.4f} s (traverse {f["traverse_time"]:.4f} s, '
           f'impact {f["impact_speed"]:.3f} rad/s), a = {args.a_final:g} m/s^2 at {f["total_time"]:.4f} s; '

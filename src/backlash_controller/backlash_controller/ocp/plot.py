@@ -12,14 +12,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Optional
 
-import matplotlib
+import numpy as np
 
-matplotlib.use('Agg')
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from . import model as M  # noqa: E402
-from .result import OcpResult  # noqa: E402
+from ..plots import _mpl, _save
+from . import model as M
+from .result import OcpResult
 
 __all__ = ['traverse_figure', 'plot_traverse']
 
@@ -27,10 +24,9 @@ __all__ = ['traverse_figure', 'plot_traverse']
 def traverse_figure(res: OcpResult, title: Optional[str] = None):
     """The figure (5 axes sharing time); returns the matplotlib Figure."""
     v = res.vehicle
+    plt = _mpl()
     d = res.dense(2e-4)
-    t, x = d['t'], d['x']
-    w = 0.01
-    jw = (d['a'] - np.interp(t - w, t, d['a'], left=d['a'][0])) / w
+    t, x, jw = d['t'], d['x'], d['jerk_window']
     fig, ax = plt.subplots(5, 1, figsize=(7.5, 10), sharex=True)
     # break the lines at phase borders (a steps at an impact)
     brk = np.flatnonzero(np.diff(d['phase']) != 0) + 1
@@ -80,9 +76,4 @@ def traverse_figure(res: OcpResult, title: Optional[str] = None):
 
 def plot_traverse(res: OcpResult, path, title: Optional[str] = None) -> Path:
     """Write :func:`traverse_figure` to ``path`` (PNG); returns the path."""
-    fig = traverse_figure(res, title)
-    try:
-        fig.savefig(path, dpi=110)
-    finally:
-        plt.close(fig)
-    return Path(path)
+    return _save(traverse_figure(res, title), path, 110)

@@ -64,7 +64,7 @@ from .collocation import MultiphaseProblem, Phase
 from .guess import simulate_guess
 
 __all__ = ['VARIANTS', 'OcpInfeasible', 'JERK_ACCEPTED', 'JERK_WINDOW', 'A_START', 'V_START', 'MIN_A_FINAL',
-           'impact_speed_for_jerk', 'initial_state', 'check_request', 'build_problem', 'contact_jerk_expr']
+           'impact_speed_for_jerk', 'initial_state', 'check_request', 'build_problem']
 
 VARIANTS = ('soft', 'jerk', 'no_oscillation')
 #: jerk accepted at contact (Paper I level, m/s^3; see the module notes)
@@ -133,8 +133,9 @@ def check_request(v: Vehicle, a_final: float, v_start: float = V_START) -> float
         raise ValueError(f'a_final must be a finite number >= {MIN_A_FINAL:g} m/s^2 (a tip-in), got {a_final!r}')
     tm = float(M.steady_contact(v, a_final, v_start, +1)[M.T_M])
     if tm > v.T_m_max:
-        per = float(M.steady_contact(v, 1.0, v_start, +1)[M.T_M] - M.steady_contact(v, 0.0, v_start, +1)[M.T_M])
-        a_max = (v.T_m_max - float(M.steady_contact(v, 0.0, v_start, +1)[M.T_M])) / per
+        tm0 = float(M.steady_contact(v, 0.0, v_start, +1)[M.T_M])
+        per = float(M.steady_contact(v, 1.0, v_start, +1)[M.T_M]) - tm0     # steady T_m is affine in a
+        a_max = (v.T_m_max - tm0) / per
         raise OcpInfeasible(f'a_final = {a_final:g} m/s^2 is infeasible: at steady state it needs T_m = {tm:.1f} Nm '
                             f'(J_m i a / r + J_l a / (r i) + friction), above the bound T_m_max = {v.T_m_max:g} Nm '
                             f'of the vehicle; the largest steady acceleration is {a_max:.3g} m/s^2')
@@ -148,11 +149,6 @@ def _guess_fn(t: np.ndarray, x: np.ndarray, u: np.ndarray):
         xs = np.array([np.interp(tt, tau, x[:, j]) for j in range(x.shape[1])])
         return xs, np.interp(tt, tau, u)[None, :]
     return fn
-
-
-def contact_jerk_expr(v: Vehicle, x):
-    """Jerk da/dt just after contact (m/s^3) for the state x at the end of the gap."""
-    return M.jerk(v, 'contact_pos', x)
 
 
 def build_problem(v: Vehicle, x0: np.ndarray, variant: str, a_final: float, jerk_level: float = JERK_ACCEPTED,
@@ -201,7 +197,7 @@ def build_problem(v: Vehicle, x0: np.ndarray, variant: str, a_final: float, jerk
     def gap_end(x, u):
         conds = [(x[M.THETA_B], alpha, alpha), (M.omega_b(v, x), 0.0, w_imp)]
         if variant == 'jerk' and impact_speed is None:
-            conds.append((contact_jerk_expr(v, x), -inf, jerk_level))
+            conds.append((M.jerk(v, 'contact_pos', x), -inf, jerk_level))   # just after contact
         return conds
 
     def final(x, u):

@@ -32,6 +32,7 @@ from backlash_common.vehicle import Vehicle
 
 from . import model as M
 from .collocation import PhaseSolution
+from .problem import JERK_WINDOW
 
 __all__ = ['OcpResult', 'DENSE_DT', 'TRAJECTORY_COLUMNS']
 
@@ -63,7 +64,7 @@ class OcpResult:
     meshes: list
     settings: dict = dataclasses.field(default_factory=dict)
     wall_time_s: float = 0.0   #: whole solve_traverse call: guess, all meshes, post-processing (s)
-    figures: dict = dataclasses.field(default_factory=dict)
+    figures: dict = dataclasses.field(default_factory=dict, init=False)   #: set from the phases
 
     def __post_init__(self):
         self.figures = self._figures()
@@ -79,13 +80,10 @@ class OcpResult:
                 return ph
         raise KeyError(name)
 
-    @property
-    def total_time(self) -> float:
-        return float(self.phases[-1].t_end)
-
     def dense(self, dt: float = DENSE_DT) -> dict:
-        """States resampled every ``dt`` (phase ends included): t, x (m, 5), phase index, a, jerk, u."""
-        ts, xs, ks, us = [], [], [], []
+        """States resampled every ``dt`` (phase ends included): t, x (m, 5), phase index, a, jerk, u, and
+        ``jerk_window``: this project's contact-jerk measure, (a(t) - a(t - JERK_WINDOW)) / JERK_WINDOW."""
+        ts, xs, ks, us, as_, js = [], [], [], [], [], []
         for j, ph in enumerate(self.phases):
             mode = self._mode(ph)
             last = j == len(self.phases) - 1
@@ -95,8 +93,8 @@ class OcpResult:
                 tt = np.append(tt, ph.t_end)
             if len(tt) == 0:
                 continue
-            f = M.dynamics(self.vehicle, mode, ph.x.T, ph.u.T).T        # (2N+1, 5)
-            tn, xn, fn = ph.t[0::2], ph.x[0::2], f[0::2]
+            tn, xn = ph.t[0::2], ph.x[0::2]                             # the mesh points
+            fn = M.dynamics(self.vehicle, mode, xn.T, ph.u[0::2].T).T
             k = np.clip(np.searchsorted(tn, tt, side='right') - 1, 0, len(tn) - 2)
             h = tn[k + 1] - tn[k]
             s = ((tt - tn[k]) / np.where(h > 0, h, 1.0))[:, None]
@@ -107,14 +105,12 @@ class OcpResult:
             xs.append(x)
             ks.append(np.full(len(tt), j))
             us.append(np.interp(tt, ph.t, ph.u[:, 0]))
-        t, x, k = np.concatenate(ts), np.vstack(xs), np.concatenate(ks)
-        a = np.empty(len(t))
-        jk = np.empty(len(t))
-        for j, ph in enumerate(self.phases):
-            sel = k == j
-            a[sel] = M.acceleration(self.vehicle, self._mode(ph), x[sel].T)
-            jk[sel] = M.jerk(self.vehicle, self._mode(ph), x[sel].T)
-        return {'t': t, 'x': x, 'phase': k, 'a': a, 'jerk': jk, 'u': np.concatenate(us)}
+            as_.append(M.acceleration(self.vehicle, mode, x.T))
+            js.append(M.jerk(self.vehicle, mode, x.T))
+        t, a = np.concatenate(ts), np.concatenate(as_)
+        jw = (a - np.interp(t - JERK_WINDOW, t, a, left=a[0])) / JERK_WINDOW
+        return {'t': t, 'x': np.vstack(xs), 'phase': np.concatenate(ks), 'a': a, 'jerk': np.concatenate(js),
+                'jerk_window': jw, 'u': np.concatenate(us)}
 
     def trajectory(self) -> dict:
         """Collocation points as columns (:data:`TRAJECTORY_COLUMNS`)."""
@@ -147,9 +143,7 @@ class OcpResult:
         v = self.vehicle
         p1, p2, p3 = self.phase('contact_neg'), self.phase('gap'), self.phase('contact_pos')
         d = self.dense()
-        t, a = d['t'], d['a']
-        w = 0.01
-        jw = (a - np.interp(t - w, t, a, left=a[0])) / w
+        t, a, jw = d['t'], d['a'], d['jerk_window']
         t_enter, t_contact, t_f = p1.t_end, p2.t_end, p3.t_end
         a_f = self.a_final
 
@@ -162,7 +156,7 @@ class OcpResult:
         return {
             't0': 0.0, 't_enter': float(t_enter), 't_contact': float(t_contact),
             'traverse_time': float(t_contact - t_enter), 'time_to_contact': float(t_contact),
-            'impact_speed': float(xc[M.OMEGA_D]), 'impact_speed_b': float(M.omega_b(v, xc)),
+            'impact_speed': float(xc[M.OMEGA_D]),
             'contact_jerk': float(np.max(np.abs(jw[win]))) if np.any(win) else None,
             'contact_jerk_window_s': float(min(0.05, t_f - t_contact)),
             'contact_jerk_continuous': float(M.jerk(v, 'contact_pos', p3.x[0])),

@@ -108,8 +108,8 @@ def solve_traverse(vehicle: Vehicle, variant: str = 'soft', a_final: float = 1.5
     delay = float(vehicle.L_e) if with_delay else 0.0
     pre = []
     if delay > 0:
-        x_d = M.propagate(vehicle, 'contact_neg', x0, float(x0[M.T_M]), delay)
         xm = M.propagate(vehicle, 'contact_neg', x0, float(x0[M.T_M]), delay / 2)
+        x_d = M.propagate(vehicle, 'contact_neg', xm, float(x0[M.T_M]), delay / 2)
         pre = [PhaseSolution('delay', np.array([0.0, delay / 2, delay]), np.vstack([x0, xm, x_d]),
                              np.full((3, 1), x0[M.T_M]), delay, 1)]
         x0 = x_d

@@ -17,7 +17,9 @@ def test_impact_bound_is_the_rounded_impact_speed_of_the_jerk():
     assert impact_speed_for_jerk(v, 35.0) == pytest.approx(35 * 140 * 0.01 / (0.33 * (120 + 1e4 * 0.01)))
     assert t.impact_bound(1.0, 35.0) == pytest.approx(0.68)
     assert t.impact_bound(1.0, 0.1) == 0.0                     # below half a step: the soft traverse
-    assert t.impact_bound(1.0, 35.0) % IMPACT_STEP == pytest.approx(0.0, abs=1e-9)
+    b = t.impact_bound(1.0, 35.0)
+    assert round(b / IMPACT_STEP) * IMPACT_STEP == pytest.approx(b, abs=1e-9)   # a multiple of the step
+    assert t.impact_bound(1.0, 37.0) == pytest.approx(0.72)     # 0.714 rad/s: the next step up
     assert t.impact_bound(1.0, 35.0, 0.83) == pytest.approx(0.84)    # a faster impact than its jerk says
     assert t.impact_bound(1.0, 35.0, 0.1) == pytest.approx(0.68)
 
@@ -34,6 +36,10 @@ def test_no_feedback_law_beats_its_limit_and_rows_without_contact_get_none(tmp_p
     lim = rows[0]['limit']
     assert lim['status'] == 'Solve_Succeeded' and lim['variant'] == 'jerk'
     assert lim['impact_speed_bound'] == table.impact_bound(1.0, m['contact_jerk'], m['impact_speed'])
+    # the optimum may hit no slower than the law did, nor than its jerk allows (within half a step)
+    w_jerk = impact_speed_for_jerk(v, m['contact_jerk'])
+    assert max(w_jerk, m['impact_speed']) - IMPACT_STEP / 2 <= lim['impact_speed_bound'] \
+        <= max(w_jerk, m['impact_speed']) + IMPACT_STEP / 2
     # the optimum (with the 10 ms engine delay) reaches contact and 0.9 a_ref sooner than the feedback law
     assert 1.0 < rows[0]['time_to_contact_over_limit'] < 3.0
     assert 1.0 < rows[0]['rise_time_over_limit'] < 3.0

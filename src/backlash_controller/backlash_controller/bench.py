@@ -68,8 +68,9 @@ def _run_grid(vehicle, law_params, progress=None, traces: Optional[dict] = None)
             for noise in NOISES:
                 t = time.monotonic()
                 loop, _, t0, a_ref = prepare_loop(vehicle, estimated, scale, noise)
+                nominal = scale == 1.0 and noise == 0.0
                 for name in CONTROLLERS:
-                    timed = name in MPC_LAWS and scale == 1.0 and noise == 0.0
+                    timed = name in MPC_LAWS and nominal
                     with StepTimer(name) if timed else contextlib.nullcontext() as timer:
                         res = finish_loop(loop, name, law_params, t0, a_ref)
                     row = {'controller': name, 'states': 'estimated' if estimated else 'true',
@@ -80,7 +81,7 @@ def _run_grid(vehicle, law_params, progress=None, traces: Optional[dict] = None)
                     if timed:
                         row['step_times'] = timer.summary(t0 - 0.5)
                     rows.append(row)
-                    if traces is not None and not estimated and scale == 1.0 and noise == 0.0:
+                    if traces is not None and not estimated and nominal:
                         traces[name] = trace(res, t0)
                 if progress:
                     progress(f'{"estimated" if estimated else "true"} states, alpha x{scale}, noise {noise}: '
@@ -192,7 +193,7 @@ def plot_grid(rows: list[dict], path) -> None:
 def _mpc_figures(v, law_params, rows: list[dict], say) -> dict:
     """The MPC laws on Paper III's model (thesis Fig. 5) and their compute per control step (timed in the
     grid's nominal tip-ins, ``rows``)."""
-    out: dict = {'pwa': {}, 'step_times': {}}
+    out: dict = {'pwa': {}}       # the step times are in the runs' rows
     figs = []
     for name in MPC_LAWS:
         _, _, f = pwa_tip_in(v, name, (law_params or {}).get(name))
@@ -204,7 +205,6 @@ def _mpc_figures(v, law_params, rows: list[dict], say) -> dict:
                            else None, ok if name == 'mpc_b' else None))
         for states in ('true', 'estimated'):
             st = _find(rows, name, states)['step_times']
-            out['step_times'][f'{name}/{states}'] = st
             say(f'{name} ({states} states): update p99 {fmt(st["all"]["p99_ms"], 2)} ms, '
                 f'on its MPC periods {fmt(st["mpc"]["p99_ms"], 2)} ms')
             p99 = st['mpc']['p99_ms']

@@ -137,9 +137,9 @@ def plot_traverses(traces: dict, table: LimitTable, path, rows: list[dict]) -> N
     ``traces``: controller name -> :func:`trace`; ``rows``: the benchmark rows (for each
     controller's optimum at its contact jerk).
     """
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+    from .ocp.model import THETA_B
+    from .plots import _mpl, _save
+    plt = _mpl()
     names = list(traces)
     cols = min(len(names), 4)
     groups = -(-len(names) // cols)
@@ -161,7 +161,6 @@ def plot_traverses(traces: dict, table: LimitTable, path, rows: list[dict]) -> N
         ax_a.plot(tr['t'], tr['accel'], color='C0', lw=1.2, label=name)
         ax_b.plot(tr['t'], tr['theta_b'] / alpha, color='C0', lw=1.2)
         if res is not None:
-            from .ocp.model import THETA_B
             d = res.dense()
             ax_a.plot(d['t'], d['a'], color='k', ls='--', lw=1.0, label='optimum')
             ax_b.plot(d['t'], d['x'][:, THETA_B] / alpha, color='k', ls='--', lw=1.0)
@@ -180,7 +179,4 @@ def plot_traverses(traces: dict, table: LimitTable, path, rows: list[dict]) -> N
     fig.suptitle('Tip-ins (true states, nominal alpha) over the optimal traverse at the same contact jerk\n'
                  '(dashed: Paper II, engine delay included)', fontsize=9)
     fig.tight_layout()
-    from pathlib import Path
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig, path, 100)

@@ -98,7 +98,7 @@ from .lq import LQ, LQParams
 from .mpc_lp import Bounds, MinTimeSearch, ScheduleLP
 from .mpc_model import CO_NEG, CO_POS, GAP, T_M, TH_D, W_L, W_M, PWAModel, tip_in_state
 
-__all__ = ['MPCParams', 'MPCB', 'MPCC', 'lq_params_of', 'plan_summary']
+__all__ = ['MPCParams', 'MPCB', 'MPCC', 'lq_params_of']
 
 
 def _rng(desc: str, lo: float, hi: float, whole: bool = False) -> ParamSpec:
@@ -223,9 +223,9 @@ class MPCB(Controller):
         t1 = self._phase1_target(a)
         t2 = self._phase2_target(self.params.a_min, 1)
         for j, lp in enumerate(self.p1):
-            lp.solve(x_gap if j == 0 else x_neg, 0.0, a, self.n, b, t1, self.params.w_du)
+            lp.solve(x_gap if j == 0 else x_neg, 0.0, a, lp.n, b, t1, self.params.w_du)
         for j, lp in enumerate(self.p2):
-            lp.solve(x_pos if j == 0 else x_near, 0.0, a, self.n, b, t2, self.params.w_du)
+            lp.solve(x_pos if j == 0 else x_near, 0.0, a, lp.n, b, t2, self.params.w_du)
         # first guesses of the minimum arrival: the nominal tip-in (SPEC section 6), and the corner of the
         # almost-contact set where a minimum-time phase 1 ends (lowest theta_d and T_m, highest omega_d)
         x0, u0 = tip_in_state(self.model, a)
@@ -243,11 +243,9 @@ class MPCB(Controller):
         self._t_phase = 0.0       # time in the phase (s)
         for srch in self.search.values():
             srch.restart()
-        self._hist = [float(u_prev)] * max(self.delay, 1)   # u[k-1] .. u[k-d]
-        self._u = float(u_prev)
+        self._hist = [float(u_prev)] * max(self.delay, 1)   # u[k-1] .. u[k-d]; [0]: the last applied
         self._lq_active = True
         self.last_status = 'lq'
-        self.last_plan = None     # (states, inputs) of the last solved LP, tip-in frame
         self.mode = CONTACT
 
     def reset(self, inp, u_prev: float) -> None:
@@ -258,11 +256,6 @@ class MPCB(Controller):
     def t_arr(self) -> Optional[int]:
         """Planned arrival (periods ahead) of the phase under way; None without a plan."""
         return self.search[self.phase].t_arr if self.phase else None
-
-    @property
-    def order(self) -> Optional[int]:
-        """Index of the schedule the plan uses (steps left before the mode switch)."""
-        return self.search[self.phase].order if self.phase else None
 
     # ------------------------------------------------------------------ helpers
     def _frame_state(self, inp, side: int) -> np.ndarray:
@@ -279,8 +272,7 @@ class MPCB(Controller):
         return {'theta': (alpha - p.theta_band, alpha - p.theta_margin), 'wd': (p.w_min, p.w_max),
                 'tm': (-p.torque_tol, p.torque_tol)}
 
-    def _in_phase1_target(self, x: np.ndarray, alpha: float) -> bool:
-        tg = self._phase1_target(alpha)
+    def _in_phase1_target(self, x: np.ndarray, tg: dict) -> bool:
         wd = x[W_M] / self.model.i - x[W_L]
         eps = 1e-9
         return (tg['theta'][0] - eps <= x[TH_D] <= tg['theta'][1] + eps and tg['wd'][0] - eps <= wd <= tg['wd'][1]
@@ -341,7 +333,7 @@ class MPCB(Controller):
 
     def _backup(self, inp, a_ref, demand, mode, side, status: str) -> float:
         if not self._lq_active:
-            self.lq.reset(inp, self._u)
+            self.lq.reset(inp, self._hist[0])
             self._lq_active = True
         self.last_status = status
         self.mode = self.lq.mode if mode == BACKLASH else mode
@@ -360,7 +352,8 @@ class MPCB(Controller):
         u_prev = s * self._hist[0]
         b = self.bounds[s]
         self._t_phase += self.dt
-        if self.phase == 1 and (self._in_phase1_target(x, alpha) or x[TH_D] >= alpha):
+        tg = self._phase1_target(alpha) if self.phase == 1 else None
+        if tg is not None and (self._in_phase1_target(x, tg) or x[TH_D] >= alpha):
             self.phase, self._t_phase = 2, 0.0
         if self.phase == 2:
             tg = self._phase2_target(a_ref, s)
@@ -368,8 +361,6 @@ class MPCB(Controller):
                 self.phase = 0
                 self.done_side = s
                 return self._backup(inp, a_ref, demand, mode, side, 'lq')
-        else:
-            tg = self._phase1_target(alpha)
         if self._t_phase > self.params.max_phase_time:
             self.phase = 0                 # the phase did not end (model error): the contact law finishes
             self.done_side = s
@@ -377,9 +368,8 @@ class MPCB(Controller):
         res = self.search[self.phase].solve(x, u_prev, alpha, b, tg)
         if res is None:                    # outside K_N (or no schedule starts in x's mode)
             return self._backup(inp, a_ref, demand, mode, side, 'backup')
-        j, sol, t_arr = res
+        j, sol, _ = res
         lp = (self.p1 if self.phase == 1 else self.p2)[j]
-        self.last_plan = (lp.states(sol, x), lp.inputs(sol), t_arr)
         self._lq_active = False
         self.last_status = f'phase{self.phase}'
         self.mode = BACKLASH if abs(inp.theta_d) < alpha else CONTACT
@@ -388,7 +378,6 @@ class MPCB(Controller):
     def track(self, u_applied: float) -> None:
         if self._lq_active:
             self.lq.track(u_applied)
-        self._u = float(u_applied)
         self._hist = [float(u_applied)] + self._hist[:-1]
 
 
@@ -399,10 +388,3 @@ class MPCC(MPCB):
     damped = True
     HORIZON_2 = None
 
-
-def plan_summary(law: MPCB) -> Optional[dict]:
-    """The last plan of a law (tip-in frame): arrival step, first requests, predicted theta_d."""
-    if law.last_plan is None:
-        return None
-    xs, us, t = law.last_plan
-    return {'t_arr': t, 'u': us[:t].tolist(), 'theta_d': xs[:t + 1, TH_D].tolist()}

@@ -37,7 +37,7 @@ from typing import Optional
 import highspy
 import numpy as np
 
-from .mpc_model import CO_NEG, CO_POS, GAP, T_M, TH_D, W_L, PWAModel
+from .mpc_model import CO_NEG, CO_POS, GAP, T_M, TH_D, PWAModel, accel_row, omega_diff_row
 
 __all__ = ['ScheduleLP', 'MinTimeSearch', 'Bounds', 'INF']
 
@@ -112,27 +112,22 @@ class ScheduleLP:
 
     def __init__(self, model: PWAModel, n: int, first: int, then: int, s: int, phase: int,
                  damped: bool = False, time_limit: float = 0.0):
-        self.model, self.n, self.s, self.phase, self.damped = model, n, s, phase, damped
+        self.n, self.phase, self.damped = n, phase, damped
         self.sched = [first] * s + [then] * (n - s)
         i = model.i
-        # z = S x, x = [omega_m, omega_l, theta_d, T_m]
-        self.S = np.array([[1.0 / i, -1.0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]])
-        self.S_inv = np.linalg.inv(self.S)
-        # scaled variables z^ = D z, u^ = u / SU (rad/s, 10 rad/s, 10 mrad, 100 Nm): entries of order 1, so
-        # that HiGHS's tolerances mean the same on every row (unscaled, ~5 % of the solves ended 'unknown')
+        wd_row = omega_diff_row(i)
+        # scaled variables z^ = D S x, x = [omega_m, omega_l, theta_d, T_m], S x = [omega_d, omega_l, theta_d,
+        # T_m], u^ = u / SU (rad/s, 10 rad/s, 10 mrad, 100 Nm): entries of order 1, so that HiGHS's
+        # tolerances mean the same on every row (unscaled, ~5 % of the solves ended 'unknown')
         self.D = np.array([1.0, 0.1, 100.0, 0.01])
-        self.su = SU
-        dm = np.diag(self.D)
-        az = {md: dm @ self.S @ model.ad[md] @ self.S_inv @ np.linalg.inv(dm) for md in set(self.sched)}
-        bz = {md: dm @ self.S @ model.bd[md] * SU for md in set(self.sched)}
-        fz = {md: dm @ self.S @ model.fd1[md] for md in set(self.sched)}
-        self.S = dm @ self.S                   # x -> z^
+        self.S = np.diag(self.D) @ np.vstack([wd_row, np.eye(4)[1:]])     # x -> z^
         self.S_inv = np.linalg.inv(self.S)
-        self.a0 = az[self.sched[0]]
+        az = {md: self.S @ model.ad[md] @ self.S_inv for md in set(self.sched)}
+        bz = {md: self.S @ model.bd[md] * SU for md in set(self.sched)}
+        fz = {md: self.S @ model.fd1[md] for md in set(self.sched)}
+        self.a0s = az[self.sched[0]] @ self.S      # x_0 -> its part of the first prediction row
         self.f_stack = np.concatenate([fz[md] for md in self.sched])        # per unit alpha
-        wd_row = np.array([1.0 / i, -1.0, 0.0, 0.0])
-        self.h_a = model.a[CO_POS][W_L].copy()        # co+ d omega_l/dt = h_a x + g_a alpha (x coordinates)
-        self.g_a = float(model.f1[CO_POS][W_L])
+        self.h_a, self.g_a = accel_row(model)         # co+ d omega_l/dt = h_a x + g_a alpha (x coordinates)
         self.h_c = wd_row @ model.a[CO_POS]             # co+ d omega_d/dt = h_c x + g_c alpha
         self.g_c = float(wd_row @ model.f1[CO_POS])
         h_az, h_cz = self.h_a @ self.S_inv, self.h_c @ self.S_inv     # rows in z^
@@ -207,8 +202,6 @@ class ScheduleLP:
         self._ridx = np.arange(self.nrow, dtype=np.int32)
         self._optimal = highspy.HighsModelStatus.kOptimal
         self._cost_t = None
-        self.last = None       # column values of the last optimal solve
-        self.solves = 0
 
     def solve(self, x0: np.ndarray, u_prev: float, alpha: float, t_arr: int, b: 'Bounds', target: dict,
               w_du: float) -> Optional[np.ndarray]:
@@ -238,7 +231,7 @@ class ScheduleLP:
         col_hi[self.iu:self.iu + t] = b.u_hi / SU
         col_hi[self.id:self.id + t] = INF
         rhs = self.f_stack[:4 * t] * alpha
-        rhs[:4] += self.a0 @ (self.S @ x0)
+        rhs[:4] += self.a0s @ x0
         row_lo[:4 * t] = rhs
         row_hi[:4 * t] = rhs
         ra = self.r_abs
@@ -274,12 +267,10 @@ class ScheduleLP:
             h.changeColsCost(self.ncol, self._cidx, cost)
             self._cost_t = (t, w_du)
         h.run()
-        self.solves += 1
         if h.getModelStatus() != self._optimal:
             return None
         sol = np.asarray(h.getSolution().col_value)
         sol[self.iu:] *= SU                     # requests and their steps in Nm
-        self.last = sol
         return sol
 
     def states(self, sol: np.ndarray, x0: np.ndarray) -> np.ndarray:

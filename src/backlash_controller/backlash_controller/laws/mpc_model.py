@@ -44,6 +44,8 @@ from typing import Callable, Optional
 import numpy as np
 from scipy.linalg import expm
 
+from backlash_estimator.kalman import discretize
+
 from ..signals import ControlInput
 
 __all__ = ['PWAModel', 'CO_NEG', 'GAP', 'CO_POS', 'MODES', 'almost_contact_set', 'accel_target_set',
@@ -53,16 +55,6 @@ CO_NEG, GAP, CO_POS = -1, 0, 1
 MODES = (CO_NEG, GAP, CO_POS)
 #: index of theta_d, omega_m, omega_l, T_m in x
 W_M, W_L, TH_D, T_M = 0, 1, 2, 3
-
-
-def _zoh(a: np.ndarray, b: np.ndarray, f: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    n = a.shape[0]
-    m = np.zeros((n + 2, n + 2))
-    m[:n, :n] = a
-    m[:n, n] = b
-    m[:n, n + 1] = f
-    e = expm(m * h)
-    return e[:n, :n], e[:n, n], e[:n, n + 1]
 
 
 class PWAModel:
@@ -112,8 +104,9 @@ class PWAModel:
         self.b = {m: b for m in MODES}
         self.f1 = {CO_NEG: -f_pos, GAP: np.zeros(4), CO_POS: f_pos}
         self.ad, self.bd, self.fd1 = {}, {}, {}
-        for m in MODES:
-            self.ad[m], self.bd[m], self.fd1[m] = _zoh(self.a[m], b, self.f1[m], self.dt)
+        for m in MODES:      # zero-order hold of [u, alpha] (alpha constant: its offset held exactly too)
+            self.ad[m], bf, _ = discretize(self.a[m], np.column_stack([b, self.f1[m]]), np.zeros((4, 4)), self.dt)
+            self.bd[m], self.fd1[m] = bf[:, 0], bf[:, 1]
 
     # ------------------------------------------------------------------ maps
     @staticmethod

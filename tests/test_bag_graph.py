@@ -243,13 +243,19 @@ def test_a_recorder_stopped_behind_records_its_backlog_before_it_closes(tmp_path
     stopped = []
     try:
         def stop_now(pub):
+            from backlash_msgs.msg import EngineTorque
+            from rclpy.duration import Duration
             proc.send_signal(signal.SIGINT)
             stopped.append(True)
-            from rclpy.duration import Duration
+            # the second half of the burst goes out after the signal: on a machine where the recorder
+            # kept up with the first half, these are still certain to reach it stopping (CI once had
+            # all 8 000 recorded before it read the signal)
+            for n in range(4000, 8000):
+                pub.publish(EngineTorque(counter=n, torque_request=float(n), engine_torque=1.0))
             # the publisher stays until the recorder has every message (a writer that goes away takes
             # what it has not delivered with it)
             assert pub.wait_for_all_acked(Duration(seconds=30))
-        sent = _publish_ecs(env, 0.0, burst=8000, then=stop_now)
+        sent = _publish_ecs(env, 0.0, burst=4000, then=stop_now) + 4000
     finally:
         if not stopped:
             proc.send_signal(signal.SIGINT)

@@ -15,7 +15,8 @@ import os
 
 import pytest
 
-#: first domain ID and count per test module (0-101 in all, disjoint)
+#: first domain ID and count per test module (0-101 in all, disjoint; 67-72 stay free: .ci/run's
+#: default ROS_DOMAIN_ID, that of the tests without a block)
 BLOCKS = {'nodes_integration': (1, 12), 'closed_loop_graph': (13, 6), 'estimation_graph': (19, 12),
           'realtime_graph': (31, 18), 'hil': (49, 6), 'no_simulator': (73, 8), 'outputs': (91, 6),
           'can_bridge_node': (97, 5), 'can_bench': (55, 6), 'bag': (81, 6)}

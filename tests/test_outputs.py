@@ -411,19 +411,27 @@ def test_sim_demo_replaces_previous_result(tmp_path):
     assert leftovers(out) == []
 
 
-def test_demo_failed_graph_keeps_previous_result_and_the_logs(tmp_path, capsys, monkeypatch):
-    """A graph that fails: OUT stays as it was, the node logs move to OUT.failed-logs/."""
-    class NoTruth:
-        status = []
+class _NoTruth:
+    """What a recorder of a failed graph holds: nothing."""
+    status = []
 
-        def truth_arrays(self):
-            return {'t': []}
+    def truth_arrays(self):
+        return {'t': []}
 
+
+def _failing_graph(logs: dict):
+    """A ``record_graph`` that writes the node logs ``logs`` (name: text) and fails (exit code 1)."""
     def failing_graph(config, overrides, timeout, log_dir, **kw):
         log_dir.mkdir(parents=True)
-        (log_dir / 'plant.log').write_text('plant: it broke\n')
-        return NoTruth(), 1
-    monkeypatch.setattr(sim_demo, 'record_graph', failing_graph)
+        for name, text in logs.items():
+            (log_dir / f'{name}.log').write_text(text)
+        return _NoTruth(), 1
+    return failing_graph
+
+
+def test_demo_failed_graph_keeps_previous_result_and_the_logs(tmp_path, capsys, monkeypatch):
+    """A graph that fails: OUT stays as it was, the node logs move to OUT.failed-logs/."""
+    monkeypatch.setattr(sim_demo, 'record_graph', _failing_graph({'plant': 'plant: it broke\n'}))
     out = tmp_path / 'demo'
     out.mkdir()
     before = previous_result(out, 'demo')
@@ -431,6 +439,20 @@ def test_demo_failed_graph_keeps_previous_result_and_the_logs(tmp_path, capsys, 
     assert code == 1 and f'{out} left as it was' in err and f'node logs in {out}.failed-logs' in err
     assert snapshot(out) == before and leftovers(out) == []
     assert (tmp_path / 'demo.failed-logs' / 'plant.log').read_text() == 'plant: it broke\n'
+    assert err.endswith('they end:\n--- plant:\nplant: it broke\n')   # the log's tail in the message
+
+
+def test_demo_realtime_failed_graph_says_how_the_node_logs_end(tmp_path, capsys, monkeypatch):
+    """``demo --realtime`` on a graph that failed: no timing figures are read (the nodes never wrote
+    them; CI once got a FileNotFoundError instead of the logs); the error ends with each log's tail."""
+    plant = 'plant: starting\n' + ''.join(f'frame {i}\n' for i in range(20))
+    monkeypatch.setattr(sim_demo, 'record_graph', _failing_graph({'plant': plant, 'arbiter': ''}))
+    out = tmp_path / 'demo'
+    code, err = run_cli(ctl_demo.main, ['--out', str(out), '--realtime', '--seconds', '10'], capsys)
+    assert code == 1 and 'the graph failed (exit code 1' in err and 'No such file' not in err, err
+    tail = ''.join(f'frame {i}\n' for i in range(8, 20))
+    assert err.endswith(f'they end:\n--- arbiter:\n(empty)\n--- plant:\n{tail}'), err
+    assert not out.exists() and (tmp_path / 'demo.failed-logs' / 'plant.log').is_file()
 
 
 def _refuses_file_and_foreign_folder(main, tmp_path, capsys) -> None:

@@ -454,7 +454,7 @@ def test_demo_realtime_prints_the_realtime_figures(domain, tmp_path):
     env = graph_env({'ROS_DOMAIN_ID': os.environ['ROS_DOMAIN_ID']})
     res = subprocess.run([sys.executable, '-m', 'backlash_controller.demo', '--realtime', '--seconds', '10',
                           '--out', str(out)], capture_output=True, text=True, timeout=240, env=env)
-    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-8000:]    # the nodes' log tails on a failure
     assert 'Per manoeuvre' in res.stdout and 'Real time' in res.stdout
     assert 'ECS sample -> torque request: p50' in res.stdout
     summary = json.loads((out / 'summary.json').read_text())

@@ -52,7 +52,8 @@ def bench_bag(seconds: float = 60.0) -> dict:
         rt_bag = tmp / 'realtime_bag'
         fig, _, _, code = measure_realtime(seconds=seconds, record=rt_bag)
         if code != 0:
-            raise RuntimeError(f'the real-time graph with a recorder failed (exit code {code})')
+            raise RuntimeError(f'the real-time graph with a recorder failed (exit code {code}); the node logs '
+                               f'end:\n{fig["log_tails"]}')
         rt = open_bag(rt_bag)
         rt_counts = {t: n for t, (_, n) in rt.topics.items()}
         rt_mb = sum(f.stat().st_size for f in rt_bag.iterdir()) / 1e6

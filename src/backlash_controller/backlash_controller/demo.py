@@ -333,7 +333,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
 def _run(args, tmp: Path, out: Path) -> list[Path]:
     """The graph run, the table and every file, into the temporary folder ``tmp``; the PNGs."""
-    from powertrain_sim.demo import GraphFailed, keep_failed_logs
+    from powertrain_sim.demo import GraphFailed, failed_logs
     overrides = drive_overrides(args)
     procs = ('the in-vehicle nodes in one process' if args.composed and args.realtime
              else 'arbiter as 7 processes')
@@ -353,9 +353,8 @@ def _run(args, tmp: Path, out: Path) -> list[Path]:
     truth = rec.truth_arrays()
     n = len(truth['t'])
     if code != 0 or n == 0 or not rec.status:
-        logs = keep_failed_logs(tmp / 'logs', out)
         raise GraphFailed(f'the graph failed (exit code {code}, {n} truth samples, {len(rec.status)} status '
-                          f'messages); {out} left as it was' + (f'; node logs in {logs}' if logs else ''))
+                          f'messages); ' + failed_logs(tmp / 'logs', out))
     rec.out_dir = str(tmp)
     rec.save()
     from backlash_common.vehicle import default_vehicle

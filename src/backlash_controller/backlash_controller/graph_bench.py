@@ -58,7 +58,7 @@ def measure_realtime(overrides: Optional[dict] = None, seconds: float = 120.0, l
     into this bag (as ``run_graph --record``); its CPU is in ``cpu_cores``
     (``bag_recorder``), not in ``cpu_cores_vehicle``.
     """
-    from powertrain_sim.demo import record_graph
+    from powertrain_sim.demo import node_log_tails, record_graph
     from powertrain_sim.graph import load_graph
     from powertrain_sim.graph_record import add_recorder
     from powertrain_sim.procstat import CpuMeter, StallProbe
@@ -99,8 +99,11 @@ def measure_realtime(overrides: Optional[dict] = None, seconds: float = 120.0, l
             rec, code = record_graph(config, ov, seconds * 1.5 + 120, log_dir or tmp / 'logs', echo=echo,
                                      recorder_factory=recorder_factory, on_sample=sample, composed=composed,
                                      extra_nodes=[observer], progress_every=10.0, transform=transform)
-            obs = made['observer']
+            obs = made.get('observer')              # None: the graph failed before it was made
         stalls = probe.stop()
+        if code != 0:
+            # no timing logs to read (a node that hung never wrote its own): the figures say why
+            return {'failed': True, 'log_tails': node_log_tails(log_dir or tmp / 'logs')}, rec, obs, code
         figures = timing_figures(timing, warmup, seconds - 0.5)
         # the machine's own stalls inside the measured window (a SCHED_FIFO 99 probe)
         epoch = obs.epoch_ns or 0
@@ -169,7 +172,7 @@ def bench_graph(seconds: float = 300.0, composed_seconds: float = 120.0) -> dict
     t = time.monotonic()
     fig, _, _, code = measure_realtime(seconds=seconds)
     if code != 0:
-        raise RuntimeError(f'the real-time graph failed (exit code {code})')
+        raise RuntimeError(f'the real-time graph failed (exit code {code}); the node logs end:\n{fig["log_tails"]}')
     res = {'benchmark': 'graph', 'graph': REALTIME_GRAPH}
     res.update(fig)
     res['figures'] = _figures(fig, seconds)

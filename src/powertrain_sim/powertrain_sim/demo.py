@@ -148,6 +148,30 @@ class GraphFailed(Exception):
         self.code = code
 
 
+def node_log_tails(log_dir: Path, lines: int = 12) -> str:
+    """The last ``lines`` lines of every node log in ``log_dir`` (``NAME.log``), for a failure message.
+
+    A node the runner had to kill ends its log with its threads' stacks (SIGUSR1, faulthandler): the
+    tail shows where it hung. '' when there are no logs."""
+    out = []
+    for f in sorted(Path(log_dir).glob('*.log')) if Path(log_dir).is_dir() else []:
+        try:
+            tail = f.read_text(errors='replace').splitlines()[-lines:]
+        except OSError as exc:
+            tail = [f'(unreadable: {exc})']
+        out.append(f'--- {f.stem}:\n' + '\n'.join(tail or ['(empty)']))
+    return '\n'.join(out)
+
+
+def failed_logs(log_dir: Path, out: Path) -> str:
+    """The end of a failure message: ``OUT`` kept, where the node logs went and how they end
+    (:func:`keep_failed_logs`, :func:`node_log_tails`)."""
+    tails = node_log_tails(log_dir)
+    logs = keep_failed_logs(log_dir, out)
+    return (f'{out} left as it was' + (f'; node logs in {logs}' if logs else '')
+            + (f'; they end:\n{tails}' if tails else ''))
+
+
 def keep_failed_logs(log_dir: Path, out: Path) -> Optional[Path]:
     """Move the node logs of a failed run out of the temporary result folder.
 
@@ -227,9 +251,7 @@ def _run(args, tmp: Path, out: Path) -> tuple[dict, Path]:
     truth = rec.truth_arrays()
     n = len(truth['t'])
     if code != 0 or n == 0:
-        logs = keep_failed_logs(tmp / 'logs', out)
-        raise GraphFailed(f'the graph failed (exit code {code}, {n} truth samples); {out} left as it was'
-                          + (f'; node logs in {logs}' if logs else ''))
+        raise GraphFailed(f'the graph failed (exit code {code}, {n} truth samples); ' + failed_logs(tmp / 'logs', out))
     rec.out_dir = str(tmp)
     rec.save()
     vehicle = default_vehicle()

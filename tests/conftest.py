@@ -34,11 +34,14 @@ import pytest  # noqa: E402
 from backlash_common.vehicle import default_vehicle  # noqa: E402
 
 
-@pytest.fixture(scope='module', autouse=True)
+@pytest.fixture(autouse=True)
 def _clean_zombie_dds_shm():
-    """Before each test module: remove the Fast DDS shared-memory files of processes that died (a test
-    that SIGKILLs a node leaves them; :mod:`backlash_common.dds_shm`). Between modules no process of
-    the tests is starting, so no file being created can be taken for a zombie."""
+    """Before each test: remove the Fast DDS shared-memory files of processes that died (a test that
+    SIGKILLs a node leaves them; :mod:`backlash_common.dds_shm`). Each test, not each module: the
+    graph tests of a module reuse its few DDS domains, and the next graph on a domain would open the
+    ports a killed process left (a fresh-clone run of 2026-12-24: a graph on a reused domain of
+    test_restart learnt nothing in 120 s -- suspected, not proven). Between tests no process of the
+    tests is starting, so no file being created can be taken for a zombie (a live one holds its lock)."""
     from backlash_common.dds_shm import clean_zombies
     clean_zombies()
     yield

@@ -47,12 +47,12 @@ def _real_time_share(out: Path) -> tuple:
 REAL_TIME_SHARE = 0.8
 
 
-def _hil(out: Path, *args: str, timeout: float = 240) -> subprocess.CompletedProcess:
+def _hil(out: Path, *args: str, timeout: float = 240, seconds: float = SECONDS) -> subprocess.CompletedProcess:
     # a DDS domain of this module's block (graph_util.BLOCKS), inherited by every node of the run
     def run():
         env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(next_domain('hil')))
         return subprocess.run([sys.executable, '-m', 'backlash_controller.hil', '--out', str(out), '--seconds',
-                               str(SECONDS), *args], capture_output=True, text=True, timeout=timeout, env=env,
+                               str(seconds), *args], capture_output=True, text=True, timeout=timeout, env=env,
                               cwd=REPO)
     res = run()
     if res.returncode == 1 and 'the graph did not come up' in res.stdout + res.stderr:
@@ -446,10 +446,9 @@ def test_hil_with_a_lockstep_reference_run_in_its_own_process(tmp_path):
     context), its rows and alpha_hat come back into the summary, and the agreement is judged against it
     (6 s: the law has not taken over yet, so only alpha_hat is compared)."""
     out = tmp_path / 'out'
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(next_domain('hil')))
-    res = subprocess.run([sys.executable, '-m', 'backlash_controller.hil', '--out', str(out), '--seconds', '6',
-                          '--bus', 'remote', '--reference-runs', '1'], capture_output=True, text=True, timeout=300,
-                         env=env, cwd=REPO)
+    # through _hil: its one retry on another domain when the graph did not come up (a fresh-clone run of
+    # 2026-12-24: the HIL graph after the reference run, on the same domain, never matched in 60 s)
+    res = _hil(out, '--bus', 'remote', '--reference-runs', '1', timeout=300, seconds=6)
     assert res.returncode in (0, 3), res.stdout[-3000:] + res.stderr[-3000:]
     s = json.loads((out / 'summary.json').read_text())
     ref = s['reference']

@@ -46,14 +46,10 @@ def use_domain(block: str) -> int:
 
 
 def log_tails(log_dir, codes) -> str:
-    """The last 30 log lines of every node that exited non-zero."""
-    out = []
-    for name, code in codes.items():
-        if code != 0:
-            f = log_dir / f'{name}.log'
-            tail = f.read_text().splitlines()[-30:] if f.exists() else ['(no log)']
-            out.append(f'--- {name} exit {code}:\n' + '\n'.join(tail))
-    return '\n'.join(out)
+    """The last 30 log lines of every node that exited non-zero (``codes``: name -> exit code)."""
+    from powertrain_sim.demo import node_log_tails
+    bad = {n: c for n, c in codes.items() if c != 0}
+    return f'\nexit codes {bad}\n' + node_log_tails(log_dir, 30, bad) if bad else ''
 
 
 def domain_fixture(block: str):

@@ -163,6 +163,14 @@ def _recorder(bag: Path, env: dict, flush: float, *params: str) -> subprocess.Po
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
+def _burst(pub, first: int, n: int) -> int:
+    """Publish EngineTorque counters ``first`` .. ``first + n - 1`` at once; the next counter."""
+    from backlash_msgs.msg import EngineTorque
+    for c in range(first, first + n):
+        pub.publish(EngineTorque(counter=c, torque_request=float(c), engine_torque=1.0))
+    return first + n
+
+
 def _publish_ecs(env: dict, seconds: float, burst: int = 0, then=None) -> int:
     """Publish EngineTorque at 100 Hz for ``seconds`` (in this process, on ``env``'s domain); the count.
 
@@ -190,12 +198,9 @@ def _publish_ecs(env: dict, seconds: float, burst: int = 0, then=None) -> int:
         n = 0
         t_end = time.monotonic() + seconds
         while time.monotonic() < t_end:
-            pub.publish(EngineTorque(counter=n, torque_request=float(n), engine_torque=1.0))
-            n += 1
+            n = _burst(pub, n, 1)
             time.sleep(0.01)
-        for n in range(n, n + burst):
-            pub.publish(EngineTorque(counter=n, torque_request=float(n), engine_torque=1.0))
-        n += 1 if burst else 0
+        n = _burst(pub, n, burst)
         if then is not None:
             then(pub)
         time.sleep(0.3)
@@ -243,15 +248,13 @@ def test_a_recorder_stopped_behind_records_its_backlog_before_it_closes(tmp_path
     stopped = []
     try:
         def stop_now(pub):
-            from backlash_msgs.msg import EngineTorque
             from rclpy.duration import Duration
             proc.send_signal(signal.SIGINT)
             stopped.append(True)
             # the second half of the burst goes out after the signal: on a machine where the recorder
             # kept up with the first half, these are still certain to reach it stopping (CI once had
             # all 8 000 recorded before it read the signal)
-            for n in range(4000, 8000):
-                pub.publish(EngineTorque(counter=n, torque_request=float(n), engine_torque=1.0))
+            _burst(pub, 4000, 4000)
             # the publisher stays until the recorder has every message (a writer that goes away takes
             # what it has not delivered with it)
             assert pub.wait_for_all_acked(Duration(seconds=30))

@@ -51,7 +51,8 @@ def measure_realtime(overrides: Optional[dict] = None, seconds: float = 120.0, l
                      timing_dir: Optional[Path] = None, record: Optional[Path] = None) -> tuple:
     """Run the real-time closed loop for ``seconds`` and measure it.
 
-    Returns (figures, recorder or None, observer, exit code). ``warmup``:
+    Returns (figures, recorder or None, observer, exit code); exit code
+    non-zero: the figures are only ``log_tails`` (the node logs' ends). ``warmup``:
     simulated seconds left out of the CPU and latency window at the start.
     ``timing_dir``: keep the nodes' timing logs there (default: a temporary
     folder, removed). ``record``: a ``bag_recorder`` records the graph topics
@@ -103,7 +104,7 @@ def measure_realtime(overrides: Optional[dict] = None, seconds: float = 120.0, l
         stalls = probe.stop()
         if code != 0:
             # no timing logs to read (a node that hung never wrote its own): the figures say why
-            return {'failed': True, 'log_tails': node_log_tails(log_dir or tmp / 'logs')}, rec, obs, code
+            return {'log_tails': node_log_tails(log_dir or tmp / 'logs')}, rec, obs, code
         figures = timing_figures(timing, warmup, seconds - 0.5)
         # the machine's own stalls inside the measured window (a SCHED_FIFO 99 probe)
         epoch = obs.epoch_ns or 0

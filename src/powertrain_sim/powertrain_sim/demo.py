@@ -28,7 +28,7 @@ import shutil
 import sys
 import time
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Iterable, Optional, Sequence
 
 from backlash_common.cli import bounded_float, run_main, single_threaded_blas
 from backlash_common.outdir import ResultDir, add_out_options, check_target
@@ -148,18 +148,24 @@ class GraphFailed(Exception):
         self.code = code
 
 
-def node_log_tails(log_dir: Path, lines: int = 12) -> str:
-    """The last ``lines`` lines of every node log in ``log_dir`` (``NAME.log``), for a failure message.
+def node_log_tails(log_dir: Path, lines: int = 12, names: Optional[Iterable[str]] = None) -> str:
+    """The last ``lines`` lines of the node logs in ``log_dir`` (``NAME.log``), for a failure message.
 
-    A node the runner had to kill ends its log with its threads' stacks (SIGUSR1, faulthandler): the
-    tail shows where it hung. '' when there are no logs."""
+    ``names``: these nodes' (a missing log says so), default every log there. A node the runner had
+    to kill ends its log with its threads' stacks (SIGUSR1, faulthandler): the tail shows where it
+    hung. '' when there are no logs."""
+    log_dir = Path(log_dir)
+    if names is None:
+        names = sorted(f.stem for f in log_dir.glob('*.log')) if log_dir.is_dir() else []
     out = []
-    for f in sorted(Path(log_dir).glob('*.log')) if Path(log_dir).is_dir() else []:
+    for name in names:
         try:
-            tail = f.read_text(errors='replace').splitlines()[-lines:]
+            tail = (log_dir / f'{name}.log').read_text(errors='replace').splitlines()[-lines:] or ['(empty)']
+        except FileNotFoundError:
+            tail = ['(no log)']
         except OSError as exc:
             tail = [f'(unreadable: {exc})']
-        out.append(f'--- {f.stem}:\n' + '\n'.join(tail or ['(empty)']))
+        out.append(f'--- {name}:\n' + '\n'.join(tail))
     return '\n'.join(out)
 
 

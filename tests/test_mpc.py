@@ -121,8 +121,8 @@ def test_sets_of_eqs_27_31_36(model):
 
 # ---------------------------------------------------------------------- closed loop on the PWA model
 def _run_pwa(cls, params=None, t_end=0.5, a_ref=1.5):
-    law, res, _ = pwa_tip_in(V, cls.name, params, t_end, a_ref, DT)
-    return law, res
+    """(law, SimResult, the bench's figures) of pwa_tip_in."""
+    return pwa_tip_in(V, cls.name, params, t_end, a_ref, DT)
 
 
 @pytest.fixture(scope='module')
@@ -144,7 +144,7 @@ def _phase_times(res):
 
 @pytest.mark.parametrize('which', ['b', 'c'])
 def test_constraints_hold_in_closed_loop_on_the_pwa_model(which, run_b, run_c):
-    law, res = run_b if which == 'b' else run_c
+    law, res, _ = run_b if which == 'b' else run_c
     st, t2, _ = _phase_times(res)
     assert all(s != 'backup' for _, s in st[:40])                  # in K_N from the tip-in on
     mpc = np.array([s.startswith('phase') for _, s in st])
@@ -166,14 +166,16 @@ def test_constraints_hold_in_closed_loop_on_the_pwa_model(which, run_b, run_c):
 
 def test_thesis_times_on_the_pwa_model(run_b, run_c):
     """Approach B: almost contact at 0.17 s, a >= 1.5 m/s^2 at 0.28 s (Paper III Fig. 5), within 20 %."""
-    law, res = run_b
+    law, res, fig = run_b
     _, t2, t_end = _phase_times(res)
     t_acc = res.t[np.argmax(res.accel >= 1.5)]
+    # the figures the control benchmark reports (mpc_bench.pwa_tip_in) are these times
+    assert (fig['t_almost_contact'], fig['t_accel'], fig['t_handover']) == pytest.approx((t2, t_acc, t_end))
     assert t2 == pytest.approx(0.17, rel=0.2)
     assert t_acc == pytest.approx(0.28, rel=0.2)
     assert t_end == pytest.approx(t_acc, abs=0.02)
     # approach C: slower to the acceleration, without the oscillation that B leaves (Paper III Figs. 5, 7)
-    law_c, res_c = run_c
+    law_c, res_c, _ = run_c
     _, t2c, t_end_c = _phase_times(res_c)
     assert t2c == pytest.approx(t2, abs=0.011)                      # phase 1 is the same
     assert t_end_c > t_end

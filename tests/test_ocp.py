@@ -221,12 +221,12 @@ def test_cli_failures_write_nothing(tmp_path, monkeypatch, soft, capsys):
 
 
 def test_model_jerk_is_the_derivative_of_the_acceleration():
-    """M.jerk (the jerk bound of the `jerk` variant) against a finite difference of M.acceleration."""
-    v = default_vehicle()
-    x = np.array([v.alpha + 0.01, 0.8, 5.0 / v.r_wheel, 60.0, v.alpha])     # in positive contact, moving
-    for u in (200.0, -100.0):
+    """M.jerk (the jerk bound of the `jerk` variant) against a finite difference of M.acceleration, also
+    with road load and engine friction (the reference car has b_l = 0: its term would go untested)."""
+    for v in (default_vehicle(), default_vehicle().replace(b_l=5.6, b_m=0.1)):
+        x = np.array([v.alpha + 0.01, 0.8, 5.0 / v.r_wheel, 60.0, v.alpha])     # in positive contact, moving
         h = 1e-6
-        fd = (M.acceleration(v, 'contact_pos', M.propagate(v, 'contact_pos', x, u, h))
+        fd = (M.acceleration(v, 'contact_pos', M.propagate(v, 'contact_pos', x, 200.0, h))
               - M.acceleration(v, 'contact_pos', x)) / h
         assert float(M.jerk(v, 'contact_pos', x)) == pytest.approx(fd, rel=1e-3)
 

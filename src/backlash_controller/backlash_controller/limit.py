@@ -4,10 +4,14 @@ The control benchmark's columns ``time_to_contact / limit`` and
 ``rise_time / limit``: a controller's figure divided by the optimal
 traverse's (:func:`backlash_controller.ocp.solve_traverse`) from the same
 start (steady retardation -0.5 m/s^2 at 5 m/s, SPEC section 6) to the same
-acceleration (a_ref), on the plant's true alpha, with the engine delay, *at
-comparable contact jerk*: the optimum may hit the contact no faster than
+acceleration (a_ref), on the plant's true alpha, with the engine delay, at
+the controller's impact speed: the optimum may hit the contact no faster than
 the impact speed whose 10 ms contact jerk is the controller's
-(:func:`~backlash_controller.ocp.problem.impact_speed_for_jerk`), or than
+(:func:`~backlash_controller.ocp.problem.impact_speed_for_jerk`, which
+leaves the engine torque at the contact out: the optimum keeps it high, so
+below about 20 m/s^3 its contact jerk is higher than the law's -- measured,
+reference car: a law's 5.6 / 20 / 35 m/s^3 give optima of 16.7 / 21.2 /
+36.7 m/s^3, and a gentle law's ratio is to a harder optimum), or than
 the controller's own impact speed where that is higher (a law that cuts
 its torque at the contact hits faster than its jerk says); rounded to
 :data:`IMPACT_STEP` so that runs of similar jerk share a solve; 0: the

@@ -19,7 +19,7 @@ import numpy as np
 from backlash_common.vehicle import Vehicle
 
 from .base import CONTACT
-from .laws import CONTROLLERS
+from .laws import CONTROLLERS, make_controller
 from .laws.mpc_model import PWASimulator, pwa_input, tip_in_state
 
 __all__ = ['pwa_tip_in', 'StepTimer', 'MPC_LAWS']
@@ -37,11 +37,7 @@ def pwa_tip_in(vehicle: Vehicle, name: str = 'mpc_b', params=None, t_end: float 
     (the first period of phase 2), ``t_accel`` (a >= a_ref), ``t_handover``
     (the first period the law's status is 'lq' after phase 2), None if not reached.
     """
-    cls, pcls = CONTROLLERS[name]
-    v0 = vehicle.replace(L_e=0.0)
-    if not isinstance(params, pcls):
-        params = pcls.from_mapping(params or {}, f'controller {name}')
-    law = cls(v0, params, dt)
+    law = make_controller(name, vehicle.replace(L_e=0.0), params, dt)
     m = law.model
     alpha = vehicle.alpha
     x0, u0 = tip_in_state(m, alpha)

@@ -208,8 +208,7 @@ class MPCB(Controller):
                                          p.recheck_faster, p.w_du) for ph, lps in ((1, self.p1), (2, self.p2))}
         self.delay = int(round(vehicle.L_e / dt)) if p.delay_compensation else 0
         self.bounds = {1: Bounds.of_side(vehicle, 1), -1: Bounds.of_side(vehicle, -1)}
-        self._reset_state(0.0)
-        self._warm_up()
+        self._warm_up()                      # ends with _reset_state
 
     def _warm_up(self) -> None:
         """One solve of every LP from a state of its first mode: later solves start from a basis."""

@@ -160,13 +160,14 @@ class ScheduleLP:
             for k in range(n):
                 rows.append([(4 * k + c, h_cz[c]) for c in range(4) if h_cz[c] != 0.0])
         self.nrow = len(rows)
-        # theta_d boxes of z_1 .. z_N per unit alpha: the mode the schedule gives step k (eq. 44 in phase 1)
+        # theta_d boxes of z_1 .. z_N per unit alpha: the mode the schedule gives step k (eq. 44 in phase 1:
+        # its schedules hold no co+, so theta_d stays <= alpha)
         self.th_lo = np.empty(n)
         self.th_hi = np.empty(n)
         for k in range(1, n + 1):
             md = self.sched[min(k, n - 1)]
             lo, hi = {CO_NEG: (-INF, -1.0), CO_POS: (1.0, INF), GAP: (-1.0, 1.0)}[md]
-            self.th_lo[k - 1], self.th_hi[k - 1] = lo, (min(hi, 1.0) if phase == 1 else hi)
+            self.th_lo[k - 1], self.th_hi[k - 1] = lo, hi
         # the first sample in co+ after the gap (phase 2): its relative speed bounds the impact
         self.first_contact = s if (phase == 2 and first == GAP and 1 <= s < n) else None
         cols = [[] for _ in range(self.ncol)]
@@ -254,10 +255,9 @@ class ScheduleLP:
                 lo, hi = target['dwd']
                 row_lo[self.r_c + t - 1] = lo - self.g_c * alpha              # (33)
                 row_hi[self.r_c + t - 1] = hi - self.g_c * alpha
-            imp = target.get('impact')
             fc = self.first_contact
-            if imp is not None and fc is not None and fc <= t:
-                zh[fc - 1, 0] = min(zh[fc - 1, 0], imp * d[0])
+            if fc is not None and fc <= t:
+                zh[fc - 1, 0] = min(zh[fc - 1, 0], target['impact'] * d[0])
         h = self.h
         h.changeColsBounds(self.ncol, self._cidx, col_lo, col_hi)
         h.changeRowsBounds(self.nrow, self._ridx, row_lo, row_hi)
@@ -348,10 +348,11 @@ class MinTimeSearch:
         if mode != before:
             return []
         m = len(self.lps)
-        s_min = self.first_switch(x, alpha, b, m - 1)
         prev = () if self.order is None else (self.order - 1, self.order)
         idx = [j for j in prev if 1 <= j < m]
-        idx += [j for j in range(s_min, m) if j not in idx]
+        if len(idx) < self.max_schedules:        # the model stepped only when the plan's leave room
+            s_min = self.first_switch(x, alpha, b, m - 1)
+            idx += [j for j in range(s_min, m) if j not in idx]
         return idx[:self.max_schedules]
 
     def solve(self, x: np.ndarray, u_prev: float, alpha: float, b: Bounds, tg: dict,

@@ -29,6 +29,7 @@ from typing import Optional
 import numpy as np
 
 from backlash_common.vehicle import Vehicle
+from powertrain_sim.metrics import jerk
 
 from . import model as M
 from .collocation import PhaseSolution
@@ -108,7 +109,7 @@ class OcpResult:
             as_.append(M.acceleration(self.vehicle, mode, x.T))
             js.append(M.jerk(self.vehicle, mode, x.T))
         t, a = np.concatenate(ts), np.concatenate(as_)
-        jw = (a - np.interp(t - JERK_WINDOW, t, a, left=a[0])) / JERK_WINDOW
+        jw = jerk(t, a, JERK_WINDOW)
         return {'t': t, 'x': np.vstack(xs), 'phase': np.concatenate(ks), 'a': a, 'jerk': np.concatenate(js),
                 'jerk_window': jw, 'u': np.concatenate(us)}
 

@@ -205,7 +205,7 @@ def test_restored_size_estimator_continues_like_the_writer(tmp_path):
     assert st.traverses == 3 and st.last_est_side == 1    # tip-ins/outs at 2, 5, 8 s; in est+ at 9.5 s
     assert abs(st.alpha_hat - 0.029) < 1e-3 and abs(st.alpha_hat - 0.040) > 5e-3
     b = SizeEstimator(guess)
-    b.restore(st.alpha_hat, st.alpha_hat_filtered, st.traverses, st.last_est_side)
+    b.restore(st.alpha_hat, st.alpha_hat_filtered, st.traverses)
     rows_b, _ = _feed(b, rec, 9.51)
     rows_c, _ = _feed(SizeEstimator(guess), rec, 9.51)
     a = {r[0]: r for r in rows_a}
@@ -223,6 +223,17 @@ def test_restored_size_estimator_continues_like_the_writer(tmp_path):
     # the traverses go on counting from the persisted 3: the tip-out at 11 s and the tip-in at 14 s
     assert rows_b[-1][3] == a[rows_b[-1][0]][3] == 5
     assert rows_c[-1][3] == 2, 'a fresh estimator starts counting again'
+    # D restarts from the same file at 11.2 s, after the tip-out: its first side (est-) is not the side
+    # the file's estimate ended on (est+), and measures no size: alpha_hat held, the count too, until
+    # the tip-in at 14 s lets D estimate the other side (A meanwhile counted the tip-out's traverse)
+    d = SizeEstimator(guess)
+    d.restore(st.alpha_hat, st.alpha_hat_filtered, st.traverses)
+    rows_d, _ = _feed(d, rec, 11.2)
+    first_pos = next(k for k, r in enumerate(rows_d) if r[4] == 'est+')
+    assert any(r[4] == 'est-' for r in rows_d[:first_pos])
+    assert all(r[1] == pytest.approx(st.alpha_hat, abs=1e-12) and r[3] == 3 for r in rows_d[:first_pos])
+    assert rows_d[first_pos][3] == 4 and a[rows_d[first_pos][0]][3] == 5
+    assert rows_d[first_pos + 1][1] != pytest.approx(st.alpha_hat, abs=1e-12)
     # the filtered alpha follows A's closely; the fresh one (from the guess) is far off
     d_b = max(abs(r[2] - a[r[0]][2]) for r in rows_b)
     d_c = max(abs(r[2] - a[r[0]][2]) for r in rows_c)
@@ -486,7 +497,7 @@ def test_killed_size_estimator_restarts_from_its_state_file(domain, tmp_path):
     a, af = persisted.alpha_hat, persisted.alpha_hat_filtered
     assert first_new[1] == pytest.approx(a, abs=1e-10)
     assert first_new[2] == pytest.approx(a + (af - a) * (1 - LP) ** (n + 1), abs=1e-10)
-    assert first_new[3] == persisted.traverses
+    assert first_new[3] == persisted.traverses, 'the count moves on with the first traverse the new process measures'
     # ---- the loop recovers: lq again, on the restored traverse count
     back = next(r for r in rows if r[0] > first_new[0] and r[1] == 'lq' and not r[2])
     assert all(s[3] >= 3 for s in w.size if first_new[0] <= s[0] <= back[0])

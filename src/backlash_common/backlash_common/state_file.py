@@ -75,6 +75,8 @@ class EstimatorState:
         Traverses of the gap seen so far (-).
     last_est_side : int
         Side (+1/-1) of the last contact whose offset was estimated; 0: none.
+        The writer's record: a restored size estimator counts from its own
+        first traverse (``backlash_estimator.size_estimator.SizeEstimator.restore``), not from this side.
     P : list of list of float, optional
         The filter's covariance (rad, rad/s, Nm squared); None: not written.
     stamp_ns : int

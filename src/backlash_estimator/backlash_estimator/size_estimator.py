@@ -195,30 +195,34 @@ class SizeEstimator:
         """Record the torque request u (Nm) sent at time t (s) (ECS signal)."""
         self.delay.push(t, u)
 
-    def restore(self, alpha_hat: float, alpha_filtered: float, traverses: int, last_est_side: int = 0) -> None:
+    def restore(self, alpha_hat: float, alpha_filtered: float, traverses: int) -> None:
         """Continue from a persisted state (a restart), before the first step.
 
         ``alpha_hat`` (rad) replaces the initial guess: :meth:`initialise`
         puts the two offsets that far apart, and in the wait mode that
         follows (gain K0) they stay so, so the first output is the persisted
         alpha_hat. ``alpha_filtered`` (rad) starts the low-pass,
-        ``traverses`` and ``last_est_side`` the traverse count (what the
-        arbiter's ``min_traverses`` looks at). The offsets themselves are
-        not restored: they relate the two angle streams, whose origins are
-        the prefilters' (a restarted prefilter starts them again). P is the
-        stationary filter's (fixed by the tuning), not restored either.
+        ``traverses`` the traverse count (what the arbiter's
+        ``min_traverses`` looks at). The offsets themselves are not
+        restored: they relate the two angle streams, whose origins are the
+        prefilters' (a restarted prefilter starts them again). So the first
+        side estimated after the restart measures no size (alpha_hat held),
+        and the count goes on from the second side, the first traverse the
+        new process measures: the count stays the number of traverses the
+        estimate rests on, whichever side the persisted estimate ended on.
+        P is the stationary filter's (fixed by the tuning), not restored
+        either.
         """
         if self.x is not None:
             raise RuntimeError('SizeEstimator.restore: the filter has started already')
         if not (0.0 <= alpha_hat <= 0.5 and 0.0 <= alpha_filtered <= 0.5):
             raise ValueError(f'SizeEstimator.restore: alpha {alpha_hat!r}, {alpha_filtered!r} outside [0, 0.5] rad')
-        if int(traverses) < 0 or last_est_side not in (-1, 0, 1):
-            raise ValueError(f'SizeEstimator.restore: traverses {traverses!r} < 0 or side {last_est_side!r} '
-                             'not -1, 0 or 1')
+        if int(traverses) < 0:
+            raise ValueError(f'SizeEstimator.restore: traverses {traverses!r} < 0')
         self.vehicle = self.vehicle.replace(alpha=float(alpha_hat))
         self.alpha_filtered = float(alpha_filtered)
         self.traverses = int(traverses)
-        self.last_est_side = int(last_est_side)
+        self.last_est_side = 0
         self._hold_side = 0
 
     def _k_common(self, k: np.ndarray) -> np.ndarray:

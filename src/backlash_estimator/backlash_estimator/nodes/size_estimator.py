@@ -98,7 +98,7 @@ class SizeEstimatorNode(EstimatorInputs, Node):
             self.state_problem = str(exc)
             log.warning(f'{exc}: file ignored, starting from the initial guess')
             return
-        self.est.restore(st.alpha_hat, st.alpha_hat_filtered, st.traverses, st.last_est_side)
+        self.est.restore(st.alpha_hat, st.alpha_hat_filtered, st.traverses)
         self.restored_alpha = st.alpha_hat
         self.last_t_ns = st.stamp_ns
         log.info(f'state file {self.state_file}: restored alpha_hat {st.alpha_hat:.6f} rad (filtered '

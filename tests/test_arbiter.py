@@ -188,6 +188,11 @@ def test_parameters_validated_by_name():
         ArbiterParams.from_mapping({'rate': 0.0})
     with pytest.raises(ValueError, match='unknown parameter'):
         ArbiterParams.from_mapping({'rat': 100.0})
+    # a count is a whole number: 2.5 attempts refused by name; 3.0 (as YAML or a ROS double gives it) is 3
+    with pytest.raises(ValueError, match="'max_gap_attempts': expected a whole number, got 2.5"):
+        ArbiterParams.from_mapping({'max_gap_attempts': 2.5})
+    p = ArbiterParams.from_mapping({'max_gap_attempts': 3.0, 'min_traverses': 4})
+    assert (p.max_gap_attempts, p.min_traverses) == (3, 4) and type(p.max_gap_attempts) is int
 
 
 def test_runs_at_1_khz():

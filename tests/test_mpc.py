@@ -368,8 +368,9 @@ def test_parameters_refused_by_name(name):
                      ({'q_int': -1.0}, 'q_int'), ({'horizn': 20}, 'horizn')):
         with pytest.raises(ValueError, match=key):
             make_controller(name, V, bad)
-    law = make_controller(name, V, {'horizon': 12, 'a_min': 1.0, 'q_int': 1e5})
-    assert law.n == 12 and law.lq.params.q_int == 1e5 and isinstance(law, MPCC if name == 'mpc_c' else MPCB)
+    law = make_controller(name, V, {'horizon': 12.0, 'a_min': 1.0, 'q_int': 1e5})
+    assert law.n == 12 and type(law.n) is int and law.lq.params.q_int == 1e5
+    assert isinstance(law, MPCC if name == 'mpc_c' else MPCB)
 
 
 def test_step_timer_times_every_update_and_puts_the_class_back():

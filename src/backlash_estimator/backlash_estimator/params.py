@@ -88,6 +88,10 @@ def params_from_mapping(cls, data: Optional[Mapping[str, Any]], source: str):
             continue
         if isinstance(raw, bool) or not isinstance(raw, (int, float)):
             raise ValueError(f'{source}: parameter {key!r}: expected a number, got {raw!r}')
+        if isinstance(default, int):        # a count: 20.0 is 20, 2.5 is refused (it is no count)
+            if isinstance(raw, float) and not raw.is_integer():
+                raise ValueError(f'{source}: parameter {key!r}: expected a whole number, got {raw!r}')
+            raw = int(raw)
         try:
             value = float(raw) if isinstance(default, float) else raw
         except OverflowError:  # an integer beyond float range

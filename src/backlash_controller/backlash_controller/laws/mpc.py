@@ -101,10 +101,8 @@ from .mpc_model import CO_NEG, CO_POS, GAP, T_M, TH_D, W_L, W_M, PWAModel, tip_i
 __all__ = ['MPCParams', 'MPCB', 'MPCC', 'lq_params_of']
 
 
-def _rng(desc: str, lo: float, hi: float, whole: bool = False) -> ParamSpec:
-    if whole:
-        return ParamSpec(desc, lambda v: v == int(v), 'a whole number', lo=lo, hi=hi)
-    return ParamSpec(desc, None, '', lo=lo, hi=hi)
+def _rng(desc: str, lo: float, hi: float) -> ParamSpec:
+    return ParamSpec(desc, None, '', lo=lo, hi=hi)      # int fields: whole numbers (params_from_mapping)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,8 +136,8 @@ class MPCParams(LQParams):
 
     SOURCE = 'controller mpc'
     SPEC = dict(LQParams.SPEC, **{
-        'horizon': _rng('longest predicted arrival (periods)', 2, 100, whole=True),
-        'horizon_2': _rng('longest predicted arrival of phase 2 (periods; 0: the law\'s own)', 0, 100, whole=True),
+        'horizon': _rng('longest predicted arrival (periods)', 2, 100),
+        'horizon_2': _rng('longest predicted arrival of phase 2 (periods; 0: the law\'s own)', 0, 100),
         'a_min': _rng('phase-2 target acceleration, tip-ins (m/s^2)', 0.05, 5.0),
         'a_min_out': _rng('phase-2 target deceleration, tip-outs (m/s^2)', 0.05, 5.0),
         'theta_margin': _rng('almost-contact set: distance below alpha (rad)', 0.0, 0.02),
@@ -151,12 +149,12 @@ class MPCParams(LQParams):
         'w_tol_c': _rng('approach C: |relative speed| at the target (rad/s)', 0.001, 10.0),
         'dw_tol_c': _rng('approach C: |relative acceleration| at the target (rad/s^2)', 0.01, 1000.0),
         'w_du': _rng('LP cost per Nm of request step', 0.0, 1.0),
-        'max_solves': _rng('LPs per period for the minimum-time search', 1, 100, whole=True),
+        'max_solves': _rng('LPs per period for the minimum-time search', 1, 100),
         'max_phase_time': _rng('longest phase before lq takes over (s)', 0.05, 5.0),
         'lp_time_limit': _rng('time limit per LP (s; 0: none)', 0.0, 10.0),
-        'max_schedules': _rng('mode schedules tried per arrival step', 1, 30, whole=True),
-        'contact_steps': _rng('phase 1: periods left in the old contact', 1, 30, whole=True),
-        'gap_steps': _rng('phase 2: periods left in the gap', 1, 30, whole=True),
+        'max_schedules': _rng('mode schedules tried per arrival step', 1, 30),
+        'contact_steps': _rng('phase 1: periods left in the old contact', 1, 30),
+        'gap_steps': _rng('phase 2: periods left in the gap', 1, 30),
         'b_l_model': _rng('PWA model wheel-side friction (Nm/(rad/s))', 0.0, 1000.0),
         'demand_min': _rng('demand that arms a traverse (Nm)', 0.0, 1000.0),
     })
@@ -192,19 +190,19 @@ class MPCB(Controller):
     def __init__(self, vehicle, params: MPCParams = MPCParams(), dt: float = 0.01):
         super().__init__(vehicle, params, dt)
         p = params
-        self.n = int(p.horizon)
+        self.n = p.horizon
         self.model = PWAModel(vehicle, dt, b_l=p.b_l_model, c=vehicle.c if p.model_damping else 0.0)
         self.lq = LQ(vehicle, lq_params_of(p), dt)
         n = self.n
         tl = p.lp_time_limit
         self.p1 = [ScheduleLP(self.model, n, GAP, GAP, 0, 1, time_limit=tl)] + [
             ScheduleLP(self.model, n, CO_NEG, GAP, s, 1, time_limit=tl)
-            for s in range(1, min(int(p.contact_steps), n - 1) + 1)]
-        n2 = int(p.horizon_2) or (self.HORIZON_2 or n)
+            for s in range(1, min(p.contact_steps, n - 1) + 1)]
+        n2 = p.horizon_2 or (self.HORIZON_2 or n)
         self.p2 = [ScheduleLP(self.model, n2, CO_POS, CO_POS, 0, 2, self.damped, tl)] + [
             ScheduleLP(self.model, n2, GAP, CO_POS, s, 2, self.damped, tl)
-            for s in range(1, min(int(p.gap_steps), n2 - 1) + 1)]
-        self.search = {ph: MinTimeSearch(self.model, lps, ph, int(p.max_solves), int(p.max_schedules),
+            for s in range(1, min(p.gap_steps, n2 - 1) + 1)]
+        self.search = {ph: MinTimeSearch(self.model, lps, ph, p.max_solves, p.max_schedules,
                                          p.recheck_faster, p.w_du) for ph, lps in ((1, self.p1), (2, self.p2))}
         self.delay = int(round(vehicle.L_e / dt)) if p.delay_compensation else 0
         self.bounds = {1: Bounds.of_side(vehicle, 1), -1: Bounds.of_side(vehicle, -1)}

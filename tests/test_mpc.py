@@ -351,6 +351,36 @@ def test_lq_back_up_outside_the_controllable_set():
     assert law.last_status == 'backup'
 
 
+def test_the_back_up_takes_over_with_the_requests_in_flight():
+    """An engine delay of 3 periods: the lq back-up's delay states at its takeover are the MPC's last three
+    requests (they still act on the plant), not the last one three times."""
+    v3 = V.replace(L_e=0.03)
+    law = make_controller('mpc_b', v3)
+    assert law.lq.delay_steps == 3
+    tip = _input(-A - 0.01, 0.0, -15.0, accel=-0.5)
+    law.reset(tip, -15.0)
+    sent = [40.0, 80.0, 120.0]       # what the arbiter sent (its slew limit below the law's requests)
+    for u in sent:
+        law.update(tip, 1.5, 60.0, CONTACT, -1)
+        assert law.last_status == 'phase1'
+        law.track(u)
+    deep = _input(-A - 0.08, 0.0, -50.0, accel=-3.0)        # outside K_N (a hard engine brake): the back-up
+    ref, padded = LQ(v3, lq_params_of(law.params), DT), LQ(v3, lq_params_of(law.params), DT)
+    ref.reset(deep, sent[-1], sent[::-1])
+    padded.reset(deep, sent[-1])
+    diff = []
+    for k in range(3):       # the first output continues from the last request (bumpless); then the states act
+        u = law.update(deep, 1.5, 60.0, CONTACT, -1)
+        assert law.last_status == 'backup'
+        u_ref, u_pad = ref.update(deep, 1.5, 60.0, CONTACT, -1), padded.update(deep, 1.5, 60.0, CONTACT, -1)
+        assert u == pytest.approx(u_ref, rel=1e-12, abs=1e-9)
+        diff.append(abs(u_ref - u_pad))
+        for c in (law, ref, padded):
+            c.track(u)
+    print('the back-up with / without the requests in flight differs by', diff, 'Nm')
+    assert diff[0] < 1e-9 and max(diff) > 1.0, diff
+
+
 def test_no_traverse_without_a_tip():
     law = make_controller('mpc_c', V)
     x = _input(A + 0.05, 0.0, 60.0, accel=1.0)

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Optional, Sequence
 
 import numpy as np
 from scipy.linalg import solve_discrete_are
@@ -166,7 +167,8 @@ class LQ(Controller):
         for k in (self.K_transient, self.K_steady):
             if k is not None and not abs(k[3]) > 0:
                 raise ValueError('controller lq: the integral gain came out zero; raise q_int')
-        self._hist = [0.0] * (len(self.K_transient) - 4)   # u[k-1] .. u[k-d] (Nm)
+        self.delay_steps = len(self.K_transient) - 4        #: requests in flight the gain feeds back (d)
+        self._hist = [0.0] * self.delay_steps              # u[k-1] .. u[k-d] (Nm)
         self.z = None           # integral state; None: initialise bumplessly at the next update
         self._resume = 0.0
         self._use(self.K_transient)
@@ -180,11 +182,14 @@ class LQ(Controller):
         self.K = k
         self._kx = np.concatenate([k[:3], k[4:]])   # all but the integral's gain
 
-    def reset(self, inp, u_prev: float) -> None:
+    def reset(self, inp, u_prev: float, history: Optional[Sequence[float]] = None) -> None:
+        """Continue from u_prev (Nm); ``history``: the requests before the takeover, latest first (Nm),
+        the delay states (a law that hands over knows them; None or too short: u_prev for the rest)."""
         self.z = None
         self._resume = float(u_prev)
         self._applied = float(u_prev)
-        self._hist = [float(u_prev)] * len(self._hist)   # the requests before the takeover
+        known = [float(u) for u in (history or ())][:len(self._hist)]
+        self._hist = known + [known[-1] if known else float(u_prev)] * (len(self._hist) - len(known))
         self.mode = CONTACT
         self._quiet = 0.0
         self._set_steady(0.0)

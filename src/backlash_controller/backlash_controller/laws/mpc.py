@@ -240,7 +240,8 @@ class MPCB(Controller):
         self._t_phase = 0.0       # time in the phase (s)
         for srch in self.search.values():
             srch.restart()
-        self._hist = [float(u_prev)] * max(self.delay, 1)   # u[k-1] .. u[k-d]; [0]: the last applied
+        # u[k-1] .. u[k-d]; [0]: the last applied; as long as the back-up's delay states too (its takeover)
+        self._hist = [float(u_prev)] * max(self.delay, self.lq.delay_steps, 1)
         self._lq_active = True
         self.last_status = 'lq'
         self.mode = CONTACT
@@ -330,7 +331,7 @@ class MPCB(Controller):
 
     def _backup(self, inp, a_ref, demand, mode, side, status: str) -> float:
         if not self._lq_active:
-            self.lq.reset(inp, self._hist[0])
+            self.lq.reset(inp, self._hist[0], self._hist)     # the requests in flight: the delay states
             self._lq_active = True
         self.last_status = status
         self.mode = self.lq.mode if mode == BACKLASH else mode

@@ -107,6 +107,32 @@ def test_a_node_deaf_to_sigint_after_the_run_ended_dumps_its_stacks_and_is_kille
     assert 'deaf' in text and 'hung_in_teardown' in text
 
 
+SPINNING = DEAF.replace('\nhung_in_teardown()\n', '\nwhile True:\n    pass\n')
+
+
+def test_the_busy_threads_are_noted_when_nodes_must_be_killed(tmp_path, capsys):
+    """A node deaf to SIGINT and SIGTERM that spins: before the SIGKILL the runner notes the machine's busy
+    threads (printed, in LOG_DIR/busy_threads.txt, at the end of the log tails): the spinning node's
+    thread is there, with its share of a core and its scheduling policy."""
+    from powertrain_sim.demo import node_log_tails
+    from powertrain_sim.graph import GraphSpec
+    from powertrain_sim.run_graph import BUSY_THREADS, GraphRunner
+    runner = GraphRunner(GraphSpec(name='t', namespace='', nodes=[], source=Path('test')), echo=False,
+                         log_dir=tmp_path)
+    with open(tmp_path / 'scenario.log', 'w') as log:
+        proc = runner.procs['scenario'] = subprocess.Popen([sys.executable, '-c', SPINNING], stdout=log,
+                                                           stderr=subprocess.STDOUT)
+        time.sleep(1.0)
+        runner.stop(grace=0.5)
+    assert runner.codes['scenario'] == -9 and runner.killed == {'scenario'}
+    text = (tmp_path / BUSY_THREADS).read_text()
+    assert f'nodes that ignored SIGINT and SIGTERM: scenario {proc.pid}' in text
+    row = next(line.split() for line in text.splitlines()[2:] if line.split()[:2] == [str(proc.pid)] * 2)
+    assert row[4] == 'R' and float(row[5]) >= 25 and row[7:] == ['OTHER', '0'], row
+    assert text.strip() in capsys.readouterr().out
+    assert node_log_tails(tmp_path).endswith(text.rstrip()) and '--- busy_threads.txt:' in node_log_tails(tmp_path)
+
+
 def test_a_recorder_that_had_to_be_killed_fails_the_run(tmp_path):
     runner, log = _runner_with(tmp_path, 'bag_recorder')     # its bag is left without metadata
     end = time.monotonic() + 20

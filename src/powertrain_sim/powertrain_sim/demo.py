@@ -42,7 +42,7 @@ from .graph import load_graph  # noqa: E402
 from .metrics import METRIC_KEYS, manoeuvre_metrics  # noqa: E402
 from .plant import PlantConfig  # noqa: E402
 from .plots import plot_manoeuvre  # noqa: E402
-from .run_graph import GraphRunner  # noqa: E402
+from .run_graph import BUSY_THREADS, GraphRunner  # noqa: E402
 from .scenarios import OpenLoopTorque, tip_in  # noqa: E402
 from .simulate import simulate  # noqa: E402
 from backlash_common.vehicle import default_vehicle  # noqa: E402
@@ -166,6 +166,9 @@ def node_log_tails(log_dir: Path, lines: int = 12, names: Optional[Iterable[str]
         except OSError as exc:
             tail = [f'(unreadable: {exc})']
         out.append(f'--- {name}:\n' + '\n'.join(tail))
+    busy = log_dir / BUSY_THREADS          # the runner had to kill nodes: the machine's busy threads then
+    if busy.is_file():
+        out.append(f'--- {BUSY_THREADS}:\n' + busy.read_text(errors='replace').rstrip())
     return '\n'.join(out)
 
 

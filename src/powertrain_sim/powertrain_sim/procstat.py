@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 from typing import Optional, Sequence
 
-__all__ = ['cpu_seconds', 'CpuMeter', 'StallProbe', 'main']
+__all__ = ['cpu_seconds', 'CpuMeter', 'StallProbe', 'busy_threads', 'main']
 
 _TICK = os.sysconf('SC_CLK_TCK') if hasattr(os, 'sysconf') else 100
 
@@ -115,6 +115,56 @@ class StallProbe:
                 wall, _, ms = line.partition(',')
                 out.append((int(wall), float(ms)))
         return out
+
+
+_POLICY = {0: 'OTHER', 1: 'FIFO', 2: 'RR', 3: 'BATCH', 5: 'IDLE', 6: 'DEADLINE'}
+
+
+def _thread_samples() -> dict:
+    """{(pid, tid): (process name, thread name, state, CPU ticks, policy, rt priority)} of every thread."""
+    out = {}
+    for task in Path('/proc').glob('[0-9]*/task/[0-9]*/stat'):
+        try:
+            raw = task.read_text()
+            proc = (task.parent.parent.parent / 'comm').read_text().strip()
+        except OSError:
+            continue                      # gone meanwhile
+        comm, _, rest = raw.rpartition(')')
+        f = rest.split()
+        try:
+            out[(int(task.parts[2]), int(task.parts[4]))] = (
+                proc, comm.partition('(')[2], f[0], int(f[11]) + int(f[12]), _POLICY.get(int(f[38]), f[38]),
+                int(f[37]))
+        except (IndexError, ValueError):
+            continue
+    return out
+
+
+def busy_threads(interval: float = 0.5, min_share: float = 0.05) -> str:
+    """The machine's threads that used at least ``min_share`` of a core over ``interval`` s, busiest first.
+
+    One line per thread: pid, tid, process and thread name, state (R running, S sleeping, D in the
+    kernel, T stopped), share of a core, scheduling policy (FIFO / RR: real-time) and priority. For a
+    graph that hangs: which threads run (a real-time thread spinning starves every thread of its
+    priority and below on its core) and which wait. '' on a system without /proc.
+    """
+    t0 = time.monotonic()
+    a = _thread_samples()
+    t1 = time.monotonic()
+    time.sleep(interval)
+    t2 = time.monotonic()
+    b = _thread_samples()
+    span = max((t2 + time.monotonic() - t0 - t1) / 2, 1e-3)     # between the scans' midpoints (s)
+    rows = []
+    for key, (proc, comm, state, ticks, policy, rtprio) in b.items():
+        share = (ticks - a[key][3]) / _TICK / span if key in a else 0.0
+        if share >= min_share or (policy in ('FIFO', 'RR') and state == 'R'):
+            rows.append((share, key, proc, comm, state, policy, rtprio))
+    rows.sort(key=lambda r: -r[0])
+    lines = [f'{key[0]:>7} {key[1]:>7}  {proc[:16]:<16} {comm[:16]:<16} {state}  {share * 100:5.0f} %  '
+             f'{policy} {rtprio}' for share, key, proc, comm, state, policy, rtprio in rows]
+    return ('    pid     tid  process          thread           state  core  policy\n' + '\n'.join(lines)) \
+        if b else ''
 
 
 def _probe(path: str) -> int:

@@ -37,6 +37,9 @@ from backlash_common.cli import run_main
 from .graph import GraphSpec, NodeSpec, load_graph, set_respawn
 from backlash_common.yamlio import safe_load
 
+#: in a graph's log folder: the machine's busy threads when nodes had to be killed (GraphRunner.stop)
+BUSY_THREADS = 'busy_threads.txt'
+
 __all__ = ['GraphRunner', 'realtime_permitted', 'node_command', 'node_ros_args', 'parse_set', 'parse_names',
            'build_parser', 'main']
 
@@ -289,6 +292,8 @@ class GraphRunner:
                 break
             if sig in (signal.SIGUSR1, signal.SIGKILL):
                 self.killed.update(alive)
+            if sig == signal.SIGUSR1:
+                self._note_busy_threads(alive)
             for name in alive:
                 self.stopped_by_us.add(name)
                 try:
@@ -303,6 +308,19 @@ class GraphRunner:
                 self.codes[name] = proc.wait()
         for th in self._threads:
             th.join(timeout=2.0)
+
+    def _note_busy_threads(self, alive: list) -> None:
+        """Nodes deaf to SIGINT and SIGTERM: the machine's busy threads now (procstat.busy_threads), printed
+        and kept in LOG_DIR/busy_threads.txt (a real-time thread spinning starves its peers: which one)."""
+        from .procstat import busy_threads
+        pids = ', '.join(f'{n} {self.procs[n].pid}' for n in alive)
+        text = f'nodes that ignored SIGINT and SIGTERM: {pids}\n' + busy_threads()
+        print(f'run_graph: {text}', flush=True)
+        if self.log_dir:
+            try:
+                (self.log_dir / BUSY_THREADS).write_text(text + '\n')
+            except OSError:
+                pass
 
     def __enter__(self) -> 'GraphRunner':
         return self.start()

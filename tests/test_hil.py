@@ -94,7 +94,7 @@ def test_hil_through_python_can_remote_closes_the_loop(hil_run):
     assert abs(ecs - (1 + 100 * SECONDS)) <= 2, ecs
     assert rt['requests_matched'] >= 0.01 * ecs, rt     # (unmatched: later than the window, a timing figure)
     assert 0 < rt['request_latency_p50_ms'] <= rt['request_latency_p99_ms']
-    # the vehicle side and the bus ran above the nodes (SCHED_FIFO 60 where chrt is permitted)
+    # the vehicle side and the bus ran above the nodes (SCHED_RR 60 where chrt is permitted)
     from powertrain_sim.run_graph import realtime_permitted
     assert s['vehicle_side_sched_fifo'] == (60 if realtime_permitted() else None)
     # the plant applied the requests (the loop is closed through CAN; a loop that does not close applies
@@ -421,14 +421,14 @@ def test_hil_bus_log_replay_learns_alpha(hil_run):
 
 
 def test_vehicle_side_runs_above_the_nodes_where_permitted():
-    """The server and the plant of a HIL run get ``chrt -f 60`` (the nodes have 50), only where permitted."""
+    """The server and the plant of a HIL run get ``chrt -r 60`` (the nodes have 50), only where permitted."""
     from backlash_common.can_remote import RemoteCanServer
     from backlash_controller.hil import VEHICLE_SIDE_PRIORITY
     from powertrain_sim.graph import load_graph
     from powertrain_sim.run_graph import GraphRunner
     assert VEHICLE_SIDE_PRIORITY > max(n.priority for n in load_graph('can_closed_loop.yaml').nodes)
-    cmd = RemoteCanServer(channel='x', port=5000, prefix=['chrt', '-f', '60']).command()
-    assert cmd[:4] == ['chrt', '-f', '60', sys.executable] and cmd[4:6] == ['-m', 'can_remote']
+    cmd = RemoteCanServer(channel='x', port=5000, prefix=['chrt', '-r', '60']).command()
+    assert cmd[:4] == ['chrt', '-r', '60', sys.executable] and cmd[4:6] == ['-m', 'can_remote']
     assert RemoteCanServer(channel='x', port=5000).command()[0] == sys.executable
     runner = GraphRunner(load_graph('can_closed_loop.yaml'), echo=False)
     spawned = []
@@ -437,7 +437,7 @@ def test_vehicle_side_runs_above_the_nodes_where_permitted():
     runner.spawn('can_plant', ['python', '-m', 'powertrain_sim.can_plant'], priority=60)
     runner._rt_ok = False
     runner.spawn('other', ['python'], priority=60)
-    assert spawned == [('can_plant', ['chrt', '-f', '60', 'python', '-m', 'powertrain_sim.can_plant']),
+    assert spawned == [('can_plant', ['chrt', '-r', '60', 'python', '-m', 'powertrain_sim.can_plant']),
                        ('other', ['python'])]
 
 

@@ -201,17 +201,43 @@ def test_launch_files_name_existing_graph_files(fake_modules):
 
 
 def test_realtime_priority_runs_the_node_under_chrt(fake_launch):
-    """A graph node with ``priority`` gets ``prefix='chrt -f N'`` in the launch, like the runner's command."""
+    """A graph node with ``priority`` gets ``prefix='chrt -r N'`` in the launch, like the runner's command."""
     from powertrain_sim.run_graph import GraphRunner
     spec = load_graph('sim_closed_loop_realtime.yaml')
-    assert all(n.priority > 0 for n in spec.nodes), 'the real-time graph asks for SCHED_FIFO'
+    assert all(n.priority > 0 for n in spec.nodes), 'the real-time graph asks for a real-time priority'
     for action, node in zip(_graph_nodes(fake_launch, 'sim_closed_loop_realtime.yaml'), spec.nodes):
-        assert action.kwargs['prefix'] == f'chrt -f {node.priority}'
+        assert action.kwargs['prefix'] == f'chrt -r {node.priority}'
     runner = GraphRunner(spec, echo=False)
     runner._rt_ok = True            # as where chrt is permitted
-    assert runner._prefix(50) == ['chrt', '-f', '50'] and runner._prefix(0) == []
+    assert runner._prefix(50) == ['chrt', '-r', '50'] and runner._prefix(0) == []
     runner._rt_ok = False           # not permitted: normal priority, never a failing command
     assert runner._prefix(50) == []
+
+
+def test_a_process_with_a_priority_runs_round_robin_where_permitted(tmp_path):
+    """The runner's real-time processes run SCHED_RR at their priority, every thread (policy and priority from
+    /proc): equal-priority peers take turns, a spinning thread cannot starve them (powertrain_sim.graph.chrt_prefix)."""
+    import time
+    from powertrain_sim.graph import GraphSpec
+    from powertrain_sim.run_graph import GraphRunner, realtime_permitted
+    if not realtime_permitted():
+        pytest.skip('chrt -r is not permitted here (needs root or CAP_SYS_NICE)')
+    runner = GraphRunner(GraphSpec(name='t', namespace='', nodes=[], source=Path('test')), echo=False,
+                         log_dir=tmp_path)
+    code = 'import threading, time; threading.Thread(target=time.sleep, args=(30,)).start(); time.sleep(30)'
+    runner.spawn('rt', [sys.executable, '-c', code], priority=50)
+    pid = runner.procs['rt'].pid
+    try:
+        end = time.monotonic() + 10
+        tasks = []
+        while len(tasks) < 2 and time.monotonic() < end:
+            time.sleep(0.05)
+            tasks = sorted(Path(f'/proc/{pid}/task').iterdir())
+        stats = [t.joinpath('stat').read_text().rpartition(')')[2].split() for t in tasks]
+        assert len(stats) >= 2 and all((f[38], f[37]) == ('2', '50') for f in stats), stats   # SCHED_RR = 2
+    finally:
+        runner.procs['rt'].kill()
+        runner.stop()
 
 
 def test_graph_file_refuses_a_bad_priority(tmp_path):

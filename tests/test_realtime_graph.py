@@ -217,7 +217,7 @@ class LoopWatch:
 
         The real-time plant stamps sample k at its epoch + k periods
         (``stamps: wall``), so the wall clock tells where it is even when this
-        process, below the graph's SCHED_FIFO nodes on a saturated machine,
+        process, below the graph's real-time nodes on a saturated machine,
         reads the ticks seconds late (measured: 6 s on the VM of 2026-12-24).
         """
         if not self.ticks:

@@ -5,7 +5,7 @@
 # size and state estimators, arbiter) run on their own clock, as in the car:
 # no /clock, no use_sim_time; nothing waits for a late input longer than the
 # arbiter's deadline (input_timeout, half a period). Every process runs
-# with the real-time priority SCHED_FIFO 50 and locked in RAM (lock_memory:
+# with the real-time priority SCHED_RR 50 and locked in RAM (lock_memory:
 # mlockall), as on an ECU; where that is not permitted, at normal priority
 # and unlocked, with a warning. Figures: make bench (graph
 # suite) and python -m backlash_controller.demo --realtime.

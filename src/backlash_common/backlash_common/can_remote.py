@@ -58,7 +58,7 @@ class RemoteCanServer:
     start_timeout : float
         Wall seconds to wait for the server to accept connections.
     prefix : sequence of str
-        Put before the command (e.g. ``['chrt', '-f', '60']``: the bus above the nodes that use it).
+        Put before the command (e.g. ``['chrt', '-r', '60']``: the bus above the nodes that use it).
     """
 
     def __init__(self, channel: str = 'hil', interface: str = 'virtual', port: Optional[int] = None,

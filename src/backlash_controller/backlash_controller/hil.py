@@ -73,7 +73,7 @@ GRAPH = 'can_closed_loop.yaml'
 #: the nodes that run in the car (their CPU is the budget)
 VEHICLE_NODES = ('can_bridge', 'engine_prefilter', 'wheel_prefilter', 'size_estimator', 'state_estimator',
                  'arbiter', 'vehicle')          # 'vehicle': the one process of --composed
-#: SCHED_FIFO priority of the vehicle side and the bus (the server) where chrt is permitted: above
+#: real-time (SCHED_RR) priority of the vehicle side and the bus (the server) where chrt is permitted: above
 #: the in-vehicle nodes' 50 (can_closed_loop.yaml). On a bench they are other hardware and never wait
 #: for the controller's CPU; sharing this machine at normal priority, a busy moment of the nodes
 #: starved the python-can-remote server and its relay fell up to 1 s behind (measured: a 12 s run
@@ -309,7 +309,7 @@ def run_hil(args, tmp: Path, bus: str) -> dict:
 
     from backlash_common.can_remote import RemoteCanServer
     from backlash_common.ros import drain, make_executor
-    from powertrain_sim.graph import load_graph
+    from powertrain_sim.graph import chrt_prefix, load_graph
     from powertrain_sim.procstat import CpuMeter
     from powertrain_sim.run_graph import GraphRunner, realtime_permitted
 
@@ -321,7 +321,7 @@ def run_hil(args, tmp: Path, bus: str) -> dict:
     prio = VEHICLE_SIDE_PRIORITY if args.vehicle_priority and realtime_permitted() else 0
     if bus == 'remote':
         server = RemoteCanServer(channel='hil', log_file=logs / 'can_remote.log',
-                                 prefix=['chrt', '-f', str(prio)] if prio else ()).start()
+                                 prefix=chrt_prefix(prio)).start()
         iface, channel = 'remote', server.url
     else:
         iface, channel = 'socketcan', args.channel
@@ -624,7 +624,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument('--composed', action='store_true',
                    help='the in-vehicle nodes in one process (as a component container), not one process each')
     p.add_argument('--no-vehicle-priority', dest='vehicle_priority', action='store_false',
-                   help='run the vehicle side and the bus at normal priority (default: SCHED_FIFO '
+                   help='run the vehicle side and the bus at normal priority (default: SCHED_RR '
                    f'{VEHICLE_SIDE_PRIORITY}, above the nodes, where permitted)')
     p.add_argument('--reference-runs', type=bounded_int('--reference-runs', 1, 10), default=3,
                    help='lockstep reference runs (1-10; default 3): HIL is judged against the range they span')

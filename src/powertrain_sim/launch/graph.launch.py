@@ -12,7 +12,7 @@ Like the runner, the launch ends the whole graph as soon as one node exits
 a Shutdown action whose reason names the node -- except a node with
 ``respawn: true`` in the graph file, which gets ``Node(respawn=True,
 respawn_delay=...)`` instead and is restarted when it exits. A node with a ``priority`` in
-the graph file runs under ``chrt -f PRIORITY`` (SCHED_FIFO), as with the
+the graph file runs under ``chrt -r PRIORITY`` (SCHED_RR), as with the
 runner (the launch needs the permission: root or CAP_SYS_NICE).
 """
 from launch import LaunchDescription
@@ -20,7 +20,7 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from powertrain_sim.graph import load_graph
+from powertrain_sim.graph import chrt_prefix, load_graph
 
 
 def _nodes(context, *args, **kwargs):
@@ -31,7 +31,7 @@ def _nodes(context, *args, **kwargs):
         params = [str(p) for p in node.params]
         if node.parameters:
             params.append(dict(node.parameters))
-        extra = {'prefix': f'chrt -f {node.priority}'} if node.priority else {}
+        extra = {'prefix': ' '.join(chrt_prefix(node.priority))} if node.priority else {}
         if node.respawn:
             # restarted when it exits (as by run_graph): no Shutdown, which would fire at every exit
             extra.update(respawn=True, respawn_delay=node.respawn_delay)

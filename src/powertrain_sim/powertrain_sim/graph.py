@@ -14,7 +14,7 @@ read it, so the two start the same processes with the same parameters::
         params: [plant.yaml]        # ROS parameter files, relative to config/
         parameters: {duration: 4.0} # inline overrides (applied last)
         remap: {}                   # topic remappings, from: to
-        priority: 0                 # optional: real-time priority (SCHED_FIFO 1-99; 0 normal)
+        priority: 0                 # optional: real-time priority (SCHED_RR 1-99; 0 normal)
         respawn: false              # optional: restart the node when it exits (crash or kill)
         respawn_delay: 1.0          # optional: wait this long before the restart (s)
 
@@ -34,7 +34,22 @@ from backlash_common.yamlio import YamlError, load_yaml_file
 
 from backlash_common.vehicle import config_dir
 
-__all__ = ['NodeSpec', 'GraphSpec', 'load_graph', 'GraphError', 'resolve_config_path', 'set_respawn']
+__all__ = ['NodeSpec', 'GraphSpec', 'load_graph', 'GraphError', 'resolve_config_path', 'set_respawn',
+           'chrt_prefix']
+
+
+def chrt_prefix(priority: int) -> list:
+    """The command prefix of a process at real-time ``priority`` (1-99; 0: none): ``chrt -r PRIORITY``.
+
+    SCHED_RR, not SCHED_FIFO: the graph's processes share one priority, and under FIFO a thread that
+    spins starves every peer of that priority on its core for as long as it spins. Measured on the
+    2-core project VM: a FIFO-50 thread woken every 10 ms was 1.9 s late beside two FIFO-50 spinners
+    living 2 s, 134 ms late under RR (the kernel's 100 ms slice); and a graph test hung for 120 s with
+    two Fast DDS writer threads (``dds.asyn``) spinning at FIFO 50 in the plant and the scenario and
+    every other thread of the graph runnable but never run (the readers they waited for among them).
+    Threads that block within their slice -- every node's, normally -- run exactly as under FIFO.
+    """
+    return ['chrt', '-r', str(int(priority))] if priority > 0 else []
 
 _NAME = re.compile(r'^[A-Za-z][A-Za-z0-9_]*$')
 
@@ -53,7 +68,7 @@ class NodeSpec:
     params: list = dataclasses.field(default_factory=list)  # absolute paths
     parameters: dict = dataclasses.field(default_factory=dict)
     remap: dict = dataclasses.field(default_factory=dict)
-    priority: int = 0  # SCHED_FIFO priority of the process (1-99), 0: normal scheduling
+    priority: int = 0  # real-time (SCHED_RR) priority of the process (1-99), 0: normal scheduling
     respawn: bool = False      # restart the process when it exits
     respawn_delay: float = 1.0  # wait before a restart (s)
 
@@ -146,7 +161,7 @@ def load_graph(path: str | Path, overrides: Optional[dict] = None) -> GraphSpec:
             raise GraphError(f'{where}: key \'remap\' must be a mapping')
         priority = entry.get('priority', 0)
         if isinstance(priority, bool) or not isinstance(priority, int) or not 0 <= priority <= 99:
-            raise GraphError(f'{where}: key \'priority\' must be a whole number in [0, 99] (SCHED_FIFO), '
+            raise GraphError(f'{where}: key \'priority\' must be a whole number in [0, 99] (SCHED_RR), '
                              f'got {priority!r}')
         respawn = entry.get('respawn', False)
         if not isinstance(respawn, bool):

@@ -34,7 +34,7 @@ from typing import Optional, Sequence
 import yaml
 
 from backlash_common.cli import run_main
-from .graph import GraphSpec, NodeSpec, load_graph, set_respawn
+from .graph import GraphSpec, NodeSpec, chrt_prefix, load_graph, set_respawn
 from backlash_common.yamlio import safe_load
 
 #: in a graph's log folder: the machine's busy threads when nodes had to be killed (GraphRunner.stop)
@@ -46,9 +46,9 @@ __all__ = ['GraphRunner', 'realtime_permitted', 'node_command', 'node_ros_args',
 
 @functools.cache
 def realtime_permitted() -> bool:
-    """Whether ``chrt -f`` (SCHED_FIFO) may be used here (checked once per process, with ``chrt -f 1 true``)."""
+    """Whether ``chrt -r`` (SCHED_RR) may be used here (checked once per process, with ``chrt -r 1 true``)."""
     try:
-        return subprocess.run(['chrt', '-f', '1', 'true'], capture_output=True, timeout=10).returncode == 0
+        return subprocess.run(chrt_prefix(1) + ['true'], capture_output=True, timeout=10).returncode == 0
     except (OSError, subprocess.SubprocessError):
         return False
 
@@ -112,8 +112,9 @@ class GraphRunner:
         would (:mod:`backlash_common.container`); the simulator's nodes keep
         a process each.
 
-    A node with ``priority`` in the graph file runs under ``chrt -f
-    PRIORITY`` (SCHED_FIFO: every thread of the process, DDS's included),
+    A node with ``priority`` in the graph file runs under ``chrt -r
+    PRIORITY`` (SCHED_RR, :func:`~powertrain_sim.graph.chrt_prefix`: every
+    thread of the process, DDS's included),
     where that is permitted; otherwise at normal priority, with a warning.
 
     A node with ``respawn`` is started again ``respawn_delay`` s after it
@@ -174,19 +175,19 @@ class GraphRunner:
         return self
 
     def _prefix(self, priority: int) -> list:
-        """``chrt -f PRIORITY`` where real-time scheduling is permitted, else nothing (with a warning)."""
+        """``chrt -r PRIORITY`` where real-time scheduling is permitted, else nothing (with a warning)."""
         if priority <= 0:
             return []
         if self._rt_ok is None:
             self._rt_ok = realtime_permitted()
             if not self._rt_ok:
-                print(f'run_graph: real-time priority (SCHED_FIFO {priority}) is not permitted here '
+                print(f'run_graph: real-time priority (SCHED_RR {priority}) is not permitted here '
                       '(chrt failed): the nodes run at normal priority', flush=True)
-        return ['chrt', '-f', str(priority)] if self._rt_ok else []
+        return chrt_prefix(priority) if self._rt_ok else []
 
     def spawn(self, name: str, cmd: list, priority: int = 0) -> None:
         """Start one more process beside the graph's nodes (a vehicle side on CAN, a server):
-        logged, polled and stopped like a node; ``priority`` > 0: under ``chrt -f`` where permitted."""
+        logged, polled and stopped like a node; ``priority`` > 0: under ``chrt -r`` where permitted."""
         self._spawn(name, self._prefix(priority) + list(cmd))
 
     def _spawn(self, name: str, cmd: list, restart: bool = False) -> None:

@@ -141,12 +141,22 @@ def _thread_samples() -> dict:
 
 
 def busy_threads(interval: float = 0.5, min_share: float = 0.05) -> str:
-    """The machine's threads that used at least ``min_share`` of a core over ``interval`` s, busiest first.
+    """The machine's busy threads, busiest first: for a graph that hangs, which threads run and which wait.
 
-    One line per thread: pid, tid, process and thread name, state (R running, S sleeping, D in the
-    kernel, T stopped), share of a core, scheduling policy (FIFO / RR: real-time) and priority. For a
-    graph that hangs: which threads run (a real-time thread spinning starves every thread of its
-    priority and below on its core) and which wait. '' on a system without /proc.
+    Parameters
+    ----------
+    interval : float
+        Time between the two samples of /proc (s).
+    min_share : float
+        Share of a core (0-1) from which a thread is listed; a real-time thread that is runnable (R)
+        is listed whatever its share (under SCHED_FIFO it waits for a spinning peer as long as that spins).
+
+    Returns
+    -------
+    str
+        A header and one line per thread: pid, tid, process and thread name, state (R runnable,
+        S sleeping, D in the kernel, T stopped), share of a core, scheduling policy (FIFO / RR:
+        real-time) and priority; '' on a system without /proc.
     """
     t0 = time.monotonic()
     a = _thread_samples()

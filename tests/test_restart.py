@@ -402,6 +402,13 @@ class Watch:
             and not self.status[-1][2]
 
 
+#: batches (10 ms) of a respawned node this test's subscription may miss before it matches the new
+#: publisher: Fast DDS announces a new participant 5 times in its first 0.5 s and then every 3 s (its
+#: defaults), so one lost initial burst costs 3 s; a fresh-clone CI run saw 339 state messages unseen.
+#: Two announcement periods: beyond them the respawned node is not being discovered, a failure.
+UNSEEN_MAX = 600
+
+
 def test_killed_size_estimator_restarts_from_its_state_file(domain, tmp_path):
     rclpy = pytest.importorskip('rclpy')
     from backlash_common.ros import make_executor
@@ -461,7 +468,8 @@ def test_killed_size_estimator_restarts_from_its_state_file(domain, tmp_path):
         # the first state message seen may be the new process's n-th (this test's subscription matches its
         # publisher late on a loaded machine): its first one came n batches (10 ms each) earlier
         seen_state = min(s for s in w.state if s > kill_state_ns + 5 * 10**8)
-        assert w.state_seq[seen_state] < 300, f'the first {w.state_seq[seen_state]} state messages were not seen'
+        assert w.state_seq[seen_state] < UNSEEN_MAX, \
+            f'the first {w.state_seq[seen_state]} state messages were not seen'
         first_state = seen_state - w.state_seq[seen_state] * PERIOD_NS
         assert spin_until(lambda: w.law_running(after_ns=first_state), 30), \
             'lq did not take over after the state estimator restart'
@@ -487,13 +495,14 @@ def test_killed_size_estimator_restarts_from_its_state_file(domain, tmp_path):
     assert any('estimation/backlash/size' in r[3] for r in rows if last_old < r[0] <= fb[0])
     # ---- the first estimate after the restart is the persisted one, not the initial guess. Its
     # seq counts the new process's estimates from 0; the first ones can be published before this
-    # test's subscription has matched the new publisher (measured: the first 59 unseen), then the
-    # first seen is the n-th. Until the restored filter estimates the other side, alpha_hat is
-    # held (the wait mode, then the estimation on the first side moves both offsets together):
+    # test's subscription has matched the new publisher (measured: 0 to 95 unseen; 339 state messages
+    # once, see UNSEEN_MAX), then the first seen is the n-th. Until the restored filter estimates the
+    # other side, alpha_hat is held (the wait mode, then the estimation on the first side moves both
+    # offsets together):
     # the filtered alpha after n + 1 low-pass steps is a + (af - a)(1 - LP)^(n + 1).
     assert first_new[0] - last_old > 10**9, 'respawn_delay 1 s'
     n = first_new[4]
-    assert n < 300, f'the first {n} estimates of the new process were not seen'
+    assert n < UNSEEN_MAX, f'the first {n} estimates of the new process were not seen'
     a, af = persisted.alpha_hat, persisted.alpha_hat_filtered
     assert first_new[1] == pytest.approx(a, abs=1e-10)
     assert first_new[2] == pytest.approx(a + (af - a) * (1 - LP) ** (n + 1), abs=1e-10)

@@ -221,8 +221,7 @@ class SizeEstimator:
             raise ValueError(f'SizeEstimator.restore: traverses {traverses!r} < 0')
         self.vehicle = self.vehicle.replace(alpha=float(alpha_hat))
         self.alpha_filtered = float(alpha_filtered)
-        self.traverses = int(traverses)
-        self.last_est_side = 0
+        self.traverses = int(traverses)       # last_est_side stays 0 (as built): the count waits for a side
         self._hold_side = 0
 
     def _k_common(self, k: np.ndarray) -> np.ndarray:

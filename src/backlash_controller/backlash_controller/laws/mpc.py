@@ -102,7 +102,7 @@ __all__ = ['MPCParams', 'MPCB', 'MPCC', 'lq_params_of']
 
 
 def _rng(desc: str, lo: float, hi: float) -> ParamSpec:
-    return ParamSpec(desc, None, '', lo=lo, hi=hi)      # int fields: whole numbers (params_from_mapping)
+    return ParamSpec(desc, lo=lo, hi=hi)      # a range; the int fields' whole numbers: params_from_mapping
 
 
 @dataclasses.dataclass(frozen=True)

@@ -45,8 +45,8 @@ def chrt_prefix(priority: int) -> list:
     spins starves every peer of that priority on its core for as long as it spins. Measured on the
     2-core project VM: a FIFO-50 thread woken every 10 ms was 1.9 s late beside two FIFO-50 spinners
     living 2 s, 134 ms late under RR (the kernel's 100 ms slice); and a graph test hung for 120 s with
-    two Fast DDS writer threads (``dds.asyn``) spinning at FIFO 50 in the plant and the scenario and
-    every other thread of the graph runnable but never run (the readers they waited for among them).
+    two Fast DDS writer threads (``dds.asyn``) spinning at FIFO 50 in the plant and the scenario and 60
+    more of the graph's threads runnable at 0 % of a core (the readers they write to among them).
     Threads that block within their slice -- every node's, normally -- run exactly as under FIFO.
     """
     return ['chrt', '-r', str(int(priority))] if priority > 0 else []

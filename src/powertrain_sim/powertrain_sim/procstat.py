@@ -123,20 +123,21 @@ _POLICY = {0: 'OTHER', 1: 'FIFO', 2: 'RR', 3: 'BATCH', 5: 'IDLE', 6: 'DEADLINE'}
 def _thread_samples() -> dict:
     """{(pid, tid): (process name, thread name, state, CPU ticks, policy, rt priority)} of every thread."""
     out = {}
-    for task in Path('/proc').glob('[0-9]*/task/[0-9]*/stat'):
+    for pdir in Path('/proc').glob('[0-9]*'):
         try:
-            raw = task.read_text()
-            proc = (task.parent.parent.parent / 'comm').read_text().strip()
+            proc = (pdir / 'comm').read_text().strip()
+            tasks = list((pdir / 'task').glob('[0-9]*/stat'))
         except OSError:
             continue                      # gone meanwhile
-        comm, _, rest = raw.rpartition(')')
-        f = rest.split()
-        try:
-            out[(int(task.parts[2]), int(task.parts[4]))] = (
-                proc, comm.partition('(')[2], f[0], int(f[11]) + int(f[12]), _POLICY.get(int(f[38]), f[38]),
-                int(f[37]))
-        except (IndexError, ValueError):
-            continue
+        for task in tasks:
+            try:
+                comm, _, rest = task.read_text().rpartition(')')
+                f = rest.split()
+                out[(int(pdir.name), int(task.parent.name))] = (
+                    proc, comm.partition('(')[2], f[0], int(f[11]) + int(f[12]), _POLICY.get(int(f[38]), f[38]),
+                    int(f[37]))
+            except (OSError, IndexError, ValueError):
+                continue                  # gone meanwhile, or not a thread's stat line
     return out
 
 

@@ -65,59 +65,43 @@ def test_run_graph_records_every_graph_topic_of_a_lockstep_drive(lockstep_bag):
     assert 'bag_recorder: closed' in (logs / 'bag_recorder.log').read_text()
 
 
-def _same(ours, theirs, where: str) -> None:
-    """A rosbags message (dataclass, numpy arrays) field for field against an mcap_ros2 one (lists)."""
-    if dataclasses.is_dataclass(ours):
-        for f in dataclasses.fields(ours):   # ROS field names are lower case: the upper-case ones are constants
-            if not f.name.startswith('__') and not f.name.isupper():        # (and __msgtype__ is rosbags')
-                _same(getattr(ours, f.name), getattr(theirs, f.name), f'{where}.{f.name}')
-    elif isinstance(ours, (np.ndarray, list, tuple)) and len(ours) and dataclasses.is_dataclass(ours[0]):
-        assert len(ours) == len(theirs), where
-        for k, (a, b) in enumerate(zip(ours, theirs)):
-            _same(a, b, f'{where}[{k}]')
-    elif isinstance(ours, (np.ndarray, list, tuple)):      # (mcap_ros2 gives uint8[] as bytes)
-        theirs = np.frombuffer(theirs, np.uint8) if isinstance(theirs, (bytes, bytearray)) else np.asarray(theirs)
-        assert np.array_equal(np.asarray(ours), theirs, equal_nan=True), where
-    elif isinstance(ours, float):
-        assert ours == theirs or (ours != ours and theirs != theirs), (where, ours, theirs)
-    else:
-        assert ours == theirs, (where, ours, theirs)
+def _plain(x):
+    """A message as nested tuples of plain values, whichever reader made it: rosbags (dataclasses, numpy
+    arrays, its ``__msgtype__``, the constants as upper-case fields) or mcap_ros2 (objects, lists, uint8[]
+    as bytes). ROS field names are lower case."""
+    if isinstance(x, (bytes, bytearray)):
+        return tuple(x)
+    if isinstance(x, np.ndarray):
+        return tuple(_plain(v) for v in x.tolist())
+    if isinstance(x, (list, tuple)):
+        return tuple(_plain(v) for v in x)
+    if isinstance(x, (bool, int, float, str, np.generic)):
+        return x.item() if isinstance(x, np.generic) else x
+    names = [f.name for f in dataclasses.fields(x)] if dataclasses.is_dataclass(x) else dir(x)
+    return tuple((n, _plain(getattr(x, n))) for n in sorted(names)
+                 if not n.startswith('_') and not n.isupper() and not callable(getattr(x, n)))
 
 
 def test_every_recorded_message_decodes_with_the_foxglove_ros2_decoder(lockstep_bag):
     """mcap_ros2 (the Foxglove team's decoder: the ros2msg schemas embedded in the file and CDR, neither ROS
-    nor rosbags) reads every message of every topic of the recorded drive, field for field as rosbags does."""
+    nor rosbags) reads every message of every topic of the recorded drive, field for field as rosbags does
+    (per topic the same (log time, message) pairs; messages of one log time in either order)."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
     bag, _ = lockstep_bag
     ours: dict = {}
     for m in open_bag(bag).messages():
-        ours.setdefault(m.topic.lstrip('/'), []).append((m.t_ns, m.msg))
+        ours.setdefault(m.topic.lstrip('/'), []).append((m.t_ns, repr(_plain(m.msg))))
     theirs: dict = {}
     with open(next(bag.glob('*.mcap')), 'rb') as f:
         for _, channel, message, decoded in make_reader(f, decoder_factories=[DecoderFactory()]) \
                 .iter_decoded_messages(log_time_order=True):
-            theirs.setdefault(channel.topic.lstrip('/'), []).append((message.log_time, decoded))
+            theirs.setdefault(channel.topic.lstrip('/'), []).append((message.log_time, repr(_plain(decoded))))
     assert sorted(theirs) == sorted(ours) and len(ours) >= 8, (sorted(theirs), sorted(ours))
     for topic, msgs in ours.items():
-        assert [t for t, _ in theirs[topic]] == [t for t, _ in msgs], topic
-        k = 0
-        while k < len(msgs):           # messages of one log time in any order: each matches one of them
-            group = [j for j in range(k, len(msgs)) if msgs[j][0] == msgs[k][0]]
-            left = [theirs[topic][j][1] for j in group]
-            for j in group:
-                for b in left:
-                    try:
-                        _same(msgs[j][1], b, f'{topic}[{j}]')
-                    except AssertionError:
-                        if len(left) == 1:
-                            raise
-                        continue
-                    left.remove(b)
-                    break
-                else:
-                    raise AssertionError(f'{topic}[{j}]: no message of its log time decodes to it')
-            k = group[-1] + 1
+        a, b = sorted(msgs), sorted(theirs[topic])
+        bad = next((k for k, (x, y) in enumerate(zip(a, b)) if x != y), None)
+        assert len(a) == len(b) and bad is None, (topic, len(a), len(b), bad, a[bad or 0], b[bad or 0])
     print({t: len(v) for t, v in theirs.items()})
 
 

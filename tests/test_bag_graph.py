@@ -338,7 +338,8 @@ def test_bag_player_publishes_a_bag_with_its_timing_and_a_clock(lockstep_bag):
         node.create_subscription(Clock, '/clock', lambda m: clocks.append(m.clock.sec + m.clock.nanosec * 1e-9),
                                  CLOCK_QOS)
         proc = subprocess.Popen([sys.executable, '-m', 'backlash_estimator.nodes.bag_player', '--ros-args',
-                                 '-p', f'bag:={bag}', '-p', 'rate:=2.0', '-p', 'clock:=true', '-p', 'start_delay:=2.0',
+                                 '-p', f'bag:={bag}', '-p', 'rate:=2.0', '-p', 'clock:=true',
+                                 '-p', 'wait_subscribers:=1', '-p', 'start_delay:=0.5',
                                  '-p', "topics:=['powertrain/engine/torque']"],
                                 env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         end = time.monotonic() + 60
@@ -357,3 +358,19 @@ def test_bag_player_publishes_a_bag_with_its_timing_and_a_clock(lockstep_bag):
     assert span == pytest.approx((SECONDS - 0.01) / 2.0, rel=0.15)   # rate 2: half the drive's 6 s
     assert len(clocks) > 100 and all(b >= a for a, b in zip(clocks, clocks[1:]))   # /clock on the bag's time
     assert 'published 600 messages' in out or f'published {len(recorded)} messages' in out
+
+
+def test_bag_player_without_the_subscribers_it_waits_for_plays_anyway_and_names_the_topics(lockstep_bag):
+    bag, _ = lockstep_bag
+    t0 = time.monotonic()
+    out = subprocess.run([sys.executable, '-m', 'backlash_estimator.nodes.bag_player', '--ros-args',
+                          '-p', f'bag:={bag}', '-p', 'rate:=50.0', '-p', 'clock:=true', '-p', 'wait_subscribers:=1',
+                          '-p', 'start_timeout:=1.5', '-p', 'start_delay:=0.0',
+                          '-p', "topics:=['powertrain/engine/torque']"],
+                         env=_env(), cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stdout + out.stderr
+    text = out.stdout + out.stderr
+    assert ('after 1.5 s, fewer than 1 subscriber(s) on /powertrain/engine/torque (0), /clock (0); '
+            'playing anyway') in text
+    assert 'published 600 messages' in text
+    assert time.monotonic() - t0 > 1.5                          # it did wait

@@ -43,9 +43,19 @@ class BagPlayer(Node):
                              read_only=True)
         topics = declare(self, 'topics', [''], 'topics to play (empty: all of the bag)', read_only=True)
         self.prefix = declare(self, 'remap_prefix', '', 'prefix put before every topic name', read_only=True)
-        self.start_delay = declare(self, 'start_delay', 0.5, 'wall seconds between start and the first '
-                                   'message (lets subscribers be discovered)', lambda v: 0 <= v <= 3600,
-                                   'within [0, 3600] s', lo=0.0, hi=3600.0, read_only=True)
+        self.wait_subscribers = declare(self, 'wait_subscribers', 0,
+                                        'matched subscriptions every played topic (and /clock) must have '
+                                        'before the start_delay begins (0: none)',
+                                        lambda v: 0 <= v <= 1000, 'within [0, 1000]', lo=0, hi=1000,
+                                        read_only=True)
+        self.start_timeout = declare(self, 'start_timeout', 30.0, 'wall seconds to wait for wait_subscribers; '
+                                     'then it plays anyway, with a warning naming the topics short of them',
+                                     lambda v: 0 <= v <= 3600, 'within [0, 3600] s', lo=0.0, hi=3600.0,
+                                     read_only=True)
+        self.start_delay = declare(self, 'start_delay', 0.5, 'wall seconds between the subscribers seen (or '
+                                   'the start) and the first message (lets the rest of the graph match)',
+                                   lambda v: 0 <= v <= 3600, 'within [0, 3600] s', lo=0.0, hi=3600.0,
+                                   read_only=True)
         self.reader = open_bag(Path(bag))
         if self.reader.recovered:
             self.get_logger().warn(f'{bag}: {self.reader.recovered}')
@@ -90,7 +100,9 @@ class BagPlayer(Node):
     def _play(self) -> None:
         code = 0
         try:
-            time.sleep(self.start_delay)
+            self._wait_for_subscribers()
+            if self._stop.wait(self.start_delay):
+                return
             while not self._stop.is_set():
                 self._play_once()
                 if not self.loop:
@@ -102,6 +114,23 @@ class BagPlayer(Node):
         finally:
             if not self.done.done():
                 self.done.set_result(code)
+
+    def _short_topics(self) -> list[str]:
+        """Played topics (and ``/clock``) with fewer matched subscriptions than ``wait_subscribers``."""
+        pubs = list(self.pubs.values()) + ([self.pub_clock] if self.pub_clock is not None else [])
+        counts = [(p.topic_name, p.get_subscription_count()) for p in pubs]   # the writers' counts
+        return [f'{t} ({n})' for t, n in counts if n < self.wait_subscribers]
+
+    def _wait_for_subscribers(self) -> None:
+        """Wait up to ``start_timeout`` for every played topic's writer to match ``wait_subscribers``."""
+        end = time.monotonic() + self.start_timeout
+        while self._short_topics():
+            if time.monotonic() >= end:
+                self.get_logger().warn(f'after {self.start_timeout:g} s, fewer than {self.wait_subscribers} '
+                                       f'subscriber(s) on {", ".join(self._short_topics())}; playing anyway')
+                return
+            if self._stop.wait(0.05):
+                return
 
     def _play_once(self) -> None:
         t0_bag = None

@@ -501,7 +501,7 @@ def quantised_angle(t: np.ndarray, stamps: Sequence, teeth: int, missing: int = 
 
     What a fixed-rate system sees when it samples the edge counter: the
     "continuous quantized signal" of Paper IV §3.1 (Fig. 5, dashed), the
-    input of :class:`~backlash_estimator.prefilter.QuantizedAngleKF`. It lags
+    input of :class:`~backlash_estimator.prefilter_model.QuantizedAngleKF`. It lags
     the true angle by 0 to one pitch (half a pitch on average).
 
     Parameters

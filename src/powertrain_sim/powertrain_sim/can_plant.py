@@ -500,7 +500,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     stats.update({'interface': args.interface, 'channel': args.channel, 'ecu_offset_us': offset,
                   'ecu_drift_ppm': args.ecu_drift_ppm, 'realtime': not args.fast, 'factor': args.factor})
     summary = ', '.join(f'{k} {stats[k]:.3g}' if isinstance(stats[k], float) else f'{k} {stats[k]}'
-                        for k in ('sim_time_s', 'sent_ENGINE_PULSES', 'sent_ECS_TORQUE', 'requests_applied',
+                        for k in ('sim_time_s', 'sent_ENGINE_PULSES', 'sent_ECS_TORQUE', 'requests_received',
+                                  'requests_applied',
                                   'frames_rejected', 'cpu_cores', 'lag_ms_max') if k in stats)
     print(f'can_plant: {summary}')
     if args.out is not None:

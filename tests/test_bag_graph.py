@@ -333,15 +333,19 @@ def test_bag_player_publishes_a_bag_with_its_timing_and_a_clock(lockstep_bag):
     got, clocks = [], []
     try:
         node = Node('bag_listener')
-        node.create_subscription(EngineTorque, 'powertrain/engine/torque',
-                                 lambda m: got.append((time.monotonic(), m.counter)), SENSOR_QOS)
-        node.create_subscription(Clock, '/clock', lambda m: clocks.append(m.clock.sec + m.clock.nanosec * 1e-9),
-                                 CLOCK_QOS)
         proc = subprocess.Popen([sys.executable, '-m', 'backlash_estimator.nodes.bag_player', '--ros-args',
                                  '-p', f'bag:={bag}', '-p', 'rate:=2.0', '-p', 'clock:=true',
                                  '-p', 'wait_subscribers:=1', '-p', 'start_delay:=0.5',
                                  '-p', "topics:=['powertrain/engine/torque']"],
                                 env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        # the listener subscribes 4 s after the player started (past its start_delay): the player waits for it
+        late = time.monotonic() + 4.0
+        while time.monotonic() < late:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        node.create_subscription(EngineTorque, 'powertrain/engine/torque',
+                                 lambda m: got.append((time.monotonic(), m.counter)), SENSOR_QOS)
+        node.create_subscription(Clock, '/clock', lambda m: clocks.append(m.clock.sec + m.clock.nanosec * 1e-9),
+                                 CLOCK_QOS)
         end = time.monotonic() + 60
         while proc.poll() is None and time.monotonic() < end:
             rclpy.spin_once(node, timeout_sec=0.05)

@@ -13,8 +13,10 @@ closes (d theta_b/dt > 0 at +alpha) and released only when the shaft torque
 changes sign (eq. 2.4), and the instant is placed just past the crossing so
 that the new mode's entry condition holds.
 
-Time is kept as integer nanoseconds so that control periods, the engine
-delay and edge stamps do not drift.
+The per-mode matrices, propagators and the event location are in
+:mod:`.plant_modes`; this module holds the plant's inputs (the delayed
+request), its modes and its stepping. Time is kept as integer nanoseconds so
+that control periods, the engine delay and edge stamps do not drift.
 """
 from __future__ import annotations
 
@@ -24,17 +26,14 @@ import math
 from typing import Callable, NamedTuple, Optional
 
 import numpy as np
-from scipy.linalg import expm
 
-from .model import (BacklashModel, EngineMode, Mech, N_STATE, mode_matrices, release_row,
-                    shaft_torque_row)
+from .model import BacklashModel, EngineMode, Mech, N_STATE, release_row, shaft_torque_row
+from .plant_modes import NS, Event, ModeTable
 from backlash_common.road import RoadLoad, RoadParams
 from backlash_common.vehicle import Vehicle
 
 __all__ = ['Plant', 'PlantConfig', 'RequestStatus', 'Segment', 'TruthSample',
            'steady_state', 'TRUTH_FIELDS']
-
-NS = 1_000_000_000
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,30 +137,6 @@ def steady_state(vehicle: Vehicle, road: RoadLoad, v0: float, a0: float,
     return x0, t_m
 
 
-#: An event function further than _FAR * scale below its boundary at the
-#: start of a step and below it at the end cannot have crossed it inside the
-#: step: the curvature bound of the reference car over a 1 ms step is ~0.03 Nm
-#: for the shaft torque and ~6e-6 rad for theta_b (0.025 and 0.0002 of the
-#: 1 Nm / 1.45e-4 rad margins this gives), and the engine torque is monotone
-#: within a step. Closer to the boundary, the Hermite graze test runs.
-_FAR = 0.005
-
-
-class _Event:
-    """A linear event function g(x) = G x + g0; the event fires when g > 0."""
-
-    __slots__ = ('row', 'offset', 'kind', 'scale')
-
-    def __init__(self, row: np.ndarray, offset: float, kind: str, scale: float):
-        self.row = row
-        self.offset = offset
-        self.kind = kind
-        self.scale = scale  # typical magnitude, for the tolerance
-
-    def value(self, x: np.ndarray) -> float:
-        return float(self.row @ x) + self.offset
-
-
 class Plant:
     """Two-inertia powertrain with backlash, engine lag/delay and road load.
 
@@ -210,34 +185,7 @@ class Plant:
         self._ts_row = shaft_torque_row(v, self.model)
         self._rel_row = release_row(v, self.model)
         self._ts_list = self._ts_row.tolist()
-        e_tb = np.zeros(N_STATE)
-        e_tb[5] = 1.0
-        e_tm = np.zeros(N_STATE)
-        e_tm[4] = 1.0
-        torque_scale = max(abs(v.T_m_max), abs(v.T_m_min), 1.0)
-        self._events = {
-            Mech.CONTACT_POS: [_Event(-self._rel_row, 0.0, 'release', torque_scale)],
-            Mech.CONTACT_NEG: [_Event(self._rel_row, 0.0, 'release', torque_scale)],
-            Mech.GAP: [_Event(e_tb, -v.alpha, 'contact+', max(v.alpha, 1e-3)),
-                       _Event(-e_tb, -v.alpha, 'contact-', max(v.alpha, 1e-3))],
-        }
-        self._engine_events = {
-            EngineMode.FREE: [_Event(e_tm, -v.T_m_max, 'sat+', torque_scale),
-                              _Event(-e_tm, v.T_m_min, 'sat-', torque_scale)],
-            EngineMode.SAT_HIGH: [],
-            EngineMode.SAT_LOW: [],
-        }
-        self._mats = {}
-        self._event_table = {}
-        for mech in Mech:
-            for eng in EngineMode:
-                self._mats[(mech, eng)] = mode_matrices(v, mech, eng, self.model)
-                evs = self._events[mech] + self._engine_events[eng]
-                self._event_table[(mech, eng)] = (
-                    evs, np.array([e.row for e in evs]), np.array([e.offset for e in evs]),
-                    [-_FAR * e.scale for e in evs])
-        self._prop_cache: dict = {}
-        self._stack_cache: dict = {}
+        self.modes = ModeTable(v, self.model, self._rel_row)
         self.mech = self._initial_mech()
         self.engine = EngineMode.FREE
         self.t_l = self.road.torque(self.x[3])
@@ -316,55 +264,6 @@ class Plant:
             return EngineMode.SAT_LOW
         return EngineMode.FREE
 
-    def _propagator(self, mech: Mech, eng: EngineMode, dt_ns: int):
-        key = (mech == Mech.GAP, eng, dt_ns)  # both contacts share one matrix
-        hit = self._prop_cache.get(key)
-        if hit is None:
-            hit = self._expm(mech, eng, dt_ns * 1e-9)
-            if len(self._prop_cache) > 256:
-                self._prop_cache.clear()
-            self._prop_cache[key] = hit
-        return hit
-
-    def _stacked(self, mech: Mech, eng: EngineMode, dt_ns: int) -> tuple:
-        """One matrix giving x(dt) and the event values at both ends.
-
-        Acting on [x, u_d, T_l, 1], its rows are [Phi Gam 0] (the state after
-        dt), [G Phi, G Gam, g0] (events at the end) and [G, 0, g0] (events at
-        the start), so the event-free step -- nearly every step -- costs one
-        matrix-vector product.
-        """
-        key = (mech == Mech.GAP, mech, eng, dt_ns)
-        hit = self._stack_cache.get(key)
-        if hit is None:
-            phi, gam = self._propagator(mech, eng, dt_ns)
-            events, rows, offsets, far = self._event_table[(mech, eng)]
-            n = len(events)
-            r = np.zeros((N_STATE + 2 * n, N_STATE + 3))
-            r[:N_STATE, :N_STATE] = phi
-            r[:N_STATE, N_STATE:N_STATE + 2] = gam
-            if n:
-                r[N_STATE:N_STATE + n, :N_STATE] = rows @ phi
-                r[N_STATE:N_STATE + n, N_STATE:N_STATE + 2] = rows @ gam
-                r[N_STATE:N_STATE + n, -1] = offsets
-                r[N_STATE + n:, :N_STATE] = rows
-                r[N_STATE + n:, -1] = offsets
-            if len(self._stack_cache) > 256:
-                self._stack_cache.clear()
-            # the curvature margin grows with the square of the step
-            grow = max(1.0, (dt_ns / 1e6) ** 2)
-            hit = (r, n, [f * grow for f in far])
-            self._stack_cache[key] = hit
-        return hit
-
-    def _expm(self, mech: Mech, eng: EngineMode, dt: float):
-        a, b = self._mats[(mech, eng)]
-        m = np.zeros((N_STATE + 2, N_STATE + 2))
-        m[:N_STATE, :N_STATE] = a
-        m[:N_STATE, N_STATE:] = b
-        e = expm(m * dt)
-        return e[:N_STATE, :N_STATE].copy(), e[:N_STATE, N_STATE:].copy()
-
     # ------------------------------------------------------------------ stepping
     @property
     def t(self) -> float:
@@ -389,6 +288,7 @@ class Plant:
         ud = self._delayed_at(self.t_ns)
         w = np.array([ud, self.t_l])
         remaining = dt_ns
+        modes = self.modes
         guard = 0
         while remaining > 0:
             guard += 1
@@ -400,7 +300,7 @@ class Plant:
             dt = remaining * 1e-9
             x0 = self.x
             # fast path: no event function near or beyond its boundary
-            r, n, far = self._stacked(mech, eng, remaining)
+            r, n, far = modes.stacked(mech, eng, remaining)
             x0l = x0.tolist()
             y = (r @ np.array(x0l + [ud, self.t_l, 1.0])).tolist()
             if all(g <= 0.0 for g in y[N_STATE:N_STATE + n]) and \
@@ -411,10 +311,9 @@ class Plant:
                 self.x = np.array(x1l)
                 self.t_ns += remaining
                 return
-            a, b = self._mats[(mech, eng)]
-            phi, gam = self._propagator(mech, eng, remaining)
+            phi, gam = modes.propagator(mech, eng, remaining)
             x1 = phi @ x0 + gam @ w
-            hit = self._first_event(mech, eng, a, b, w, x0, x1, dt)
+            hit = modes.first_event(mech, eng, w, x0, x1, dt)
             if hit is None:
                 self._emit(self.t_ns, dt, x0, x1)
                 self.x = x1
@@ -431,66 +330,7 @@ class Plant:
         if self.segment_callback is not None and dt > 0:
             self.segment_callback(Segment(t0_ns, dt, x0.tolist(), x1.tolist()))
 
-    def _first_event(self, mech, eng, a, b, w, x0, x1, dt):
-        """Earliest event in (0, dt]; returns (s_ns, state there, event) or None."""
-        events, rows, offsets, far = self._event_table[(mech, eng)]
-        g0s = rows @ x0 + offsets
-        g1s = rows @ x1 + offsets
-        candidates = []
-        d0s = d1s = None
-        for k, ev in enumerate(events):
-            g1 = g1s[k]
-            g0 = g0s[k]
-            if g1 <= 0.0 and g0 < far[k]:
-                continue  # far from the boundary and not beyond it at the end
-            if d0s is None:
-                d0s = rows @ (a @ x0 + b @ w)
-                d1s = rows @ (a @ x1 + b @ w)
-            s = _hermite_first_crossing(float(g0), float(d0s[k]), float(g1), float(d1s[k]), dt)
-            if s is not None:
-                candidates.append((s, ev))
-        for s, ev in sorted(candidates, key=lambda c: c[0]):
-            hit = self._refine(mech, eng, a, b, w, x0, s, dt, ev)
-            if hit is not None:  # None: the interpolant's graze was not real
-                return hit
-        return None
-
-    def _refine(self, mech, eng, a, b, w, x0, s, dt, ev):
-        """Locate the crossing on the exact solution; land just past it.
-
-        Newton iterations on g(x(s)) from the Hermite estimate, then the
-        instant is rounded up to whole nanoseconds and moved forward until
-        g > 0 holds, so that the new mode's entry condition is met. Returns
-        None when the exact solution does not cross (a false graze).
-        """
-        dt_ns = int(round(dt * NS))
-        for _ in range(6):
-            x = self._state_at(mech, eng, x0, w, s)
-            g = ev.value(x)
-            d = float(ev.row @ (a @ x + b @ w))
-            if d <= 0.0:
-                break
-            ds = -g / d
-            s = min(max(s + ds, 0.0), dt)
-            if abs(ds) < 1e-11:
-                break
-        s_ns = min(max(int(math.ceil(s * NS)), 1), dt_ns)
-        x = self._state_at(mech, eng, x0, w, s_ns * 1e-9)
-        creep = 1
-        while ev.value(x) <= 0.0:
-            if s_ns >= dt_ns:
-                return None
-            s_ns = min(dt_ns, s_ns + creep)
-            creep *= 2
-            x = self._state_at(mech, eng, x0, w, s_ns * 1e-9)
-        return s_ns, x, ev
-
-    def _state_at(self, mech, eng, x0, w, s):
-        """Exact state s seconds after x0 in the given mode."""
-        phi, gam = self._expm(mech, eng, s)
-        return phi @ x0 + gam @ w
-
-    def _switch(self, ev: _Event) -> None:
+    def _switch(self, ev: Event) -> None:
         v = self.vehicle
         prev = self.mech
         t = self.t
@@ -531,61 +371,3 @@ class Plant:
         dwl = (ts - v.b_l * x[3] - self.t_l) / v.J_l
         return TruthSample(self.t_ns * 1e-9, x[0], x[1], x[2], x[3], x[4], self.t_l, ts, x[5],
                            x[0] / v.i - x[2], v.r_wheel * dwl, self._delayed_at(self.t_ns))
-
-
-def _hermite_first_crossing(g0: float, d0: float, g1: float, d1: float, dt: float) -> Optional[float]:
-    """First s in (0, dt] where the cubic Hermite interpolant of g exceeds 0.
-
-    g0, d0, g1, d1 are the value and derivative of g at 0 and dt. The event
-    is a crossing from g <= 0 to g > 0; an end value g1 > 0 always counts
-    (the end state is exact), a graze inside the step counts when the
-    interpolant's maximum is above zero.
-    """
-    if g0 > 0 and g1 > 0 and d0 >= 0:
-        # already beyond (should not happen after a clean switch): fire at once
-        return dt * 1e-9 if dt > 0 else None
-    # cubic p(tau) = c0 + c1 tau + c2 tau^2 + c3 tau^3 on tau in [0, 1]
-    m0 = d0 * dt
-    m1 = d1 * dt
-    c0 = g0
-    c1 = m0
-    c2 = 3 * (g1 - g0) - 2 * m0 - m1
-    c3 = 2 * (g0 - g1) + m0 + m1
-
-    def p(tau):
-        return ((c3 * tau + c2) * tau + c1) * tau + c0
-
-    hi = None
-    if g1 > 0:
-        hi = 1.0
-    else:
-        # graze: maximum of the cubic inside (0, 1)
-        qa, qb, qc = 3 * c3, 2 * c2, c1
-        roots = []
-        if abs(qa) > 1e-300:
-            disc = qb * qb - 4 * qa * qc
-            if disc >= 0:
-                sq = math.sqrt(disc)
-                roots = [(-qb - sq) / (2 * qa), (-qb + sq) / (2 * qa)]
-        elif abs(qb) > 1e-300:
-            roots = [-qc / qb]
-        for r in sorted(roots):
-            if 0 < r < 1 and p(r) > 0:
-                hi = r
-                break
-        if hi is None:
-            return None
-    lo = 0.0
-    # the first crossing lies in (lo, hi]: bisect p <= 0 / p > 0
-    # (if p(0) > 0 the crossing is at once)
-    if p(lo) > 0:
-        return dt * 1e-9
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        if p(mid) > 0:
-            hi = mid
-        else:
-            lo = mid
-        if hi - lo < 1e-12:
-            break
-    return hi * dt

@@ -68,18 +68,12 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.task import Future  # noqa: E402
 from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: E402
 
-from backlash_common.cli import SEED_MAX  # noqa: E402
-from backlash_common.road import RoadParams  # noqa: E402
 from backlash_common.ros import (GC_WATCH, CLOCK_QOS, COMMAND_QOS, DIAG_QOS, SENSOR_QOS, declare,  # noqa: E402
                                  diag_array, diag_status, ns_to_time, run_node)
 from backlash_common.timing import Budget, Stats, TimingLog  # noqa: E402
-from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
-from ..plant import NS, PlantConfig  # noqa: E402
-from ..sensors import EcsConfig, ToothWheelConfig  # noqa: E402
-from ..simulate import Simulator  # noqa: E402
-from ..streams import PulseBatcher, StreamConfig, stream_lead_ns  # noqa: E402
 from .plant_io import ReplyTimes, pulse_message, truth_message  # noqa: E402
+from .plant_setup import declare_simulation  # noqa: E402
 
 _POS = (lambda v: v > 0, 'must be > 0')
 _NONNEG = (lambda v: v >= 0, 'must be >= 0')
@@ -93,8 +87,6 @@ class PlantNode(Node):
     def __init__(self, **node_kwargs):
         super().__init__('plant', **node_kwargs)
         d = lambda *a, **k: declare(self, *a, **k)  # noqa: E731
-        vehicle_file = d('vehicle_file', '', 'vehicle parameter file (SPEC section 2); empty: reference car',
-                         read_only=True)
         self.mode = d('mode', 'lockstep', "'lockstep' (wait for each period's command) or 'realtime'",
                       lambda v: v in ('lockstep', 'realtime'), "must be 'lockstep' or 'realtime'", read_only=True)
         self.rt_factor = d('realtime_factor', 1.0, 'realtime mode: simulated seconds per wall second',
@@ -115,51 +107,6 @@ class PlantNode(Node):
                              '(lets the other nodes finish matching each other)', *_NONNEG, lo=0.0, hi=600.0)
         self.duration = d('duration', 0.0, 'simulated seconds to run, then exit; 0 runs forever', *_NONNEG,
                           lo=0.0, hi=1e7, read_only=True)
-        step = d('step', 0.001, 'integration and truth sampling step (s)', *_POS, lo=1e-6, hi=0.1, read_only=True)
-        period = d('control_period', 0.01, 'ECS sample and control period (s), a multiple of step', *_POS,
-                   lo=1e-4, hi=1.0, read_only=True)
-        self.batch = d('pulse_batch_period', 0.01,
-                       'pulse batch period (s), a multiple of step dividing control_period', *_POS,
-                       lo=1e-4, hi=1.0, read_only=True)
-        offset = d('wheel_stamp_offset', 0.0, "wheel sensor's batch stamps relative to the engine "
-                   "sensor's (s): two ECUs' timers", lambda v: abs(v) < self.batch,
-                   'smaller than pulse_batch_period', lo=-1.0, hi=1.0, read_only=True)
-        jitter = d('pulse_stamp_jitter', 0.0, 'half-width of the uniform jitter of each pulse batch '
-                   'stamp (s)', lambda v: 0 <= v < 0.5 * self.batch, 'in [0, pulse_batch_period / 2)',
-                   lo=0.0, hi=0.5, read_only=True)
-        drop = d('pulse_drop_rate', 0.0, 'probability that a pulse batch message is lost (-)',
-                 lambda v: 0 <= v < 1, 'in [0, 1)', lo=0.0, hi=1.0, read_only=True)
-        model = d('backlash_model', 'physical', "'physical' (eqs. 2.3-2.4), 'deadzone' (2.1) or "
-                  "'deadzone_damped' (2.2)", read_only=True)
-        true_alpha = d('true_alpha', -1.0, 'true half backlash gap (rad, load side); < 0: the vehicle file\'s '
-                       '(a vehicle file allows [0, 0.5] rad)', lo=-1.0, hi=0.5, read_only=True)
-        v0 = d('initial_speed', 5.0, 'initial vehicle speed (m/s)', lo=0.0, hi=100.0, read_only=True)
-        a0 = d('initial_accel', -0.5, 'initial steady acceleration (m/s^2)', lo=-15.0, hi=15.0, read_only=True)
-        e_err = d('engine_tooth_error', 0.0, 'std of the per-tooth position error, engine wheel (rad)',
-                  *_NONNEG, lo=0.0, hi=0.1, read_only=True)
-        w_err = d('wheel_tooth_error', 0.0, 'std of the per-tooth position error, ABS wheel (rad)',
-                  *_NONNEG, lo=0.0, hi=0.1, read_only=True)
-        jitter_e = d('edge_jitter', 0.0, 'std of the edge time jitter (s)', *_NONNEG, lo=0.0, hi=0.01,
-                     read_only=True)
-        seed = d('seed', 0, 'seed of the sensor errors, ECS noise, road random walk and batch stamps',
-                 lo=0, hi=SEED_MAX, read_only=True)
-        gain = d('ecs_torque_gain', 1.0, 'gain error of the ECS calculated torque (-)', lo=0.0, hi=10.0,
-                 read_only=True)
-        ecs_offset = d('ecs_torque_offset', 0.0, 'offset of the ECS calculated torque (Nm)', lo=-1000.0, hi=1000.0,
-                       read_only=True)
-        noise = d('ecs_torque_noise', 0.0, 'noise std of the ECS calculated torque (Nm)', *_NONNEG, lo=0.0,
-                  hi=1000.0, read_only=True)
-        road = RoadParams(
-            mass=d('road_mass', 0.0, 'vehicle mass for the road load (kg); 0: J_l / r_wheel^2', *_NONNEG,
-                   lo=0.0, hi=1e5, read_only=True),
-            c_rr=d('road_c_rr', 0.010, 'rolling resistance coefficient (-)', *_NONNEG, lo=0.0, hi=1.0,
-                   read_only=True),
-            cd_a=d('road_cd_a', 0.65, 'drag coefficient times frontal area (m^2)', *_NONNEG, lo=0.0, hi=20.0,
-                   read_only=True),
-            grade=d('road_grade', 0.0, 'road grade (rad, uphill positive)', lo=-0.5, hi=0.5, read_only=True),
-            random_walk_intensity=d('road_random_walk', 0.0,
-                                    'intensity of the random-walk road torque (Nm^2/s)', *_NONNEG,
-                                    lo=0.0, hi=1e9, read_only=True))
         self.publish_clock = d('publish_clock', True, 'publish /clock (simulated time) once per period',
                                read_only=True)
         self.exit_linger = d('exit_linger', 1.0, 'wall s to keep running after the duration so that '
@@ -184,27 +131,10 @@ class PlantNode(Node):
             raise ValueError("parameter 'stamps': 'wall' needs mode 'realtime' at realtime_factor 1")
         self.wall_stamps = stamps == 'wall' or (stamps == 'auto' and self.mode == 'realtime'
                                                and self.rt_factor == 1.0)
-        vehicle = load_vehicle(vehicle_file or reference_vehicle_path())
-        if true_alpha >= 0:
-            vehicle = vehicle.replace(alpha=true_alpha)
-        self.vehicle = vehicle
-        step_ns, period_ns, batch_ns = (int(round(x * NS)) for x in (step, period, self.batch))
-        if period_ns % step_ns or batch_ns % step_ns or period_ns % batch_ns:
-            raise ValueError("parameters 'control_period', 'pulse_batch_period' and 'step': the period "
-                             'must be a multiple of the batch, and the batch of the step')
-        self.period_ns = period_ns
-        self.sim = Simulator(
-            vehicle, PlantConfig(step=step, backlash_model=model, road=road),
-            engine_sensor=ToothWheelConfig(e_err, jitter_e, seed * 7 + 1),
-            wheel_sensor=ToothWheelConfig(w_err, jitter_e, seed * 7 + 2),
-            ecs=EcsConfig(period=period, torque_gain=gain, torque_offset=ecs_offset,
-                          torque_noise_std=noise, seed=seed * 7 + 3),
-            v0=v0, a0=a0, seed=seed * 7 + 4, record=False)
-        streams = (StreamConfig(self.batch, 0.0, jitter, drop, seed * 7 + 5),
-                   StreamConfig(self.batch, offset, jitter, drop, seed * 7 + 6))
-        lead = stream_lead_ns(streams)
-        self.batchers = (PulseBatcher(streams[0], lead), PulseBatcher(streams[1], lead))
-
+        setup = declare_simulation(d)
+        self.vehicle, self.sim, self.batchers = setup.vehicle, setup.sim, setup.batchers
+        self.batch, self.period_ns = setup.batch, setup.period_ns
+        period = setup.period
         self.pub_engine = self.create_publisher(PulseEvents, 'powertrain/engine/pulses', SENSOR_QOS)
         self.pub_wheel = self.create_publisher(PulseEvents, 'powertrain/wheel/pulses', SENSOR_QOS)
         self.pub_ecs = self.create_publisher(EngineTorque, 'powertrain/engine/torque', SENSOR_QOS)
@@ -238,7 +168,7 @@ class PlantNode(Node):
                                        self._on_timer, clock=self.steady)
         self.diag_timer = self.create_timer(self.diag_period, self._publish_diag, clock=self.steady)
         self.get_logger().info(
-            f'plant ready: {vehicle.name or "vehicle"} alpha={vehicle.alpha} rad, mode={self.mode}, '
+            f'plant ready: {self.vehicle.name or "vehicle"} alpha={self.vehicle.alpha} rad, mode={self.mode}, '
             f'period={period} s, batches {self.batch} s, stamps {"wall" if self.wall_stamps else "sim"}, '
             f'duration={self.duration or "inf"} s')
 

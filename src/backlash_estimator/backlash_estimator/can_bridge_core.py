@@ -25,7 +25,7 @@ polls nor closes a bus. Per received frame (on the Notifier's thread):
   (:meth:`CanBridgeCore.take_pedal`).
 
 :meth:`CanBridgeCore.encode_request` turns a torque request into a checked,
-saturated ``TORQUE_REQUEST`` frame; :meth:`CanBridgeCore.stale` and
+saturated ``TORQUE_REQUEST`` frame (:class:`~.can_request.RequestEncoder`); :meth:`CanBridgeCore.stale` and
 :meth:`CanBridgeCore.health` give what ``/diagnostics`` reports. ``on_output``
 (optional) is called on the Notifier's thread whenever a frame queued
 something (an edge or batch, an ECS or pedal sample), with the queue's name:
@@ -101,16 +101,16 @@ lock, so it may be called from any thread.
 from __future__ import annotations
 
 import math
-import threading
 import time
 from collections import deque
 from typing import Callable, Deque, Dict, List, Mapping, NamedTuple, Optional, Tuple
 
 import can
 
-from backlash_common.can_codec import DecodedFrame, FrameDecoder, FrameEncoder, PulseFrameStream, SensorTimer
+from backlash_common.can_codec import DecodedFrame, FrameDecoder, PulseFrameStream, SensorTimer
 from backlash_common.vehicle import Vehicle
 
+from .can_request import RequestEncoder
 from .counted_pulses import CountedPulseDecoder
 
 __all__ = ['CanBridgeCore', 'Edge', 'PulseBatch', 'EcsSample', 'PedalSample', 'SENSOR_OF_FRAME', 'DEFAULT_EXPECTED',
@@ -123,7 +123,6 @@ SENSOR_OF_FRAME = {'ENGINE_PULSES': 'engine', 'WHEEL_PULSES': 'wheel', 'WHEEL2_P
 DEFAULT_EXPECTED = ('ENGINE_PULSES', 'WHEEL_PULSES', 'ECS_TORQUE')
 _RECEIVED = ('ENGINE_PULSES', 'WHEEL_PULSES', 'WHEEL2_PULSES', 'ECS_TORQUE', 'DRIVER_PEDAL')
 _COUNTER_MOD = 1 << 32
-_REQUEST_STEP = 0.1            # Nm, resolution of TORQUE_REQUEST.TorqueRequest
 #: receive-time policies (see the module docstring)
 RECEIVE_STAMPS = ('interface', 'arrival', 'auto')
 #: 'auto': an interface stamp later than now_ns() by more than this (s) is on another clock
@@ -400,8 +399,6 @@ class CanBridgeCore(can.Listener):
         self.now_ns = now_ns
         self.stale_after_ns = round(stale_after * 1e9)
         self.decoder = FrameDecoder(db, **dict(decoder_options or {}))
-        self._encoder = FrameEncoder(db)
-        self._encode_lock = threading.Lock()
         present = {m.name for m in db.messages}
         opts = dict(timer_options or {})
         shared = SensorTimer(**opts) if shared_timer else None
@@ -439,6 +436,7 @@ class CanBridgeCore(can.Listener):
         self.last_bus_error = ''
         self.last_handler_error = ''
         self._reported: Dict[str, float] = {}
+        self._request = RequestEncoder(db, vehicle, self.counters)
 
     # ------------------------------------------------------------------ can.Listener (Notifier thread)
     def on_message_received(self, msg: can.Message) -> None:
@@ -569,48 +567,11 @@ class CanBridgeCore(can.Listener):
 
     # ------------------------------------------------------------------ request (any thread)
     def encode_request(self, u: float, mode: int, counter: Optional[int] = None) -> Optional[can.Message]:
-        """A ``TORQUE_REQUEST`` frame for the torque request ``u``, saturated to the vehicle's limits.
+        """A ``TORQUE_REQUEST`` frame for ``u`` (Nm), saturated to the vehicle's limits; None when refused.
 
-        Parameters
-        ----------
-        u : float
-            Requested engine torque (Nm). Not finite: refused. Outside ``[u_min, T_m_max]``:
-            saturated (``requests_saturated``), then put on the 0.1 Nm grid inside the limits.
-        mode : int
-            ``ControllerMode`` (0-15).
-        counter : int, optional
-            AliveCounter to send (0-15) instead of the next one (fault injection).
-
-        Returns
-        -------
-        can.Message or None
-            The frame (``timestamp`` 0: the bus stamps it); None when refused (non-finite ``u``,
-            mode or counter out of range; ``requests_refused``).
+        See :meth:`~.can_request.RequestEncoder.encode`; the outcomes count in :attr:`counters`.
         """
-        try:
-            u = float(u)
-        except (TypeError, ValueError):
-            u = math.nan
-        ok_mode = isinstance(mode, int) and not isinstance(mode, bool) and 0 <= mode <= 15
-        ok_counter = counter is None or (isinstance(counter, int) and 0 <= counter <= 15)
-        if not (math.isfinite(u) and ok_mode and ok_counter):
-            self.counters['requests_refused'] += 1
-            return None
-        lo, hi = float(self.vehicle.u_min), float(self.vehicle.T_m_max)
-        if not lo <= u <= hi:
-            self.counters['requests_saturated'] += 1
-            u = min(max(u, lo), hi)
-        raw = round(u / _REQUEST_STEP)              # the encoder's rounding, kept inside the limits
-        raw = min(max(raw, math.ceil(lo / _REQUEST_STEP - 1e-9)), math.floor(hi / _REQUEST_STEP + 1e-9))
-        with self._encode_lock:
-            try:
-                msg = self._encoder.encode('TORQUE_REQUEST', {'TorqueRequest': raw * _REQUEST_STEP,
-                                                              'ControllerMode': mode}, alive_counter=counter)
-            except ValueError:
-                self.counters['requests_refused'] += 1
-                return None
-            self.counters['requests_encoded'] += 1
-        return msg
+        return self._request.encode(u, mode, counter)
 
     # ------------------------------------------------------------------ diagnostics (the node's thread)
     def stale(self, now_ns: Optional[int] = None) -> Dict[str, bool]:

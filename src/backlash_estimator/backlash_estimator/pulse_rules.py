@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from typing import Optional
 
-__all__ = ['EdgeRules', 'virtual_edges', 'TWO_PI']
+__all__ = ['EdgeRules', 'virtual_edges', 'predict_offsets', 'predict_pitch', 'TWO_PI']
 
 TWO_PI = 2.0 * math.pi
 
@@ -48,6 +48,55 @@ def virtual_edges(t_before: float, n_before: int, t_after: float, n_after: int,
     return [(t_before + dt * j / k, TWO_PI * (n_before + j) / teeth) for j in range(1, k)]
 
 
+def predict_pitch(hist: list, k: int) -> tuple[float, float]:
+    """(offset of the next pitch, offset of pitch k) (ns) as :func:`predict_offsets` gives them."""
+    nc, tc = hist[-1]
+    na, ta = hist[0]
+    nb, tb = hist[len(hist) // 2]
+    fab = (tb - ta) / (nb - na)
+    fbc = (tc - tb) / (nc - nb)
+    c = (fbc - fab) / (nc - na)
+    lim = 0.1 * fbc
+    if c > lim:
+        c = lim
+    elif c < -lim:
+        c = -lim
+    d = nc - nb
+    p1 = fbc + c * (1 + d)
+    if p1 < 0.5 * fbc:
+        return fbc, fbc * k
+    return p1, fbc * k + c * k * (k + d)
+
+
+def predict_offsets(hist: list, kmax: int) -> list:
+    """Predicted offsets (ns) of the next ``kmax`` pitches after the last point of ``hist``.
+
+    ``hist``: the decoder's last accepted edges, ``(cumulative tooth index, time ns)``, oldest first
+    (2 to 7 of them); a quadratic t(n) through its first, middle and last points, its curvature
+    bounded (the period changes by at most 20 % per pitch).
+    """
+    nc, tc = hist[-1]
+    if len(hist) == 2:
+        na, ta = hist[0]
+        per = (tc - ta) / (nc - na)
+        return [per * k for k in range(1, kmax + 1)]
+    na, ta = hist[0]
+    nb, tb = hist[len(hist) // 2]
+    fab = (tb - ta) / (nb - na)
+    fbc = (tc - tb) / (nc - nb)
+    c = (fbc - fab) / (nc - na)           # t(n) curvature (ns / pitch^2)
+    lim = 0.1 * fbc                       # dT/dn = 2c: at most 20 % per pitch
+    if c > lim:
+        c = lim
+    elif c < -lim:
+        c = -lim
+    d = nc - nb
+    out = [fbc * k + c * k * (k + d) for k in range(1, kmax + 1)]
+    if out[0] < 0.5 * fbc:                # keep the next period sensible
+        out = [fbc * k for k in range(1, kmax + 1)]
+    return out
+
+
 class EdgeRules:
     """Per-edge decisions of :class:`~.pulses.PulseDecoder` (a mixin: it owns the state)."""
 
@@ -76,7 +125,7 @@ class EdgeRules:
         k = self._pitches_for(n + 1)
         # plausible in time (about k predicted pitches)? else the count is no help
         # (e.g. a standstill during the loss): the timing rules decide
-        r = (t - self._t) / self._predict(self._hist, 1)[0]
+        r = (t - self._t) / predict_offsets(self._hist, 1)[0]
         if not 0.5 * k <= r <= 2.0 * k:
             self._edge(t)
             return
@@ -106,7 +155,7 @@ class EdgeRules:
             # every other advance is at least 1 - tol/2 pitches off and
             # _best would pick this one too
             k = 1 if (pos + 1) % self.teeth < self.present else self.missing + 1
-            p1, pk = self._predict_k(hist, k)
+            p1, pk = predict_pitch(hist, k)
             dev = (t - tc - pk) / p1
             if -0.5 * self.tolerance <= dev <= 0.5 * self.tolerance and \
                     (t - tc) / p1 >= self.spurious_ratio:
@@ -125,7 +174,7 @@ class EdgeRules:
                     return
                 self._accept(t, k)
                 return
-        pred = self._predict(hist, self.kmax)
+        pred = predict_offsets(hist, self.kmax)
         t1 = pred[0]
         r = (t - tc) / t1
         if r < self.spurious_ratio:
@@ -158,7 +207,7 @@ class EdgeRules:
     def _cost_after(self, t: int, hist: list, pos: Optional[int]) -> float:
         """Cost of edge t following the state (hist, pos); restart-long costs 0."""
         tc = hist[-1][1]
-        pred = self._predict(hist, self.kmax)
+        pred = predict_offsets(hist, self.kmax)
         r = (t - tc) / pred[0]
         if r < self.spurious_ratio:
             return self.spurious_penalty      # it would be spurious
@@ -171,11 +220,11 @@ class EdgeRules:
         p = self._pending
         hist = self._hist
         tc = hist[-1][1]
-        pred = self._predict(hist, self.kmax)
+        pred = predict_offsets(hist, self.kmax)
         k, cost_p, dev, valid = self._best(p - tc, pred, self._pos)
         # the edge after p is restart-long: no information, decide p alone
         hist_p = (hist + [(self._n + k, float(p))])[-7:]
-        if (e - p) / self._predict(hist_p, 1)[0] > self.kmax + 0.5:
+        if (e - p) / predict_offsets(hist_p, 1)[0] > self.kmax + 0.5:
             self._resolve_alone()
             self._edge(e)
             return
@@ -196,7 +245,7 @@ class EdgeRules:
         p = self._pending
         self._pending = None
         hist = self._hist
-        pred = self._predict(hist, self.kmax)
+        pred = predict_offsets(hist, self.kmax)
         k, cost, dev, valid = self._best(p - hist[-1][1], pred, self._pos)
         if abs(dev) < 0.5:
             self._accept(p, k)
@@ -212,7 +261,7 @@ class EdgeRules:
         if self._pending is not None:
             hist = self._hist
             tc = hist[-1][1]
-            t1 = self._predict(hist, 1)[0]
+            t1 = predict_offsets(hist, 1)[0]
             if now - tc > (self._pending - tc) + 1.5 * t1:
                 self._resolve_alone()
 
@@ -243,48 +292,6 @@ class EdgeRules:
         self._elsewhere = None
         self._hist = []
         self._accept_raw(t, 1)
-
-    def _predict_k(self, hist: list, k: int) -> tuple[float, float]:
-        """(offset of the next pitch, offset of pitch k) as :meth:`_predict` gives them."""
-        nc, tc = hist[-1]
-        na, ta = hist[0]
-        nb, tb = hist[len(hist) // 2]
-        fab = (tb - ta) / (nb - na)
-        fbc = (tc - tb) / (nc - nb)
-        c = (fbc - fab) / (nc - na)
-        lim = 0.1 * fbc
-        if c > lim:
-            c = lim
-        elif c < -lim:
-            c = -lim
-        d = nc - nb
-        p1 = fbc + c * (1 + d)
-        if p1 < 0.5 * fbc:
-            return fbc, fbc * k
-        return p1, fbc * k + c * k * (k + d)
-
-    def _predict(self, hist: list, kmax: int) -> list:
-        """Predicted offsets (ns) of the next kmax pitches after the last point of hist."""
-        nc, tc = hist[-1]
-        if len(hist) == 2:
-            na, ta = hist[0]
-            per = (tc - ta) / (nc - na)
-            return [per * k for k in range(1, kmax + 1)]
-        na, ta = hist[0]
-        nb, tb = hist[len(hist) // 2]
-        fab = (tb - ta) / (nb - na)
-        fbc = (tc - tb) / (nc - nb)
-        c = (fbc - fab) / (nc - na)           # t(n) curvature (ns / pitch^2)
-        lim = 0.1 * fbc                       # dT/dn = 2c: at most 20 % per pitch
-        if c > lim:
-            c = lim
-        elif c < -lim:
-            c = -lim
-        d = nc - nb
-        out = [fbc * k + c * k * (k + d) for k in range(1, kmax + 1)]
-        if out[0] < 0.5 * fbc:                # keep the next period sensible
-            out = [fbc * k for k in range(1, kmax + 1)]
-        return out
 
     def _accept(self, t: int, k: int) -> None:
         """Accept edge t, k pitches after the last one: bookkeeping of the gap."""

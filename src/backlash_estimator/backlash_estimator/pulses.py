@@ -31,7 +31,7 @@ from typing import Iterable, Optional, Sequence
 
 import numpy as np
 
-from .pulse_rules import TWO_PI, EdgeRules, virtual_edges
+from .pulse_rules import TWO_PI, EdgeRules, predict_offsets, virtual_edges
 
 __all__ = ['PulseDecoder', 'decode_offline', 'quantised_angle', 'virtual_edges',
            'count_delta', 'TimerUnwrapper', 'COUNTER_KEYS']
@@ -327,7 +327,7 @@ class PulseDecoder(EdgeRules):
         """Predicted duration of the next tooth pitch (s), None if unknown."""
         if len(self._hist) < 2:
             return None
-        return self._predict(self._hist, 1)[0] * 1e-9
+        return predict_offsets(self._hist, 1)[0] * 1e-9
 
     # ------------------------------------------------------------------ public
     def push(self, stamps_ns: Iterable[int], now_ns: Optional[int] = None,

@@ -35,7 +35,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 __all__ = ['SENSOR_QOS', 'COMMAND_QOS', 'CLOCK_QOS', 'DIAG_QOS', 'ParameterError',
            'declare', 'ns_to_time', 'time_to_ns', 'diag_status', 'diag_array', 'run_node', 'finite',
            'drain', 'make_executor', 'declare_executor', 'spin_nodes', 'close_node', 'EXECUTORS', 'now_ns',
-           'stamp_reference_ns', 'GC_WATCH', 'GcWatch', 'lock_memory', 'declare_lock_memory']
+           'stamp_reference_ns', 'GC_WATCH', 'GcWatch', 'lock_memory', 'declare_lock_memory', 'POSITIVE',
+           'NON_NEGATIVE']
 
 SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
@@ -100,6 +101,12 @@ def _refusal(name: str, value: Any, lo, hi, check, must: str) -> str:
         if not ok:
             return f'parameter {name!r}: {must or "invalid value"}, got {value!r}'
     return ''
+
+
+#: ``check, must`` of :func:`declare` for a parameter that must be > 0 (``declare(node, k, 1.0, d, *POSITIVE)``)
+POSITIVE = (lambda v: v > 0, 'must be > 0')
+#: ``check, must`` of :func:`declare` for a parameter that must be >= 0
+NON_NEGATIVE = (lambda v: v >= 0, 'must be >= 0')
 
 
 def declare(node: Node, name: str, default: Any, description: str,

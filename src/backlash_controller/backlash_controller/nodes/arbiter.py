@@ -63,8 +63,9 @@ from rclpy.node import Node  # noqa: E402
 
 from backlash_common.inputs import SeqCounter, StampGate  # noqa: E402
 from backlash_common.match_gate import MatchGate  # noqa: E402
-from backlash_common.ros import (GC_WATCH, COMMAND_QOS, DIAG_QOS, SENSOR_QOS, declare, diag_array,  # noqa: E402
-                                 diag_status, ns_to_time, run_node, stamp_reference_ns, time_to_ns)
+from backlash_common.ros import (GC_WATCH, COMMAND_QOS, DIAG_QOS, NON_NEGATIVE, POSITIVE, SENSOR_QOS,  # noqa: E402
+                                 declare, diag_array, diag_status, ns_to_time, run_node, stamp_reference_ns,
+                                 time_to_ns)
 from backlash_common.timing import Budget, TimingLog  # noqa: E402
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
@@ -76,8 +77,6 @@ from ..signals import ControlInput, from_estimate  # noqa: E402
 _PARAMS = ('controller', 'rate', 'a_released', 'a_full', 'tip_hysteresis', 'mode_hysteresis', 'min_dwell',
            'stale_after', 'recover_time', 'min_traverses', 'max_gap_time', 'max_gap_attempts',
            'switch_rate', 'bumpless_time', 'alpha_band')
-_NONNEG = (lambda v: v >= 0, 'must be >= 0')
-_POS = (lambda v: v > 0, 'must be > 0')
 
 
 class ArbiterNode(Node):
@@ -103,18 +102,18 @@ class ArbiterNode(Node):
         vehicle_file = d('vehicle_file', '', "the controllers' vehicle file; empty: reference car", read_only=True)
         params_file = d('params_file', '', 'tuned law parameters (file or folder); empty: shipped', read_only=True)
         self.max_lag = d('max_input_lag', 0.002, 'inputs this much older than the tick are waited for (s)',
-                         *_NONNEG, lo=0.0, hi=1.0)
+                         *NON_NEGATIVE, lo=0.0, hi=1.0)
         self.input_timeout = d('input_timeout', 1.0, 'wall s after a tick arrived at which it runs with '
-                               'the inputs it has (real time: a deadline of half a period)', *_POS,
+                               'the inputs it has (real time: a deadline of half a period)', *POSITIVE,
                                lo=0.0, hi=3600.0, read_only=True)
         self.size_timeout = d('size_timeout', 0.015, 'a size estimate older than this at the tick is gone '
-                              '(s): the fallback runs', *_POS, lo=0.0, hi=10.0)
+                              '(s): the fallback runs', *POSITIVE, lo=0.0, hi=10.0)
         self.pedal_timeout = d('pedal_timeout', 0.1, 'a pedal older than this at the tick is taken as '
-                               'released (s)', *_POS, lo=0.0, hi=60.0)
+                               'released (s)', *POSITIVE, lo=0.0, hi=60.0)
         tolerance = d('stamp_tolerance', 0.5, "how far (s) an input stamp may lie ahead of the node's "
-                      'clock before it is rejected', *_NONNEG, lo=0.0, hi=3600.0, read_only=True)
+                      'clock before it is rejected', *NON_NEGATIVE, lo=0.0, hi=3600.0, read_only=True)
         wait_n = d('wait_subscribers', 0, 'lockstep start: subscribe sim/arbiter_ready once the torque request '
-                   'has this many matched subscriptions (0: no gate, as in a car)', *_NONNEG, lo=0, hi=100,
+                   'has this many matched subscriptions (0: no gate, as in a car)', *NON_NEGATIVE, lo=0, hi=100,
                    read_only=True)
         timing_dir = d('timing_log', '', 'folder for arbiter_timing.npz (tick arrival and request '
                        'publish wall times); empty: none', read_only=True)

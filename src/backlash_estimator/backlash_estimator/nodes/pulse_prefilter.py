@@ -54,14 +54,13 @@ from rclpy.node import Node  # noqa: E402
 
 from backlash_common.match_gate import MatchGate  # noqa: E402
 from backlash_common.timing import Budget  # noqa: E402
-from backlash_common.ros import (GC_WATCH, DIAG_QOS, SENSOR_QOS, declare, diag_array, diag_status,  # noqa: E402
+from backlash_common.ros import (GC_WATCH, DIAG_QOS, POSITIVE, SENSOR_QOS, declare, diag_array, diag_status,  # noqa: E402
                                  now_ns, ns_to_time, run_node, stamp_reference_ns, time_to_ns)
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
 from ..prefilter import DEFAULTS  # noqa: E402
 from ..pulse_input import PulseInput, make_channel  # noqa: E402
 
-_POS = (lambda v: v > 0, 'must be > 0')
 
 
 class PulsePrefilterNode(Node):
@@ -78,7 +77,7 @@ class PulsePrefilterNode(Node):
                       'std of the per-tooth flank position error (rad)', lambda v: v >= 0, 'must be >= 0',
                       lo=0.0, hi=0.1, read_only=True)
         q = declare(self, f'prefilter.{s}.q_jerk', float(DEFAULTS[s]['q_jerk']),
-                    'intensity of the white jerk of the triple integrator (rad^2/s^5)', *_POS,
+                    'intensity of the white jerk of the triple integrator (rad^2/s^5)', *POSITIVE,
                     lo=0.0, hi=1e12, read_only=True)
         learn = declare(self, f'prefilter.{s}.learn_pattern', False,
                         'learn the per-tooth flank errors online and correct the edge angles '
@@ -98,7 +97,7 @@ class PulsePrefilterNode(Node):
                            lo=1, hi=1000, read_only=True)
         self.stale_after = declare(self, 'stale_after', 0.5,
                                    'wall s without pulse batches before stale predictions are published',
-                                   *_POS, lo=0.0, hi=3600.0)
+                                   *POSITIVE, lo=0.0, hi=3600.0)
         wait_n = declare(self, 'wait_subscribers', 0, 'lockstep start: subscribe sim/prefilter_ready once the '
                          'angle output has this many matched subscriptions (0: no gate, as in a car)',
                          lambda v: v >= 0, 'must be >= 0', lo=0, hi=100, read_only=True)

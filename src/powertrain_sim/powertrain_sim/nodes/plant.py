@@ -68,15 +68,13 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.task import Future  # noqa: E402
 from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: E402
 
-from backlash_common.ros import (GC_WATCH, CLOCK_QOS, COMMAND_QOS, DIAG_QOS, SENSOR_QOS, declare,  # noqa: E402
-                                 diag_array, diag_status, ns_to_time, run_node)
+from backlash_common.ros import (GC_WATCH, CLOCK_QOS, COMMAND_QOS, DIAG_QOS, NON_NEGATIVE, POSITIVE,  # noqa: E402
+                                 SENSOR_QOS, declare, diag_array, diag_status, ns_to_time, run_node)
 from backlash_common.timing import Budget, Stats, TimingLog  # noqa: E402
 
 from .plant_io import ReplyTimes, pulse_message, truth_message  # noqa: E402
 from .plant_setup import declare_simulation  # noqa: E402
 
-_POS = (lambda v: v > 0, 'must be > 0')
-_NONNEG = (lambda v: v >= 0, 'must be >= 0')
 #: most periods one realtime timer callback simulates to catch up with the wall clock
 MAX_CATCH_UP = 20
 
@@ -90,34 +88,34 @@ class PlantNode(Node):
         self.mode = d('mode', 'lockstep', "'lockstep' (wait for each period's command) or 'realtime'",
                       lambda v: v in ('lockstep', 'realtime'), "must be 'lockstep' or 'realtime'", read_only=True)
         self.rt_factor = d('realtime_factor', 1.0, 'realtime mode: simulated seconds per wall second',
-                           *_POS, lo=0.0, hi=1000.0, read_only=True)
+                           *POSITIVE, lo=0.0, hi=1000.0, read_only=True)
         stamps = d('stamps', 'auto', "'sim' (simulated time), 'wall' (system clock: epoch + t; real time "
                    "at factor 1 only) or 'auto' (wall in real time at factor 1, else sim)",
                    lambda v: v in ('auto', 'sim', 'wall'), "must be 'auto', 'sim' or 'wall'", read_only=True)
         self.timeout = d('lockstep_timeout', 2.0,
-                         'lockstep: wall seconds to wait for a command before holding the last one', *_POS,
+                         'lockstep: wall seconds to wait for a command before holding the last one', *POSITIVE,
                          lo=0.0, hi=3600.0)
         self.start_timeout = d('start_timeout', 30.0,
-                               'wall seconds to wait for the subscribers and the controller at start', *_POS,
+                               'wall seconds to wait for the subscribers and the controller at start', *POSITIVE,
                                lo=0.0, hi=3600.0)
         self.wait_topics = d('wait_topics', ['powertrain/engine/torque'],
                              "topics that must have subscribers before the simulation starts (the plant's own "
                              "outputs: matched ones); 'topic:N' asks for N of them", read_only=True)
         self.start_delay = d('start_delay', 0.5, 'wall s between all subscribers seen and the start '
-                             '(lets the other nodes finish matching each other)', *_NONNEG, lo=0.0, hi=600.0)
-        self.duration = d('duration', 0.0, 'simulated seconds to run, then exit; 0 runs forever', *_NONNEG,
+                             '(lets the other nodes finish matching each other)', *NON_NEGATIVE, lo=0.0, hi=600.0)
+        self.duration = d('duration', 0.0, 'simulated seconds to run, then exit; 0 runs forever', *NON_NEGATIVE,
                           lo=0.0, hi=1e7, read_only=True)
         self.publish_clock = d('publish_clock', True, 'publish /clock (simulated time) once per period',
                                read_only=True)
         self.exit_linger = d('exit_linger', 1.0, 'wall s to keep running after the duration so that '
                              'reliable messages in flight are delivered before the process exits',
-                             *_NONNEG, lo=0.0, hi=600.0)
+                             *NON_NEGATIVE, lo=0.0, hi=600.0)
         self.exit_ack_timeout = d('exit_ack_timeout', 10.0, 'after exit_linger, wall s to wait at most '
                                   'until every reader has acknowledged the reliable messages (a message '
                                   'lost in transport is repaired only while the publisher lives)',
-                                  *_NONNEG, lo=0.0, hi=600.0)
+                                  *NON_NEGATIVE, lo=0.0, hi=600.0)
         self._linger = None
-        self.diag_period = d('diagnostics_period', 1.0, 'wall seconds between /diagnostics messages', *_POS,
+        self.diag_period = d('diagnostics_period', 1.0, 'wall seconds between /diagnostics messages', *POSITIVE,
                              lo=0.0, hi=3600.0, read_only=True)
         self.request_delay = d('request_delay_periods', 0, 'control periods between the ECS sample a request '
                                'answers and the period it is applied from (0: from that sample; 1: as an ECS, '

@@ -11,6 +11,7 @@ from typing import Callable, NamedTuple
 
 from backlash_common.cli import SEED_MAX
 from backlash_common.road import RoadParams
+from backlash_common.ros import NON_NEGATIVE, POSITIVE
 from backlash_common.vehicle import Vehicle, load_vehicle, reference_vehicle_path
 
 from ..plant import NS, PlantConfig
@@ -20,8 +21,6 @@ from ..streams import PulseBatcher, StreamConfig, stream_lead_ns
 
 __all__ = ['SimSetup', 'declare_simulation']
 
-_POS = (lambda v: v > 0, 'must be > 0')
-_NONNEG = (lambda v: v >= 0, 'must be >= 0')
 
 
 class SimSetup(NamedTuple):
@@ -49,11 +48,11 @@ def declare_simulation(d: Callable) -> SimSetup:
     """
     vehicle_file = d('vehicle_file', '', 'vehicle parameter file (SPEC section 2); empty: reference car',
                      read_only=True)
-    step = d('step', 0.001, 'integration and truth sampling step (s)', *_POS, lo=1e-6, hi=0.1, read_only=True)
-    period = d('control_period', 0.01, 'ECS sample and control period (s), a multiple of step', *_POS,
+    step = d('step', 0.001, 'integration and truth sampling step (s)', *POSITIVE, lo=1e-6, hi=0.1, read_only=True)
+    period = d('control_period', 0.01, 'ECS sample and control period (s), a multiple of step', *POSITIVE,
                lo=1e-4, hi=1.0, read_only=True)
     batch = d('pulse_batch_period', 0.01, 'pulse batch period (s), a multiple of step dividing control_period',
-              *_POS, lo=1e-4, hi=1.0, read_only=True)
+              *POSITIVE, lo=1e-4, hi=1.0, read_only=True)
     offset = d('wheel_stamp_offset', 0.0, "wheel sensor's batch stamps relative to the engine "
                "sensor's (s): two ECUs' timers", lambda v: abs(v) < batch,
                'smaller than pulse_batch_period', lo=-1.0, hi=1.0, read_only=True)
@@ -69,10 +68,10 @@ def declare_simulation(d: Callable) -> SimSetup:
     v0 = d('initial_speed', 5.0, 'initial vehicle speed (m/s)', lo=0.0, hi=100.0, read_only=True)
     a0 = d('initial_accel', -0.5, 'initial steady acceleration (m/s^2)', lo=-15.0, hi=15.0, read_only=True)
     e_err = d('engine_tooth_error', 0.0, 'std of the per-tooth position error, engine wheel (rad)',
-              *_NONNEG, lo=0.0, hi=0.1, read_only=True)
+              *NON_NEGATIVE, lo=0.0, hi=0.1, read_only=True)
     w_err = d('wheel_tooth_error', 0.0, 'std of the per-tooth position error, ABS wheel (rad)',
-              *_NONNEG, lo=0.0, hi=0.1, read_only=True)
-    jitter_e = d('edge_jitter', 0.0, 'std of the edge time jitter (s)', *_NONNEG, lo=0.0, hi=0.01,
+              *NON_NEGATIVE, lo=0.0, hi=0.1, read_only=True)
+    jitter_e = d('edge_jitter', 0.0, 'std of the edge time jitter (s)', *NON_NEGATIVE, lo=0.0, hi=0.01,
                  read_only=True)
     seed = d('seed', 0, 'seed of the sensor errors, ECS noise, road random walk and batch stamps',
              lo=0, hi=SEED_MAX, read_only=True)
@@ -80,18 +79,18 @@ def declare_simulation(d: Callable) -> SimSetup:
              read_only=True)
     ecs_offset = d('ecs_torque_offset', 0.0, 'offset of the ECS calculated torque (Nm)', lo=-1000.0, hi=1000.0,
                    read_only=True)
-    noise = d('ecs_torque_noise', 0.0, 'noise std of the ECS calculated torque (Nm)', *_NONNEG, lo=0.0,
+    noise = d('ecs_torque_noise', 0.0, 'noise std of the ECS calculated torque (Nm)', *NON_NEGATIVE, lo=0.0,
               hi=1000.0, read_only=True)
     road = RoadParams(
-        mass=d('road_mass', 0.0, 'vehicle mass for the road load (kg); 0: J_l / r_wheel^2', *_NONNEG,
+        mass=d('road_mass', 0.0, 'vehicle mass for the road load (kg); 0: J_l / r_wheel^2', *NON_NEGATIVE,
                lo=0.0, hi=1e5, read_only=True),
-        c_rr=d('road_c_rr', 0.010, 'rolling resistance coefficient (-)', *_NONNEG, lo=0.0, hi=1.0,
+        c_rr=d('road_c_rr', 0.010, 'rolling resistance coefficient (-)', *NON_NEGATIVE, lo=0.0, hi=1.0,
                read_only=True),
-        cd_a=d('road_cd_a', 0.65, 'drag coefficient times frontal area (m^2)', *_NONNEG, lo=0.0, hi=20.0,
+        cd_a=d('road_cd_a', 0.65, 'drag coefficient times frontal area (m^2)', *NON_NEGATIVE, lo=0.0, hi=20.0,
                read_only=True),
         grade=d('road_grade', 0.0, 'road grade (rad, uphill positive)', lo=-0.5, hi=0.5, read_only=True),
         random_walk_intensity=d('road_random_walk', 0.0,
-                                'intensity of the random-walk road torque (Nm^2/s)', *_NONNEG,
+                                'intensity of the random-walk road torque (Nm^2/s)', *NON_NEGATIVE,
                                 lo=0.0, hi=1e9, read_only=True))
     vehicle = load_vehicle(vehicle_file or reference_vehicle_path())
     if true_alpha >= 0:

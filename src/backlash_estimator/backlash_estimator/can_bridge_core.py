@@ -428,11 +428,11 @@ class CanBridgeCore(can.Listener):
         self.expected = tuple(expected)
         #: now_ns() at the arrival of the last accepted frame of each name (None: never)
         self.last_ns: Dict[str, Optional[int]] = {name: None for name in _RECEIVED}
-        #: bus errors (on_error), handler exceptions, ignored frames, request outcomes
+        #: bus errors (on_error), handler exceptions, ignored frames; the request outcomes (``requests_encoded``,
+        #: ``requests_saturated``, ``requests_refused``) are added by the :class:`RequestEncoder` below
         self.counters: Dict[str, int] = {k: 0 for k in (
-            'bus_errors', 'handler_errors', 'ignored_frames', 'pedal_out_of_range', 'requests_encoded',
-            'requests_saturated', 'requests_refused', 'restamped_frames', 'stamps_clamped_ecs',
-            'stamps_clamped_pedal')}
+            'bus_errors', 'handler_errors', 'ignored_frames', 'pedal_out_of_range', 'restamped_frames',
+            'stamps_clamped_ecs', 'stamps_clamped_pedal')}
         self.last_bus_error = ''
         self.last_handler_error = ''
         self._reported: Dict[str, float] = {}

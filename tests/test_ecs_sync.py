@@ -99,6 +99,37 @@ def test_box_smoothed_angle_of_linear_and_quadratic():
                        np.array([0.3, 0.6]) ** 2 + w ** 2 / 12 + h ** 2 / 6, atol=1e-12)
 
 
+def test_interval_index_equals_the_binary_search():
+    """The bucket index gives searchsorted(t, x, 'right') - 1 exactly: on the edges themselves,
+    between them, on bucket boundaries, outside the span, on a wheel with a tooth gap and
+    bursts of close edges, and for non-finite instants."""
+    from backlash_estimator.ecs_sync import _IntervalIndex
+    rng = np.random.default_rng(3)
+    gaps = rng.exponential(1.0, 5000)
+    gaps[::60] *= 3.0                       # a tooth gap every 60 edges
+    gaps[100:400] *= 1e-3                   # a burst of edges 1000x closer than the rest
+    t = np.cumsum(gaps)
+    index = _IntervalIndex(t)
+    span = t[-1] - t[0]
+    bounds = t[0] + span * np.arange(2 * len(t) + 1) / (2 * len(t))     # the buckets' edges
+    queries = np.concatenate([t, np.nextafter(t, -np.inf), np.nextafter(t, np.inf), bounds,
+                              rng.uniform(t[0] - 5, t[-1] + 5, 20000), [t[0] - 1, t[-1] + 1]])
+    assert np.array_equal(index(queries), np.searchsorted(t, queries, side='right') - 1)
+    grid = queries[:4000].reshape(1000, 4)  # the shape the speed model asks for
+    assert np.array_equal(index(grid), np.searchsorted(t, grid, side='right') - 1)
+    odd = np.array([np.nan, np.inf, -np.inf, t[5]])
+    assert np.array_equal(index(odd), np.searchsorted(t, odd, side='right') - 1)
+
+
+def test_speed_model_difference_equals_two_evaluations(synthetic_edges):
+    """The model's interleaved difference of the smoothed angle gives the very numbers of the two
+    separate evaluations (the alignment's results must not move by a bit)."""
+    edges, _ = synthetic_edges
+    f = box_smoothed_angle(edge_angle(edges, 60, 2), 0.002)
+    y = np.sort(np.random.default_rng(1).uniform(edges[0] - 0.5, edges[-1] + 0.5, 3000))
+    assert np.array_equal(f.difference(y, y - 0.01), f(y) - f(y - 0.01))
+
+
 def test_pulse_speed_models(synthetic_edges):
     edges, _ = synthetic_edges
     a = edge_angle(edges, 60, 2)

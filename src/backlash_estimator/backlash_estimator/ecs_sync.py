@@ -176,6 +176,92 @@ def edge_angle(edge_t: np.ndarray, teeth: int, missing: int = 0, window: int = 9
 
 
 # ----------------------------------------------------------------- speed model
+class _IntervalIndex:
+    """``searchsorted(t, x, side='right') - 1`` for sorted ``t``: the same integers, faster.
+
+    The alignment asks for 120 000 instants per shift tried, in 800 000 edges: a binary search
+    each (20 halvings, most of them cache misses) was a third of its time. Here a table of
+    uniform time buckets (two per edge) gives each instant the count of the edges in the buckets
+    before its own, and vector passes step it over the edges of its bucket that are not after it.
+    The bucket of a time is one monotone floating-point expression for edges and instants alike,
+    so an edge in an earlier bucket is before the instant and the first guess never overshoots;
+    the passes stop when no index moves, i.e. at ``t[j] <= x < t[j + 1]``: the binary search's
+    answer for every element. Non-finite instants go to the binary search.
+    """
+
+    __slots__ = ('_t', '_next', '_start', '_t0', '_scale', '_last')
+
+    def __init__(self, t: np.ndarray) -> None:
+        self._t = t
+        self._next = np.concatenate((t, [math.inf]))      # _next[i] = t[i], i = 0..n; inf past the end
+        n_buckets = 2 * len(t)
+        span = float(t[-1] - t[0])
+        self._t0 = float(t[0])
+        self._scale = n_buckets / span if span > 0 else 0.0
+        self._last = n_buckets - 1
+        self._start = np.zeros(n_buckets, dtype=np.intp)  # edges in the buckets before each bucket
+        np.cumsum(np.bincount(self._bucket(t), minlength=n_buckets)[:-1], out=self._start[1:])
+
+    def _bucket(self, x: np.ndarray) -> np.ndarray:
+        b = ((x - self._t0) * self._scale).astype(np.intp)
+        return np.clip(b, 0, self._last, out=b)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        if not np.isfinite(x).all():
+            return np.searchsorted(self._t, x, side='right') - 1
+        i = self._start[self._bucket(x)]    # edges before x: a count that is never too high
+        nxt = self._next
+        while True:                          # count the edges at or before x: i = searchsorted
+            up = nxt[i] <= x
+            if not up.any():
+                return i - 1
+            i += up
+
+
+class _BoxSmoothedAngle:
+    """The running mean of the angle over ``width`` (see :func:`box_smoothed_angle`)."""
+
+    __slots__ = ('_t', '_theta', '_area', '_slope', '_last', '_index', '_half', '_width')
+
+    def __init__(self, angle: EdgeAngle, width: float) -> None:
+        t, theta = angle.t, angle.theta
+        dt = np.diff(t)
+        self._t, self._theta = t, theta
+        self._slope = np.diff(theta) / dt
+        self._area = np.concatenate([[0.0], np.cumsum(0.5 * (theta[1:] + theta[:-1]) * dt)])
+        self._last = len(dt) - 1
+        self._index = _IntervalIndex(t)
+        self._half = 0.5 * float(width)
+        self._width = width
+
+    def _integral(self, x: np.ndarray) -> np.ndarray:
+        """Integral of the (piecewise-linear) angle from the first edge to x (rad s)."""
+        t = self._t
+        x = np.clip(x, t[0], t[-1])
+        j = np.clip(self._index(x), 0, self._last)
+        u = x - t[j]
+        return self._area[j] + self._theta[j] * u + 0.5 * self._slope[j] * u * u
+
+    def __call__(self, times) -> np.ndarray:
+        times = np.asarray(times, dtype=float)
+        return (self._integral(times + self._half) - self._integral(times - self._half)) / self._width
+
+    def difference(self, y1: np.ndarray, y2: np.ndarray) -> np.ndarray:
+        """``self(y1) - self(y2)`` for 1-D arrays of one length, the same numbers, faster.
+
+        The four integrals go in one call, interleaved per element: the edges around y1[k] and
+        y2[k] (ms apart) share cache lines, which separate calls fetch again.
+        """
+        half, width = self._half, self._width
+        x = np.empty((len(y1), 4))
+        x[:, 0] = y1 + half
+        x[:, 1] = y1 - half
+        x[:, 2] = y2 + half
+        x[:, 3] = y2 - half
+        i = self._integral(x)
+        return (i[:, 0] - i[:, 1]) / width - (i[:, 2] - i[:, 3]) / width
+
+
 def box_smoothed_angle(angle: EdgeAngle, width: float) -> Callable[[np.ndarray], np.ndarray]:
     """Angle averaged over a sliding window of ``width`` seconds.
 
@@ -200,19 +286,7 @@ def box_smoothed_angle(angle: EdgeAngle, width: float) -> Callable[[np.ndarray],
     t, theta = angle.t, angle.theta
     if width <= 0:
         return lambda times: np.interp(times, t, theta)
-    dt = np.diff(t)
-    slope = np.diff(theta) / dt
-    area = np.concatenate([[0.0], np.cumsum(0.5 * (theta[1:] + theta[:-1]) * dt)])
-
-    def integral(x: np.ndarray) -> np.ndarray:
-        x = np.clip(x, t[0], t[-1])
-        j = np.clip(np.searchsorted(t, x, side='right') - 1, 0, len(dt) - 1)
-        u = x - t[j]
-        return area[j] + theta[j] * u + 0.5 * slope[j] * u * u
-
-    half = 0.5 * float(width)
-    return lambda times: (integral(np.asarray(times, dtype=float) + half)
-                          - integral(np.asarray(times, dtype=float) - half)) / width
+    return _BoxSmoothedAngle(angle, width)
 
 
 def pulse_speed_model(angle: EdgeAngle, speed_window: float = 0.0, smoothing: float = 0.005,
@@ -258,6 +332,8 @@ def pulse_speed_model(angle: EdgeAngle, speed_window: float = 0.0, smoothing: fl
 
     def model(times: np.ndarray) -> np.ndarray:
         times = np.asarray(times, dtype=float)
+        if isinstance(smooth, _BoxSmoothedAngle) and times.ndim == 1:
+            return smooth.difference(times + ahead, times - back) / span
         return (smooth(times + ahead) - smooth(times - back)) / span
 
     margin = 0.5 * angle_smoothing
@@ -319,7 +395,8 @@ class SyncResult:
 
 
 def _trimmed_rms(res: np.ndarray, trim: float) -> float:
-    sq = np.sort(res * res)
+    sq = res * res
+    sq.sort()                               # in place: np.sort would copy the fresh array again
     keep = max(1, int(math.ceil(len(sq) * (1.0 - trim))))
     return float(math.sqrt(np.mean(sq[:keep])))
 

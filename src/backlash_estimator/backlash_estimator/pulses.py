@@ -31,6 +31,7 @@ from typing import Iterable, Optional, Sequence
 
 import numpy as np
 
+from .pulse_batch import feed_edges
 from .pulse_rules import TWO_PI, EdgeRules, predict_offsets, virtual_edges
 
 __all__ = ['PulseDecoder', 'decode_offline', 'quantised_angle', 'virtual_edges',
@@ -379,23 +380,7 @@ class PulseDecoder(EdgeRules):
         except TypeError:
             self.counters['invalid'] += 1
             return out
-        last = self._last_in
-        for s in seq:
-            stamp = s if type(s) is int else _as_ns(s)  # plain ints: the common case
-            if stamp is None:
-                self.counters['invalid'] += 1
-                continue
-            if last is not None and stamp <= last:
-                self.counters['duplicates'] += 1
-                if stamp < last:
-                    self.counters['backwards'] += 1
-                continue
-            self._last_in = last = stamp
-            if lost_before > 0:
-                self._edge_after_loss(stamp, int(lost_before))
-                lost_before = 0
-            else:
-                self._edge(stamp)
+        feed_edges(self, seq, lost_before)
         if now_ns is not None:
             now = _as_ns(now_ns)
             if now is not None:

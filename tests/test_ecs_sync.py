@@ -121,13 +121,15 @@ def test_interval_index_equals_the_binary_search():
     assert np.array_equal(index(odd), np.searchsorted(t, odd, side='right') - 1)
 
 
-def test_speed_model_difference_equals_two_evaluations(synthetic_edges):
-    """The model's interleaved difference of the smoothed angle gives the very numbers of the two
-    separate evaluations (the alignment's results must not move by a bit)."""
+def test_speed_model_slope_equals_two_evaluations(synthetic_edges):
+    """The model's interleaved, blocked slope of the smoothed angle gives the very numbers of the
+    two separate evaluations (the alignment's results must not move by a bit)."""
+    from backlash_estimator import ecs_sync
     edges, _ = synthetic_edges
     f = box_smoothed_angle(edge_angle(edges, 60, 2), 0.002)
-    y = np.sort(np.random.default_rng(1).uniform(edges[0] - 0.5, edges[-1] + 0.5, 3000))
-    assert np.array_equal(f.difference(y, y - 0.01), f(y) - f(y - 0.01))
+    y = np.sort(np.random.default_rng(1).uniform(edges[0] - 0.5, edges[-1] + 0.5, 3 * ecs_sync._CHUNK + 7))
+    assert np.array_equal(f.slope(y, 0.0, 0.01, 0.01), (f(y + 0.0) - f(y - 0.01)) / 0.01)
+    assert np.array_equal(f.slope(y, 0.0025, 0.0025, 0.005), (f(y + 0.0025) - f(y - 0.0025)) / 0.005)
 
 
 def test_pulse_speed_models(synthetic_edges):

@@ -246,20 +246,33 @@ class _BoxSmoothedAngle:
         times = np.asarray(times, dtype=float)
         return (self._integral(times + self._half) - self._integral(times - self._half)) / self._width
 
-    def difference(self, y1: np.ndarray, y2: np.ndarray) -> np.ndarray:
-        """``self(y1) - self(y2)`` for 1-D arrays of one length, the same numbers, faster.
+    def slope(self, times: np.ndarray, ahead: float, back: float, span: float) -> np.ndarray:
+        """``(self(times + ahead) - self(times - back)) / span`` for 1-D ``times``: the same numbers, faster.
 
-        The four integrals go in one call, interleaved per element: the edges around y1[k] and
-        y2[k] (ms apart) share cache lines, which separate calls fetch again.
+        The four integrals go in one call, interleaved per element: the edges around an instant
+        and the instant ``span`` before it share cache lines, which separate calls fetch again.
+        They go :data:`_CHUNK` instants at a time: the temporaries then stay under glibc's mmap
+        threshold (128 KiB) and are reused from the heap; whole-length ones (1 MB at 30 000
+        instants) were mapped and faulted in afresh, 1.5 million page faults and 4 s of system
+        time in a 600 s replay's alignment.
         """
         half, width = self._half, self._width
-        x = np.empty((len(y1), 4))
-        x[:, 0] = y1 + half
-        x[:, 1] = y1 - half
-        x[:, 2] = y2 + half
-        x[:, 3] = y2 - half
-        i = self._integral(x)
-        return (i[:, 0] - i[:, 1]) / width - (i[:, 2] - i[:, 3]) / width
+        out = np.empty(len(times))
+        for a in range(0, len(times), _CHUNK):
+            y1 = times[a:a + _CHUNK] + ahead
+            y2 = times[a:a + _CHUNK] - back
+            x = np.empty((len(y1), 4))
+            x[:, 0] = y1 + half
+            x[:, 1] = y1 - half
+            x[:, 2] = y2 + half
+            x[:, 3] = y2 - half
+            i = self._integral(x)
+            out[a:a + _CHUNK] = ((i[:, 0] - i[:, 1]) / width - (i[:, 2] - i[:, 3]) / width) / span
+        return out
+
+
+#: instants per block of :meth:`_BoxSmoothedAngle.difference`: 4 x 4000 doubles = 125 KiB
+_CHUNK = 4000
 
 
 def box_smoothed_angle(angle: EdgeAngle, width: float) -> Callable[[np.ndarray], np.ndarray]:
@@ -333,7 +346,7 @@ def pulse_speed_model(angle: EdgeAngle, speed_window: float = 0.0, smoothing: fl
     def model(times: np.ndarray) -> np.ndarray:
         times = np.asarray(times, dtype=float)
         if isinstance(smooth, _BoxSmoothedAngle) and times.ndim == 1:
-            return smooth.difference(times + ahead, times - back) / span
+            return smooth.slope(times, ahead, back, span)
         return (smooth(times + ahead) - smooth(times - back)) / span
 
     margin = 0.5 * angle_smoothing
@@ -395,8 +408,10 @@ class SyncResult:
 
 
 def _trimmed_rms(res: np.ndarray, trim: float) -> float:
-    sq = res * res
-    sq.sort()                               # in place: np.sort would copy the fresh array again
+    """Trimmed RMS of the residuals ``res``, which it overwrites (squared and sorted in place: the
+    alignment's temporaries are a fault-in each, see :meth:`_BoxSmoothedAngle.slope`)."""
+    sq = np.multiply(res, res, out=res)
+    sq.sort()
     keep = max(1, int(math.ceil(len(sq) * (1.0 - trim))))
     return float(math.sqrt(np.mean(sq[:keep])))
 
@@ -552,7 +567,9 @@ def estimate_ecs_offset(engine_edge_t: np.ndarray, teeth: int, missing: int,
                        edges)
 
     def objective(offset: float) -> float:
-        return _trimmed_rms(model(tu + offset) - su, trim)
+        res = model(tu + offset)
+        res -= su
+        return _trimmed_rms(res, trim)
 
     offset, best, grid, values = _minimise(objective, max_offset, grid_step)
     m = model(tu + offset)

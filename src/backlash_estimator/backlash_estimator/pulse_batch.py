@@ -20,7 +20,9 @@ an edge here against 1.3-2.6 us edge by edge (BENCHMARKS.md, "Where the replay's
 """
 from __future__ import annotations
 
+import math
 from itertools import repeat
+from typing import Optional
 
 import numpy as np
 
@@ -47,7 +49,6 @@ def feed_edges(dec, seq: list, lost_before: int) -> None:
     twice as long after each such run in a row, so that a batch of bad edges costs at most
     about as many array calls as it has runs of good ones.
     """
-    from .pulses import _as_ns
     counters = dec.counters
     bulk = dec.missing > 0 and len(seq) >= BULK_MIN
     window, pause, resume, i, n = WINDOW_MIN, 0, 0, 0, len(seq)
@@ -89,6 +90,19 @@ def ready(dec) -> bool:
     """Whether the decoder's state allows a speculated run: synchronised, a full history, no edge held."""
     return dec._pos is not None and dec._pending is None and dec._boot is None and dec._n >= 0 \
         and len(dec._hist) == _HIST and 0 <= dec._pos < dec.present
+
+
+def _as_ns(s) -> Optional[int]:
+    """An int stamp (ns) from an int-like value; None if not integral or not finite."""
+    if isinstance(s, (int, np.integer)) and not isinstance(s, bool):
+        return int(s)
+    try:
+        f = float(s)
+    except (TypeError, ValueError):
+        return None
+    if not math.isfinite(f) or f != math.floor(f):
+        return None
+    return int(f)
 
 
 def _plain_prefix(block: list) -> int:

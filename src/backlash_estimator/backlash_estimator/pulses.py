@@ -31,7 +31,7 @@ from typing import Iterable, Optional, Sequence
 
 import numpy as np
 
-from .pulse_batch import feed_edges
+from .pulse_batch import _as_ns, feed_edges
 from .pulse_rules import TWO_PI, EdgeRules, predict_offsets, virtual_edges
 
 __all__ = ['PulseDecoder', 'decode_offline', 'quantised_angle', 'virtual_edges',
@@ -417,19 +417,6 @@ class PulseDecoder(EdgeRules):
         return t * 1e-9, a, v
 
     # ------------------------------------------------------------------ internals
-def _as_ns(s) -> Optional[int]:
-    """An int stamp (ns) from an int-like value; None if not integral or not finite."""
-    if isinstance(s, (int, np.integer)) and not isinstance(s, bool):
-        return int(s)
-    try:
-        f = float(s)
-    except (TypeError, ValueError):
-        return None
-    if not math.isfinite(f) or f != math.floor(f):
-        return None
-    return int(f)
-
-
 def _stamps_to_ns(stamps) -> list:
     """Integer arrays are ns; floating arrays are seconds (rounded to ns)."""
     arr = np.asarray(stamps)

@@ -9,11 +9,13 @@ next, and is accepted with no other question asked. :func:`clean_run` speculates
 the next edges all do: their tooth indices, gap crossings and histories follow from
 that, so the prediction of each (the quadratic of :func:`~.pulse_rules.predict_pitch`)
 and its test are array operations -- the same IEEE operations in the same order, on
-the same values, so the same decisions to the bit. The run is accepted up to the first
-edge that fails the test (or is not a plain increasing int stamp); that edge goes
-through the per-edge rules, which decide it as always. Results and counters are
-identical to the per-edge loop's (``tests/test_pulses.py`` compares them on clean,
-noisy, lossy and stop-and-go wheels).
+the same values, so the same decisions to the bit. An edge that fails the test goes
+through the per-edge rules, which decide it as always; if they take it as the tooth
+speculated, the decisions computed for the edges after it still hold and the run goes
+on, otherwise (a spurious, lost or held edge, or a stamp that is not a plain increasing
+int) it ends there. Results, counters and state are identical to the per-edge loop's
+(``tests/test_pulse_batch.py`` compares them on clean, noisy, lossy and stop-and-go
+wheels).
 
 Measured on a simulated 60 s estimation drive (157 112 engine edges, 56 runs): 0.42-0.45 us
 an edge here against 1.3-2.6 us edge by edge (BENCHMARKS.md, "Where the replay's time goes").
@@ -33,7 +35,7 @@ __all__ = ['feed_edges', 'clean_run', 'BULK_MIN']
 #: batches shorter than this go edge by edge (a node's 10 ms message: numpy's call costs
 #: would exceed the per-edge path's)
 BULK_MIN = 128
-#: edges speculated at once: from WINDOW_MIN after a failed edge, doubled after each clean run
+#: edges speculated at once: from WINDOW_MIN after a run that ended early, doubled after each whole one
 WINDOW_MIN, WINDOW_MAX = 64, 4096
 #: history the speculation needs (the decoder keeps its last 7 accepted edges)
 _HIST = 7

@@ -271,7 +271,7 @@ class _BoxSmoothedAngle:
         return out
 
 
-#: instants per block of :meth:`_BoxSmoothedAngle.difference`: 4 x 4000 doubles = 125 KiB
+#: instants per block of :meth:`_BoxSmoothedAngle.slope`: 4 x 4000 doubles = 125 KiB
 _CHUNK = 4000
 
 
@@ -342,10 +342,11 @@ def pulse_speed_model(angle: EdgeAngle, speed_window: float = 0.0, smoothing: fl
         back = ahead = 0.5 * float(smoothing)
     smooth = box_smoothed_angle(angle, angle_smoothing)
     span = back + ahead
+    blocked = isinstance(smooth, _BoxSmoothedAngle)     # not with angle_smoothing 0 (np.interp)
 
     def model(times: np.ndarray) -> np.ndarray:
         times = np.asarray(times, dtype=float)
-        if isinstance(smooth, _BoxSmoothedAngle) and times.ndim == 1:
+        if blocked and times.ndim == 1:
             return smooth.slope(times, ahead, back, span)
         return (smooth(times + ahead) - smooth(times - back)) / span
 

@@ -180,13 +180,9 @@ def clean_run(dec, seq: list, i: int, window: int) -> int:
     dev = (sf - tc - pk) / p1
     half = 0.5 * dec.tolerance
     ok = (-half <= dev) & (dev <= half) & ((sf - tc) / p1 >= dec.spurious_ratio)
-    if ok.all():
-        _accept_run(dec, s.tolist(), hn, ht, gap, 0, length)
-        return length
     stamps = s.tolist()
-    fails = np.flatnonzero(~ok).tolist()
     j = 0
-    for f in fails:
+    for f in np.flatnonzero(~ok).tolist():
         if f > j:
             _accept_run(dec, stamps, hn, ht, gap, j, f)
         # the fast path does not take edge f: the rules decide it. If they accept it as the

@@ -48,38 +48,14 @@ def virtual_edges(t_before: float, n_before: int, t_after: float, n_after: int,
     return [(t_before + dt * j / k, TWO_PI * (n_before + j) / teeth) for j in range(1, k)]
 
 
-def predict_pitch(hist: list, k: int) -> tuple[float, float]:
-    """(offset of the next pitch, offset of pitch k) (ns) as :func:`predict_offsets` gives them."""
-    nc, tc = hist[-1]
-    na, ta = hist[0]
-    nb, tb = hist[len(hist) // 2]
-    fab = (tb - ta) / (nb - na)
-    fbc = (tc - tb) / (nc - nb)
-    c = (fbc - fab) / (nc - na)
-    lim = 0.1 * fbc
-    if c > lim:
-        c = lim
-    elif c < -lim:
-        c = -lim
-    d = nc - nb
-    p1 = fbc + c * (1 + d)
-    if p1 < 0.5 * fbc:
-        return fbc, fbc * k
-    return p1, fbc * k + c * k * (k + d)
+def _curve(hist: list) -> tuple[float, float, int]:
+    """``(fbc, c, d)`` of the quadratic t(n) through the first, middle and last points of ``hist``.
 
-
-def predict_offsets(hist: list, kmax: int) -> list:
-    """Predicted offsets (ns) of the next ``kmax`` pitches after the last point of ``hist``.
-
-    ``hist``: the decoder's last accepted edges, ``(cumulative tooth index, time ns)``, oldest first
-    (2 to 7 of them); a quadratic t(n) through its first, middle and last points, its curvature
-    bounded (the period changes by at most 20 % per pitch).
+    ``fbc``: the mean pitch (ns) between the middle and last points; ``c``: the curvature (ns /
+    pitch^2), bounded so that the period changes by at most 20 % per pitch; ``d``: the pitches from
+    the middle point to the last. The one fit of :func:`predict_pitch` and :func:`predict_offsets`.
     """
     nc, tc = hist[-1]
-    if len(hist) == 2:
-        na, ta = hist[0]
-        per = (tc - ta) / (nc - na)
-        return [per * k for k in range(1, kmax + 1)]
     na, ta = hist[0]
     nb, tb = hist[len(hist) // 2]
     fab = (tb - ta) / (nb - na)
@@ -90,7 +66,29 @@ def predict_offsets(hist: list, kmax: int) -> list:
         c = lim
     elif c < -lim:
         c = -lim
-    d = nc - nb
+    return fbc, c, nc - nb
+
+
+def predict_pitch(hist: list, k: int) -> tuple[float, float]:
+    """(offset of the next pitch, offset of pitch k) (ns) as :func:`predict_offsets` gives them."""
+    fbc, c, d = _curve(hist)
+    p1 = fbc + c * (1 + d)
+    if p1 < 0.5 * fbc:
+        return fbc, fbc * k
+    return p1, fbc * k + c * k * (k + d)
+
+
+def predict_offsets(hist: list, kmax: int) -> list:
+    """Predicted offsets (ns) of the next ``kmax`` pitches after the last point of ``hist``.
+
+    ``hist``: the decoder's last accepted edges, ``(cumulative tooth index, time ns)``, oldest first
+    (2 to 7 of them); a quadratic t(n) through its first, middle and last points (:func:`_curve`).
+    """
+    if len(hist) == 2:
+        (na, ta), (nc, tc) = hist
+        per = (tc - ta) / (nc - na)
+        return [per * k for k in range(1, kmax + 1)]
+    fbc, c, d = _curve(hist)
     out = [fbc * k + c * k * (k + d) for k in range(1, kmax + 1)]
     if out[0] < 0.5 * fbc:                # keep the next period sensible
         out = [fbc * k for k in range(1, kmax + 1)]

@@ -14,7 +14,7 @@ import math
 import time
 
 from backlash_common.match_gate import MatchGate
-from backlash_common.ros import GC_WATCH, declare, stamp_reference_ns, time_to_ns
+from backlash_common.ros import GC_WATCH, NON_NEGATIVE, POSITIVE, declare, stamp_reference_ns, time_to_ns
 from backlash_common.timing import Budget, TimingLog
 
 from ..estimator_input import EstimatorInput
@@ -56,15 +56,15 @@ class EstimatorInputs:
     def declare_inputs(self) -> None:
         """Declare the input parameters (``stale_after``, tolerances, ``timing_log``)."""
         self.stale_after = declare(self, 'stale_after', 0.5, 'input age (wall s) reported as stale',
-                                   lambda v: v > 0, 'must be > 0', lo=0.0, hi=3600.0)
+                                   *POSITIVE, lo=0.0, hi=3600.0)
         self.stamp_tolerance = declare(self, 'stamp_tolerance', 0.5, 'how far (s) an input stamp may '
                                        "lie ahead of the node's clock before it is rejected",
-                                       lambda v: v >= 0, 'must be >= 0', lo=0.0, hi=3600.0, read_only=True)
+                                       *NON_NEGATIVE, lo=0.0, hi=3600.0, read_only=True)
         self.request_margin = declare(self, 'request_margin', 50.0, 'torque requests up to this far '
                                       'outside [u_min, T_m_max] (Nm) are clamped, further ones rejected',
-                                      lambda v: v >= 0, 'must be >= 0', lo=0.0, hi=5000.0, read_only=True)
+                                      *NON_NEGATIVE, lo=0.0, hi=5000.0, read_only=True)
         self.max_gap = declare(self, 'max_gap', 0.05, 'longest gap in an angle stream bridged by '
-                               'interpolation (s)', lambda v: v > 0, 'must be > 0', lo=0.0, hi=10.0,
+                               'interpolation (s)', *POSITIVE, lo=0.0, hi=10.0,
                                read_only=True)
         self.max_skew = declare(self, 'max_skew', 60.0, 'how far (s) one angle stream may run ahead of the '
                                 'other before its oldest samples are dropped (a lockstep run lets a slow '

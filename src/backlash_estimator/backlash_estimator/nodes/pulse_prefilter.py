@@ -54,8 +54,9 @@ from rclpy.node import Node  # noqa: E402
 
 from backlash_common.match_gate import MatchGate  # noqa: E402
 from backlash_common.timing import Budget  # noqa: E402
-from backlash_common.ros import (GC_WATCH, DIAG_QOS, POSITIVE, SENSOR_QOS, declare, diag_array, diag_status,  # noqa: E402
-                                 now_ns, ns_to_time, run_node, stamp_reference_ns, time_to_ns)
+from backlash_common.ros import (GC_WATCH, DIAG_QOS, NON_NEGATIVE, POSITIVE, SENSOR_QOS, declare,  # noqa: E402
+                                 diag_array, diag_status, now_ns, ns_to_time, run_node, stamp_reference_ns,
+                                 time_to_ns)
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
 from ..prefilter import DEFAULTS  # noqa: E402
@@ -74,7 +75,7 @@ class PulsePrefilterNode(Node):
                                'empty: reference car', read_only=True)
         s = self.sensor
         err = declare(self, f'prefilter.{s}.tooth_error_std', 0.0,
-                      'std of the per-tooth flank position error (rad)', lambda v: v >= 0, 'must be >= 0',
+                      'std of the per-tooth flank position error (rad)', *NON_NEGATIVE,
                       lo=0.0, hi=0.1, read_only=True)
         q = declare(self, f'prefilter.{s}.q_jerk', float(DEFAULTS[s]['q_jerk']),
                     'intensity of the white jerk of the triple integrator (rad^2/s^5)', *POSITIVE,
@@ -100,9 +101,9 @@ class PulsePrefilterNode(Node):
                                    *POSITIVE, lo=0.0, hi=3600.0)
         wait_n = declare(self, 'wait_subscribers', 0, 'lockstep start: subscribe sim/prefilter_ready once the '
                          'angle output has this many matched subscriptions (0: no gate, as in a car)',
-                         lambda v: v >= 0, 'must be >= 0', lo=0, hi=100, read_only=True)
+                         *NON_NEGATIVE, lo=0, hi=100, read_only=True)
         tolerance = declare(self, 'stamp_tolerance', 0.5, 'how far (s) a batch stamp may lie ahead of '
-                            "the node's clock before it is rejected", lambda v: v >= 0, 'must be >= 0',
+                            "the node's clock before it is rejected", *NON_NEGATIVE,
                             lo=0.0, hi=3600.0, read_only=True)
         v = load_vehicle(vehicle_file or reference_vehicle_path())
         self.channel = make_channel(v, s, {'tooth_error_std': err, 'q_jerk': q, 'learn_pattern': learn,

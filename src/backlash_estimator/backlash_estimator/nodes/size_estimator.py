@@ -35,7 +35,7 @@ from backlash_msgs.msg import BacklashSize  # noqa: E402
 from rclpy.clock import Clock, ClockType  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
-from backlash_common.ros import SENSOR_QOS, declare, ns_to_time, run_node  # noqa: E402
+from backlash_common.ros import POSITIVE, SENSOR_QOS, declare, ns_to_time, run_node  # noqa: E402
 from backlash_common.state_file import EstimatorState, StateFileError, StateWriter, load_state, vehicle_id  # noqa: E402
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
@@ -58,7 +58,7 @@ class SizeEstimatorNode(EstimatorInputs, Node):
                                   'state_period s and on shutdown) and restored from at start; empty: off',
                                   read_only=True)
         state_period = declare(self, 'state_period', 1.0, 'period of the state file writes (wall s)',
-                               lambda v: v > 0, 'must be > 0', lo=0.0, hi=3600.0, read_only=True)
+                               *POSITIVE, lo=0.0, hi=3600.0, read_only=True)
         self.declare_inputs()
         params = declare_dataclass(self, SizeParams, 'size')
         vehicle = load_vehicle(vehicle_file or reference_vehicle_path())

@@ -44,8 +44,8 @@ from backlash_common.road import RoadParams  # noqa: E402
 from ..scenarios import SCENARIOS, OpenLoopTorque, make_profile  # noqa: E402
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 from backlash_common.cli import SEED_MAX  # noqa: E402
-from backlash_common.ros import (COMMAND_QOS, DIAG_QOS, SENSOR_QOS, declare, diag_array, diag_status,  # noqa: E402
-                     run_node, time_to_ns)
+from backlash_common.ros import (COMMAND_QOS, DIAG_QOS, NON_NEGATIVE, POSITIVE, SENSOR_QOS, declare,  # noqa: E402
+                                 diag_array, diag_status, run_node, time_to_ns)
 
 
 class ScenarioNode(Node):
@@ -59,7 +59,7 @@ class ScenarioNode(Node):
         seconds = d('seconds', 0.0, 'length of the scenario (s); 0: its default', lambda v: v >= 0,
                     'must be >= 0', lo=0.0, hi=1e6, read_only=True)
         seed = d('seed', 0, 'seed of the estimation drive', lo=0, hi=SEED_MAX, read_only=True)
-        t0 = d('t0', 1.0, 'instant of the tip-in/tip-out step (s)', lambda v: v > 0, 'must be > 0',
+        t0 = d('t0', 1.0, 'instant of the tip-in/tip-out step (s)', *POSITIVE,
                lo=0.0, hi=1e6, read_only=True)
         self.output = d('output', 'torque', "'torque' (open-loop torque requests) or 'pedal' "
                         '(driver/pedal for the arbiter)', lambda v: v in ('torque', 'pedal'),
@@ -73,7 +73,7 @@ class ScenarioNode(Node):
         self.ecs_period = d('ecs_period', 0.01, 'ECS period (s), for time_base counter', lambda v: v > 0,
                             'must be > 0', lo=0.0, hi=1.0, read_only=True)
         rate = d('torque_rate_limit', 0.0, 'open loop: largest change of the request (Nm/s); '
-                 '0: steps as in thesis Fig. 3.1', lambda v: v >= 0, 'must be >= 0', lo=0.0, hi=1e7,
+                 '0: steps as in thesis Fig. 3.1', *NON_NEGATIVE, lo=0.0, hi=1e7,
                  read_only=True)
         a_rel = d('pedal_a_released', PedalMap().a_released,
                   'pedal map: acceleration request at released pedal (m/s^2)', lo=-10.0, hi=10.0,

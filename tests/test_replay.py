@@ -277,10 +277,10 @@ def test_the_chain_decodes_the_edges_in_chunks_as_in_one_call(drive, monkeypatch
     ecs_t, ecs_u = np.asarray(ds.ecs['t']), np.asarray(ds.ecs['torque_request'])
     assert len(ds.engine_t) > 20_000
 
-    from backlash_estimator import chain_loop
+    from backlash_estimator import chain_samples
 
     def run(chunk):
-        monkeypatch.setattr(chain_loop, '_DECODE_CHUNK', chunk)
+        monkeypatch.setattr(chain_samples, '_DECODE_CHUNK', chunk)
         return chain_mod.EstimatorChain(ds.vehicle).run(ds.engine_t, ds.wheel_t, ecs_t, ecs_u)
     whole, chunked = run(10 ** 9), run(997)
     assert whole.counters == chunked.counters and whole.traverses == chunked.traverses > 0

@@ -28,7 +28,8 @@ from .size_estimator import SizeEstimator, SizeParams
 from .state_estimator import StateEstimator, StateParams
 from .tooth_pattern import PATTERN_KEYS, make_pattern_learner, split_pattern_params
 
-__all__ = ['EstimatorChain', 'ChainResult', 'OUTPUT_COLUMNS', 'PREFILTER_KEYS', 'check_edges']
+__all__ = ['EstimatorChain', 'ChainResult', 'OUTPUT_COLUMNS', 'PREFILTER_KEYS', 'Sensors', 'check_edges',
+           'make_sensors']
 
 #: Keys of a sensor's prefilter section (besides the tooth-pattern keys):
 #: :func:`~.prefilter.make_prefilter`'s tuning arguments.
@@ -113,31 +114,11 @@ class EstimatorChain:
             raise ValueError(f'state rate {state_params.rate} Hz must be a whole multiple of the size '
                              f'rate {size_params.rate} Hz')
         self.size_every = int(round(ratio))
-        pp = dict(prefilter_params or {})
-        unknown = set(pp) - {'engine', 'wheel'}
-        if unknown:
-            raise ValueError(f'prefilter: unknown parameter {sorted(unknown)[0]!r} '
-                             '(expected the sections engine, wheel)')
-        eng_kw, eng_pat = split_pattern_params(pp.get('engine'))
-        whl_kw, whl_pat = split_pattern_params(pp.get('wheel'))
-        for sensor, kw in (('engine', eng_kw), ('wheel', whl_kw)):
-            bad = set(kw) - PREFILTER_KEYS
-            if bad:
-                raise ValueError(f'prefilter.{sensor}: unknown parameter {sorted(bad)[0]!r} (expected '
-                                 f'{", ".join(sorted(PREFILTER_KEYS | set(PATTERN_KEYS)))})')
-            for key, val in kw.items():
-                if isinstance(val, bool) or not isinstance(val, (int, float)):
-                    raise ValueError(f'prefilter.{sensor}: parameter {key!r} must be a number, '
-                                     f'got {val!r}')
-        v = vehicle
-        self.dec_m = PulseDecoder(v.engine_teeth, v.engine_missing_teeth, 'engine', v.pulse_timer_resolution)
-        self.dec_l = PulseDecoder(v.wheel_teeth, 0, 'wheel', v.pulse_timer_resolution)
-        self.pf_m = make_prefilter(v.engine_teeth, v.engine_missing_teeth, v.pulse_timer_resolution,
-                                   sensor='engine', **eng_kw)
-        self.pf_l = make_prefilter(v.wheel_teeth, 0, v.pulse_timer_resolution, sensor='wheel', **whl_kw)
+        sensors = make_sensors(vehicle, prefilter_params)
+        self.dec_m, self.dec_l = sensors.dec_m, sensors.dec_l
+        self.pf_m, self.pf_l = sensors.pf_m, sensors.pf_l
         # per-tooth flank errors, learnt online (None: not learnt)
-        self.pat_m = make_pattern_learner(v.engine_teeth, v.engine_missing_teeth, eng_pat)
-        self.pat_l = make_pattern_learner(v.wheel_teeth, 0, whl_pat)
+        self.pat_m, self.pat_l = sensors.pat_m, sensors.pat_l
         self.use_prefilter = use_prefilter
 
     def run(self, engine_t: np.ndarray, wheel_t: np.ndarray, ecs_t: np.ndarray, ecs_u: np.ndarray,
@@ -212,10 +193,11 @@ class EstimatorChain:
         return self.result(loop, counters)
 
     def loop(self, t_end: Optional[float] = None, sink: Optional[Callable[[np.ndarray], None]] = None,
-             progress: Optional[Callable[[float], None]] = None, chunk_rows: int = 10_000) -> ChainLoop:
+             progress: Optional[Callable[[float], None]] = None, chunk_rows: int = 10_000,
+             stage=None) -> ChainLoop:
         """A run of this chain fed in pieces (:class:`~.chain_loop.ChainLoop`): raw rows to ``sink``
-        (kept in the loop without one)."""
-        return ChainLoop(self, t_end=t_end, sink=sink, chunk_rows=chunk_rows, progress=progress)
+        (kept in the loop without one); ``stage``: its prefilter half when that runs elsewhere."""
+        return ChainLoop(self, t_end=t_end, sink=sink, chunk_rows=chunk_rows, progress=progress, stage=stage)
 
     def result(self, loop: ChainLoop, counters: Optional[dict] = None, columns=None) -> ChainResult:
         """The :class:`ChainResult` of a finished ``loop``: its kept rows as the columns, or ``columns``
@@ -228,6 +210,54 @@ class EstimatorChain:
                            {'size': size.innovation_consistency(),
                             'state': state.innovation_consistency()},
                            loop.size_table())
+
+
+@dataclasses.dataclass
+class Sensors:
+    """The chain's two sensor paths: decoders, prefilters, tooth-pattern learners (None: not learnt)."""
+
+    dec_m: PulseDecoder
+    dec_l: PulseDecoder
+    pf_m: object
+    pf_l: object
+    pat_m: object
+    pat_l: object
+
+
+def make_sensors(vehicle: Vehicle, prefilter_params: Optional[dict] = None) -> Sensors:
+    """The decoders, prefilters and learners of both sensors (the chain's first half) with the
+    ``prefilter`` sections (``{'engine': {...}, 'wheel': {...}}``), checked.
+
+    Raises
+    ------
+    ValueError
+        An unknown section or key, a value that is not a number.
+    """
+    pp = dict(prefilter_params or {})
+    unknown = set(pp) - {'engine', 'wheel'}
+    if unknown:
+        raise ValueError(f'prefilter: unknown parameter {sorted(unknown)[0]!r} '
+                         '(expected the sections engine, wheel)')
+    eng_kw, eng_pat = split_pattern_params(pp.get('engine'))
+    whl_kw, whl_pat = split_pattern_params(pp.get('wheel'))
+    for sensor, kw in (('engine', eng_kw), ('wheel', whl_kw)):
+        bad = set(kw) - PREFILTER_KEYS
+        if bad:
+            raise ValueError(f'prefilter.{sensor}: unknown parameter {sorted(bad)[0]!r} (expected '
+                             f'{", ".join(sorted(PREFILTER_KEYS | set(PATTERN_KEYS)))})')
+        for key, val in kw.items():
+            if isinstance(val, bool) or not isinstance(val, (int, float)):
+                raise ValueError(f'prefilter.{sensor}: parameter {key!r} must be a number, '
+                                 f'got {val!r}')
+    v = vehicle
+    return Sensors(
+        dec_m=PulseDecoder(v.engine_teeth, v.engine_missing_teeth, 'engine', v.pulse_timer_resolution),
+        dec_l=PulseDecoder(v.wheel_teeth, 0, 'wheel', v.pulse_timer_resolution),
+        pf_m=make_prefilter(v.engine_teeth, v.engine_missing_teeth, v.pulse_timer_resolution, sensor='engine',
+                            **eng_kw),
+        pf_l=make_prefilter(v.wheel_teeth, 0, v.pulse_timer_resolution, sensor='wheel', **whl_kw),
+        pat_m=make_pattern_learner(v.engine_teeth, v.engine_missing_teeth, eng_pat),
+        pat_l=make_pattern_learner(v.wheel_teeth, 0, whl_pat))
 
 
 def check_edges(name: str, times: Sequence[float], angles: Sequence[float],

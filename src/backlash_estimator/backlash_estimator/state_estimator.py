@@ -70,6 +70,10 @@ class StateParams(ValidatedParams):
                                         lo=0.0, hi=100.0),
     }
 
+    @property
+    def dt(self) -> float:
+        """The filter period (s)."""
+        return 1.0 / self.rate
 
 
 class StateEstimator:
@@ -86,7 +90,7 @@ class StateEstimator:
     def __init__(self, vehicle: Vehicle, params: StateParams = StateParams()):
         self.vehicle = vehicle
         self.params = params
-        self.dt = 1.0 / params.rate
+        self.dt = params.dt
         p = params
         a_co, a_bl, b, c = switched_matrices(vehicle)                 # eqs. 32-35
         qc = np.diag([0.0, p.q_omega_m, 0.0, p.q_omega_l, p.q_t_l, p.q_t_m, 0.0])

@@ -18,7 +18,6 @@ used as  x+ = x- + K (y - C x-),  x-[k+1] = Ad x+[k] + Bd u[k].
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import expm, solve_discrete_are
 
 __all__ = ['discretize', 'stationary_gain', 'check_2d']
 
@@ -54,6 +53,7 @@ def discretize(a: np.ndarray, b: np.ndarray, qc: np.ndarray, dt: float
     a = check_2d(a, n, n, 'A')
     b = check_2d(b, n, b.shape[1] if np.ndim(b) == 2 else 1, 'B')
     qc = check_2d(qc, n, n, 'Q')
+    from scipy.linalg import expm     # (imported here: 0.2 s; the chain worker never discretises)
     m = b.shape[1]
     big = np.zeros((n + m, n + m))
     big[:n, :n] = a
@@ -73,6 +73,7 @@ def discretize(a: np.ndarray, b: np.ndarray, qc: np.ndarray, dt: float
 def stationary_gain(ad: np.ndarray, c: np.ndarray, qd: np.ndarray, r: np.ndarray
                     ) -> tuple[np.ndarray, np.ndarray]:
     """Stationary measurement-update gain K and prior covariance P (DARE)."""
+    from scipy.linalg import solve_discrete_are
     p = solve_discrete_are(ad.T, c.T, qd, r)
     s = c @ p @ c.T + r
     k = np.linalg.solve(s.T, (p @ c.T).T).T

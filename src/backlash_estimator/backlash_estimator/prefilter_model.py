@@ -30,7 +30,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.linalg import expm, solve_discrete_are
 
 __all__ = ['triple_integrator', 'van_loan', 'propagate_cov', 'sym_matrix', 'QuantizedAngleKF', 'TWO_PI']
 
@@ -62,6 +61,7 @@ def van_loan(A: np.ndarray, Qc: np.ndarray, dt: float) -> tuple[np.ndarray, np.n
     Returns ``F = expm(A dt)`` and ``Q = int_0^dt expm(A s) Qc expm(A s)^T ds``
     from the matrix exponential of ``[[-A, Qc], [0, A^T]] dt`` (Van Loan 1978).
     """
+    from scipy.linalg import expm     # (imported here: 0.2 s; the event prefilter never needs it)
     A = np.asarray(A, dtype=float)
     n = A.shape[0]
     M = np.zeros((2 * n, 2 * n))
@@ -155,6 +155,7 @@ class QuantizedAngleKF:
         self.H = np.array([[1.0, 0.0, 0.0]])
         self.R = np.array([[float(r)]])
         # stationary a-priori covariance of x_k|k-1: DARE of the dual system
+        from scipy.linalg import solve_discrete_are
         Pp = solve_discrete_are(self.F.T, self.H.T, self.Q, self.R)
         S = float((self.H @ Pp @ self.H.T + self.R)[0, 0])
         self.K = (Pp @ self.H.T).ravel() / S

@@ -182,6 +182,20 @@ class ColumnStore(_Columns):
         self._rows_n = 0
         self._finalizer = weakref.finalize(self, _remove, self._f, self._dir)
 
+    @classmethod
+    def reader(cls, path: str | Path, names: Sequence[str], rows: int) -> 'ColumnStore':
+        """Read-only access to the first ``rows`` rows of another store's file (another process's:
+        that store stays the owner; closing this one deletes nothing)."""
+        self = cls.__new__(cls)
+        self.names = tuple(names)
+        self._width = len(self.names)
+        self._dir = None
+        self.path = Path(path)
+        self._f = open(self.path, 'rb')
+        self._rows_n = int(rows)
+        self._finalizer = weakref.finalize(self, self._f.close)
+        return self
+
     def append(self, block: np.ndarray) -> None:
         """Append rows (shape ``(n, len(names))``, float64)."""
         block = np.ascontiguousarray(block, dtype=np.float64)

@@ -70,6 +70,19 @@ class Edges:
                 break
         return np.concatenate(out) if out else np.zeros(0)
 
+    def spec(self) -> tuple:
+        """What another process needs to read these stamps (picklable): the array, or the store's file."""
+        if self._t is not None:
+            return ('array', self._t)
+        return ('store', str(self._store.path), self._store.names, self._store.rows)
+
+    @classmethod
+    def from_spec(cls, spec: tuple) -> 'Edges':
+        """The :class:`Edges` of a :meth:`spec` (a store's file read-only: its owner deletes it)."""
+        if spec[0] == 'array':
+            return cls(spec[1])
+        return cls(store=ColumnStore.reader(*spec[1:]))
+
     def whole(self) -> np.ndarray:
         """Every stamp as one array (for inputs held in memory anyway)."""
         return self._t if self._t is not None else self._store['t']

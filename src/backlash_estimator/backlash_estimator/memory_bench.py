@@ -4,12 +4,17 @@ For drives of 60 s, 600 s and 3600 s of the estimation drive: ``python -m powert
 makes the data set and ``python -m backlash_estimator.replay`` runs the estimator chain on it (its
 default outputs, plots included), each a process of its own: the peak resident memory of its own
 address space (VmHWM, read by the child at its exit: :data:`_WRAPPER`) and the wall time (drive
-seconds per wall second, the process's start-up included). Targets: peak memory <= 400 MB at every length
+seconds per wall second, the process's start-up included). The replay runs twice: as the command
+line runs a single drive (on this 2-core machine its prefilter half in a worker process,
+:mod:`.chain_worker`: its peak memory, which the worker reports, is added to the replay's: the sum
+of two peaks, an upper bound of the pair's) and with ``--one-process`` (as a batch's drives run: the
+memory a fleet worker needs). Targets: peak memory <= 400 MB at every length, both ways
 (independent of the length: a fleet's batch worker of one-hour drives on a laptop), the replay's
 chain (its summary's ``speed_vs_realtime``: drive seconds per wall second of the estimation, without
-the start-up and the plots) >= 50x real time at 60 s and at 3600 s; the whole command's speed beside it.
+the start-up and the plots) >= 50x real time at 60 s and at 3600 s; the one-process chain, the
+worker's CPU time and the whole command's speed beside it.
 
-About 15 minutes on the project's 2-core VM (the 3600 s drive dominates); ``lengths`` shortens it.
+About 17 minutes on the project's 2-core VM (the 3600 s drive dominates); ``lengths`` shortens it.
 """
 from __future__ import annotations
 
@@ -97,24 +102,40 @@ def bench_memory(lengths: Sequence[float] = LENGTHS) -> dict:
                            '--tooth-error', '0.0015', '--quiet'])
             rep = measure(['-m', 'backlash_estimator.replay', str(drive), '--out', str(out), '--quiet'])
             summary = json.loads((out / 'summary.json').read_text())
-            row = {'seconds': seconds, 'generate': gen, 'replay': rep,
+            worker = summary.get('chain_worker') or {}
+            rep['worker_peak_mb'] = worker.get('peak_mb', 0.0)
+            rep['worker_cpu_s'] = worker.get('cpu_s')
+            rep['peak_total_mb'] = rep['peak_mb'] + rep['worker_peak_mb']
+            one = measure(['-m', 'backlash_estimator.replay', str(drive), '--out', str(out), '--quiet', '--force',
+                           '--one-process'])
+            one_summary = json.loads((out / 'summary.json').read_text())
+            row = {'seconds': seconds, 'generate': gen, 'replay': rep, 'replay_one_process': one,
                    'generate_speed': seconds / gen['wall_s'], 'replay_speed': seconds / rep['wall_s'],
                    'chain_speed': summary.get('speed_vs_realtime'), 'chain_wall_s': summary.get('wall_time_s'),
+                   'chain_speed_one_process': one_summary.get('speed_vs_realtime'),
                    'files_mb': sum(f.stat().st_size for f in drive.iterdir()) / 1e6}
             runs.append(row)
+            two = f'{"two processes" if worker else "one process"}'
             figures += [
                 Figure(f'generate {seconds:g} s: peak memory', gen['peak_mb'], f'<= {PEAK_MB:g}',
                        gen['peak_mb'] <= PEAK_MB, 'MB'),
-                Figure(f'replay {seconds:g} s: peak memory', rep['peak_mb'], f'<= {PEAK_MB:g}',
-                       rep['peak_mb'] <= PEAK_MB, 'MB'),
+                Figure(f'replay {seconds:g} s: peak memory ({two}: the peaks summed)', rep['peak_total_mb'],
+                       f'<= {PEAK_MB:g}', rep['peak_total_mb'] <= PEAK_MB, 'MB'),
+                Figure(f'replay {seconds:g} s --one-process (a batch\'s drive): peak memory', one['peak_mb'],
+                       f'<= {PEAK_MB:g}', one['peak_mb'] <= PEAK_MB, 'MB'),
                 Figure(f'generate {seconds:g} s: speed', row['generate_speed'], None, None, 'x real time'),
             ]
             speed_target = seconds in (60.0, 3600.0)
             chain = row['chain_speed']
-            figures.append(Figure(f'replay {seconds:g} s: chain speed (summary speed_vs_realtime)', chain,
+            figures.append(Figure(f'replay {seconds:g} s: chain speed ({two}; summary speed_vs_realtime)', chain,
                                   f'>= {REPLAY_SPEED:g}' if speed_target else None,
                                   (chain is not None and chain >= REPLAY_SPEED) if speed_target else None,
                                   'x real time'))
+            if worker:
+                figures.append(Figure(f'replay {seconds:g} s: the worker\'s CPU time', rep['worker_cpu_s'],
+                                      None, None, 's'))
+            figures.append(Figure(f'replay {seconds:g} s --one-process: chain speed', row['chain_speed_one_process'],
+                                  None, None, 'x real time'))
             figures.append(Figure(f'replay {seconds:g} s: whole command (start-up, plots)', row['replay_speed'],
                                   None, None, 'x real time'))
             for d in (drive, out):

@@ -106,6 +106,8 @@ from .bag_replay import BagDrive, bag_summary, read_bag  # noqa: E402
 from .can_replay import CanLog, is_can_log, print_progress, read_can_log  # noqa: E402
 from .chain import OUTPUT_COLUMNS, ChainResult, EstimatorChain, check_edges  # noqa: E402
 from .chain_loop import rows_to_columns  # noqa: E402
+from .chain_samples import interleave  # noqa: E402
+from .chain_worker import RemoteStage, usable_cores  # noqa: E402
 from .column_store import ColumnStore, MemoryColumns, envelope  # noqa: E402
 from .dataset_io import DatasetError  # noqa: E402
 from .drive_input import SYNC_HEAD_S, DriveInput, Edges, in_memory, memory_truth, spill_dataset  # noqa: E402
@@ -178,10 +180,13 @@ class _Setup:
         self.vehicle = vehicle if initial_alpha is None else vehicle.replace(alpha=initial_alpha)
         self.use_prefilter = use_prefilter
 
+    def chain_args(self) -> tuple:
+        """:class:`~.chain.EstimatorChain`'s arguments (picklable: the chain worker builds the same chain)."""
+        return (self.vehicle, self.size_p, self.state_p, self.sections.get('prefilter'), self.use_prefilter)
+
     def chain(self) -> EstimatorChain:
         """A new estimator chain."""
-        return EstimatorChain(self.vehicle, self.size_p, self.state_p, self.sections.get('prefilter'),
-                              self.use_prefilter)
+        return EstimatorChain(*self.chain_args())
 
 
 def _finish(where, setup: _Setup, chain: EstimatorChain, res: ChainResult, spans: dict, ecs_t: np.ndarray,
@@ -232,9 +237,10 @@ def _finish(where, setup: _Setup, chain: EstimatorChain, res: ChainResult, spans
     return verdict, summary
 
 
-def _chain_run(setup: _Setup, feed, progress) -> tuple:
+def _chain_run(setup: _Setup, feed, progress, stage=None) -> tuple:
     """A new chain fed by ``feed(loop)`` (which returns the decoder counters): (chain, ChainResult),
-    the 1 kHz columns in a :class:`~.column_store.ColumnStore` (on disk: bounded memory)."""
+    the 1 kHz columns in a :class:`~.column_store.ColumnStore` (on disk: bounded memory); ``stage``:
+    the loop's prefilter half when it runs elsewhere (:class:`~.chain_worker.RemoteStage`)."""
     chain = setup.chain()
     store = ColumnStore(OUTPUT_COLUMNS)
     i_gear = setup.vehicle.i
@@ -242,7 +248,7 @@ def _chain_run(setup: _Setup, feed, progress) -> tuple:
     def sink(rows: np.ndarray) -> None:
         c = rows_to_columns(rows, i_gear)
         store.append(np.column_stack([c[k] for k in OUTPUT_COLUMNS]))
-    loop = chain.loop(sink=sink, progress=progress)
+    loop = chain.loop(sink=sink, progress=progress, stage=stage)
     try:
         counters = feed(loop)
     except BaseException:
@@ -252,18 +258,9 @@ def _chain_run(setup: _Setup, feed, progress) -> tuple:
 
 
 def _interleave(loop, blocks: dict, push) -> None:
-    """Give the loop both sensors' blocks, the sensor that reaches less far first (the loop runs what
-    each piece completes), then end it. ``push(sensor, block)``; a block's first item is its stamps."""
-    reached = {name: -math.inf for name in blocks}
-    while blocks:
-        sensor = min(blocks, key=reached.get)
-        block = next(blocks[sensor], None)
-        if block is None:
-            del blocks[sensor]
-            continue
-        push(sensor, block)
-        reached[sensor] = float(block[0][-1])
-        loop.run()
+    """Give the loop both sensors' blocks (:func:`~.chain_samples.interleave`, the loop run after each:
+    it runs what each piece completes), then end it. ``push(sensor, block)``."""
+    interleave(blocks, push, loop.run)
     loop.end()
 
 
@@ -274,6 +271,16 @@ def _feed_edge_times(engine: Edges, wheel: Edges, ecs_t: np.ndarray, ecs_u: np.n
         loop.push_ecs(ecs_t, ecs_u)
         _interleave(loop, {'engine': ((b,) for b in engine.blocks()), 'wheel': ((b,) for b in wheel.blocks())},
                     lambda sensor, block: loop.push_edge_times(sensor, block[0]))
+        return loop.decoder_counters()
+    return feed
+
+
+def _feed_remote(stage, ecs_t: np.ndarray, ecs_u: np.ndarray):
+    """Feed of a :class:`~.chain_worker.RemoteStage` (it reads the edges itself): the ECS log at once,
+    then the loop runs as the worker's readings come; returns the worker's decoder counters."""
+    def feed(loop) -> dict:
+        loop.push_ecs(ecs_t, ecs_u)
+        stage.pump(loop)
         return loop.decoder_counters()
     return feed
 
@@ -306,7 +313,7 @@ def _sync(drive: DriveInput, ecs_t: np.ndarray):
 def replay(ds, params_file=None, use_prefilter: bool = True, ecs_sync: bool = True,
            progress=None, initial_alpha: Optional[float] = None,
            thresholds: Optional[QualityThresholds] = None, counted: Optional[dict] = None,
-           counters: Optional[dict] = None) -> dict:
+           counters: Optional[dict] = None, two_processes: bool = False) -> dict:
     """Run the estimators over a data set: loaded (:func:`.dataset_io.load_dataset`) or spilled
     (:func:`.drive_input.spill_dataset`, a :class:`~.drive_input.DriveInput`).
 
@@ -314,6 +321,11 @@ def replay(ds, params_file=None, use_prefilter: bool = True, ecs_sync: bool = Tr
     their angles and bounds per sensor; the chain runs on them with ``counters`` for the quality
     gates, and the ECS stamps are taken as they are (the bridge stamps ECS frames and pulses on one
     clock).
+
+    ``two_processes``: the decoders, tooth-pattern learners and prefilters run in a worker process
+    (:mod:`.chain_worker`) meanwhile this one aligns the ECS clock and steps the estimators; the same
+    numbers, on two cores (raw edge stamps only: not with ``counted``). The summary's
+    ``chain_worker`` then gives the worker's CPU time and peak memory.
 
     Returns a dict with 'columns' (the estimates: a :class:`~.column_store.ColumnStore`, whose
     ``close()`` deletes its file), 'size_table', 'summary' (with the quality verdict,
@@ -329,22 +341,35 @@ def replay(ds, params_file=None, use_prefilter: bool = True, ecs_sync: bool = Tr
     setup = _Setup(drive.vehicle, params_file, use_prefilter, initial_alpha, thresholds)
     ecs_t = np.asarray(drive.ecs['t'], dtype=float)
     _check_common_window(drive.folder, _spans(drive, ecs_t))
-    sync = None
-    if counted is None and ecs_sync and 'engine_speed' in drive.ecs and np.any(np.isfinite(drive.ecs['engine_speed'])):
-        sync = _sync(drive, ecs_t)
-        if sync.ok:
-            ecs_t = ecs_t + sync.offset
-    spans = _spans(drive, ecs_t)
-    _check_common_window(drive.folder, spans)
-    ecs_u = np.asarray(drive.ecs['torque_request'], float)
-    feed = _feed_edge_times(drive.engine, drive.wheel, ecs_t, ecs_u) if counted is None else \
-        _feed_edges(counted, ecs_t, ecs_u, counters)
-    chain, res = _chain_run(setup, feed, progress)
+    remote = RemoteStage(setup.chain_args(), drive.engine, drive.wheel) if two_processes and counted is None \
+        else None         # (it decodes and filters the edges meanwhile the ECS clock is aligned)
+    try:
+        sync = None
+        if counted is None and ecs_sync and 'engine_speed' in drive.ecs and \
+                np.any(np.isfinite(drive.ecs['engine_speed'])):
+            sync = _sync(drive, ecs_t)
+            if sync.ok:
+                ecs_t = ecs_t + sync.offset
+        spans = _spans(drive, ecs_t)
+        _check_common_window(drive.folder, spans)
+        ecs_u = np.asarray(drive.ecs['torque_request'], float)
+        if remote is not None:
+            feed = _feed_remote(remote, ecs_t, ecs_u)
+        elif counted is None:
+            feed = _feed_edge_times(drive.engine, drive.wheel, ecs_t, ecs_u)
+        else:
+            feed = _feed_edges(counted, ecs_t, ecs_u, counters)
+        chain, res = _chain_run(setup, feed, progress, stage=remote)
+    finally:
+        if remote is not None:
+            remote.close()
     try:
         verdict, summary = _finish(drive.folder, setup, chain, res, spans, ecs_t, ecs_u, sync,
                                    drive.has_engine_speed and ecs_sync and counted is None)
         if drive.truth is not None:
             summary.update(truth_metrics(drive.truth, res.columns, res.size_table, res.contacts))
+        if remote is not None:
+            summary['chain_worker'] = remote.stats
     except BaseException:
         res.columns.close()
         raise
@@ -624,6 +649,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--scheduler', default=None, metavar='ADDRESS',
                    help='batch only: run the drives on this Dask distributed scheduler (tcp://HOST:PORT); '
                         'its workers need this project importable and DIR on a shared file system')
+    p.add_argument('--one-process', action='store_true',
+                   help='run the whole chain in this process (default with 2+ cores: the decoders and '
+                        'prefilters of a single drive in a second process, the same numbers)')
     p.add_argument('--quiet', action='store_true')
     return p
 
@@ -654,7 +682,7 @@ def replay_input(path: Path, out: Path, *, vehicle: Optional[Path] = None, dbc: 
                  params: Optional[Path] = None, thresholds: Optional[QualityThresholds] = None,
                  initial_alpha: Optional[float] = None, use_prefilter: bool = True, ecs_sync: bool = True,
                  compare_no_prefilter: bool = False, plots: bool = True, force: bool = False,
-                 quiet: bool = False, node_path: bool = True) -> dict:
+                 quiet: bool = False, node_path: bool = True, two_processes: bool = False) -> dict:
     """Replay one drive (a data set folder or a CAN log) and write its result folder ``out`` whole.
 
     The one per-drive path of the command line, also run by each task of a
@@ -681,6 +709,10 @@ def replay_input(path: Path, out: Path, *, vehicle: Optional[Path] = None, dbc: 
     node_path : bool
         For a bag with the live size estimates: also replay the nodes' message path
         (:mod:`.node_path`) and compare (``bag.node_path`` of the summary).
+    two_processes : bool
+        A data set or bag of raw edge stamps: the chain's prefilter half in a worker process
+        (:func:`replay`'s ``two_processes``; the command line's default on a machine of 2+ cores, a
+        batch's drives never: its workers take the cores).
 
     Returns
     -------
@@ -702,14 +734,15 @@ def replay_input(path: Path, out: Path, *, vehicle: Optional[Path] = None, dbc: 
         return _replay_one(path, out, cleanup, vehicle=vehicle, dbc=dbc, params=params, thresholds=thresholds,
                            initial_alpha=initial_alpha, use_prefilter=use_prefilter, ecs_sync=ecs_sync,
                            compare_no_prefilter=compare_no_prefilter, plots=plots, force=force, quiet=quiet,
-                           node_path=node_path)
+                           node_path=node_path, two_processes=two_processes)
     finally:
         for c in cleanup:
             c.close()
 
 
 def _replay_one(path: Path, out: Path, cleanup: list, *, vehicle, dbc, params, thresholds, initial_alpha,
-                use_prefilter, ecs_sync, compare_no_prefilter, plots, force, quiet, node_path) -> dict:
+                use_prefilter, ecs_sync, compare_no_prefilter, plots, force, quiet, node_path,
+                two_processes) -> dict:
     """:func:`replay_input`'s work; what is to be deleted at the end goes into ``cleanup``."""
     wall = wall0 = time.monotonic()
     prog = None
@@ -726,7 +759,7 @@ def _replay_one(path: Path, out: Path, cleanup: list, *, vehicle, dbc, params, t
             _print_can(log)
             prog = Progress(t_last, 'replaying')
 
-        def run(prefilter, progress):
+        def run(prefilter, progress, two=False):     # (decoded edges: one process)
             return replay_can(log, params, prefilter, progress, initial_alpha, thresholds)
     else:
         if is_bag(path):
@@ -744,9 +777,10 @@ def _replay_one(path: Path, out: Path, cleanup: list, *, vehicle, dbc, params, t
         counted = bag.counted if bag is not None else None
         counters = bag.chain_counters() if bag is not None else None
 
-        def run(prefilter, progress):
-            return replay(drive, params, prefilter, ecs_sync, progress, initial_alpha, thresholds, counted, counters)
-    result = run(use_prefilter, prog)
+        def run(prefilter, progress, two=False):
+            return replay(drive, params, prefilter, ecs_sync, progress, initial_alpha, thresholds, counted, counters,
+                          two_processes=two)
+    result = run(use_prefilter, prog, two_processes)
     cleanup.append(result['columns'])
     if prog is not None:
         prog(prog.total)  # the last line (the chain reports whole seconds only)
@@ -799,7 +833,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                        thresholds=thresholds, initial_alpha=args.initial_alpha,
                        use_prefilter=not args.no_prefilter, ecs_sync=not args.no_ecs_sync,
                        compare_no_prefilter=args.compare_no_prefilter, plots=not args.no_plots,
-                       force=args.force, quiet=args.quiet, node_path=not args.no_node_path)
+                       force=args.force, quiet=args.quiet, node_path=not args.no_node_path,
+                       two_processes=not args.one_process and usable_cores() >= 2)
     return EXIT_INVALID if res['summary']['quality'] == INVALID else EXIT_OK
 
 if __name__ == '__main__':

@@ -15,6 +15,7 @@ from backlash_estimator.chain import OUTPUT_COLUMNS, EstimatorChain
 from backlash_estimator.chain_loop import ROW_WIDTH, rows_to_columns
 from backlash_estimator.column_store import ColumnStore, MemoryColumns
 from backlash_estimator.dataset_io import load_dataset
+from backlash_estimator.quality import STIFFNESS_ERROR, stiffness_shadows
 
 REPO = Path(__file__).resolve().parents[1]
 EXTERNAL = REPO.parent / 'shared' / 'data' / 'external_drive_a'
@@ -78,6 +79,26 @@ def test_the_sink_gets_bounded_chunks(ds):
     """With a sink the loop keeps no more than its chunk of rows between calls."""
     _, loop, rows = _streamed(ds, 2.0, chunk_rows=500)
     assert len(loop.rows()) == 0 and len(rows) > 30_000
+
+
+def test_shadows_are_the_size_estimator_of_a_chain_with_their_model(ds):
+    """The quality's stiffness shadows, stepped beside the chain's size estimator, end where the size
+    estimator of a whole chain built on the shifted stiffness ends (the prefilters do not use k): the same
+    inputs, in the same order, to the bit."""
+    et, eu = np.asarray(ds.ecs['t']), np.asarray(ds.ecs['torque_request'])
+    chain = EstimatorChain(ds.vehicle)
+    loop = chain.loop(shadows=stiffness_shadows(chain.size))
+    loop.push_edge_times('engine', ds.engine_t)
+    loop.push_edge_times('wheel', ds.wheel_t)
+    loop.push_ecs(et, eu)
+    loop.end()
+    res = chain.result(loop, loop.decoder_counters())
+    assert set(res.shadow_alphas) == {'k_minus_10pct', 'k_plus_10pct'}
+    for name, f in (('k_minus_10pct', 1 - STIFFNESS_ERROR), ('k_plus_10pct', 1 + STIFFNESS_ERROR)):
+        other = EstimatorChain(ds.vehicle.replace(k=ds.vehicle.k * f)).run(ds.engine_t, ds.wheel_t, et, eu)
+        assert res.shadow_alphas[name] == other.columns['alpha_hat'][-1], name
+    # (the model matters: the two shifted stiffnesses end apart)
+    assert res.shadow_alphas['k_plus_10pct'] != res.shadow_alphas['k_minus_10pct']
 
 
 def test_too_few_edges_is_refused():

@@ -58,14 +58,16 @@ class ChainResult:
         Decoder and prefilter counters.
     size_inputs : ndarray, shape (n, 5)
         What the size estimator was given at its rate: ``t`` (s),
-        ``theta_m``, ``theta_l`` (rad), ``omega_m``, ``omega_l`` (rad/s); the
-        quality checks re-run the size estimator on it with a perturbed model.
+        ``theta_m``, ``theta_l`` (rad), ``omega_m``, ``omega_l`` (rad/s).
     innovations : dict
         :meth:`SizeEstimator.innovation_consistency` under ``size`` and
         :meth:`StateEstimator.innovation_consistency` under ``state``.
     size_table : ndarray, shape (n, 6)
         The size estimator's outputs at its rate (the rows of ``columns`` where it stepped): ``t``,
         ``alpha_hat``, ``alpha_hat_filtered``, ``theta_o_pos``, ``theta_o_neg``, ``size_mode``.
+    shadow_alphas : dict
+        The final alpha_hat (rad) of each of the loop's ``shadows`` (size estimators with another
+        model run on the same inputs, e.g. :func:`~.quality.stiffness_shadows`), by name.
     """
 
     columns: dict
@@ -75,6 +77,7 @@ class ChainResult:
     size_inputs: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 5)))
     innovations: dict = dataclasses.field(default_factory=dict)
     size_table: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 6)))
+    shadow_alphas: dict = dataclasses.field(default_factory=dict)
 
 
 class EstimatorChain:
@@ -194,10 +197,12 @@ class EstimatorChain:
 
     def loop(self, t_end: Optional[float] = None, sink: Optional[Callable[[np.ndarray], None]] = None,
              progress: Optional[Callable[[float], None]] = None, chunk_rows: int = 10_000,
-             stage=None) -> ChainLoop:
+             stage=None, shadows: Optional[dict] = None) -> ChainLoop:
         """A run of this chain fed in pieces (:class:`~.chain_loop.ChainLoop`): raw rows to ``sink``
-        (kept in the loop without one); ``stage``: its prefilter half when that runs elsewhere."""
-        return ChainLoop(self, t_end=t_end, sink=sink, chunk_rows=chunk_rows, progress=progress, stage=stage)
+        (kept in the loop without one); ``stage``: its prefilter half when that runs elsewhere;
+        ``shadows``: size estimators run beside the chain's on its inputs."""
+        return ChainLoop(self, t_end=t_end, sink=sink, chunk_rows=chunk_rows, progress=progress, stage=stage,
+                         shadows=shadows)
 
     def result(self, loop: ChainLoop, counters: Optional[dict] = None, columns=None) -> ChainResult:
         """The :class:`ChainResult` of a finished ``loop``: its kept rows as the columns, or ``columns``
@@ -209,7 +214,7 @@ class EstimatorChain:
                            loop.size_inputs(),
                            {'size': size.innovation_consistency(),
                             'state': state.innovation_consistency()},
-                           loop.size_table())
+                           loop.size_table(), {name: float(s.alpha_hat) for name, s in loop.shadows.items()})
 
 
 @dataclasses.dataclass

@@ -13,8 +13,9 @@ every instant whose inputs are complete (an input stamped after it, or the
 stream ended): the same rows whatever the pieces, as the nodes compute the
 same estimates whatever their batches. The rows leave through ``sink`` a
 chunk at a time, so a drive of any length is estimated in bounded memory;
-the size estimator's rate is small and kept whole (the quality checks
-re-run the size estimator on its inputs).
+the size estimator's rate is small and kept whole. ``shadows`` (size
+estimators with another model: the quality's stiffness shift) get the size
+estimator's inputs and requests as it does, in the same order.
 """
 from __future__ import annotations
 
@@ -67,16 +68,20 @@ class ChainLoop:
         ``chain`` fed by :meth:`push_edges` / :meth:`push_edge_times`; or one in another process
         (:class:`~.chain_worker.RemoteStage`, fed there), with the same ``first_times``,
         ``last_ready``, ``ended``, ``take``, ``end`` and ``decoder_counters``.
+    shadows : dict, optional
+        Size estimators ({name: SizeEstimator}) stepped beside the chain's with the same inputs and
+        requests (:func:`~.quality.stiffness_shadows`).
     """
 
     def __init__(self, chain, t_end: Optional[float] = None, sink: Optional[Callable[[np.ndarray], None]] = None,
                  chunk_rows: int = 10_000, progress: Optional[Callable[[float], None]] = None,
-                 stage=None):
+                 stage=None, shadows: Optional[dict] = None):
         self.chain = chain
         self.t_end = t_end
         self.sink = sink
         self.chunk_rows = chunk_rows
         self.progress = progress
+        self.shadows = dict(shadows or {})
         self.stage = SampleStage(chain, chain.state.dt, chain.use_prefilter, t_end) if stage is None else stage
         self.ecs_t, self.ecs_u = array('d'), array('d')
         self.iu = 0
@@ -168,6 +173,7 @@ class ChainLoop:
         dt = ch.state.dt
         size, state = ch.size, ch.state
         size_every = ch.size_every
+        shadows = tuple(self.shadows.values())
         iu = self.iu
         nu = len(self.ecs_t)
         ecs_t, ecs_u = self.ecs_t, self.ecs_u
@@ -182,10 +188,14 @@ class ChainLoop:
             while iu < nu and ecs_t[iu] <= t + 1e-12:
                 size.push_request(ecs_t[iu], ecs_u[iu])
                 state.push_request(ecs_t[iu], ecs_u[iu])
+                for s in shadows:
+                    s.push_request(ecs_t[iu], ecs_u[iu])
                 iu += 1
             if j % size_every == 0:
                 size_in.extend((t, th_m, th_l, om_m, om_l))
                 size.step(t, th_m, th_l, om_m, om_l)
+                for s in shadows:
+                    s.step(t, th_m, th_l, om_m, om_l)
                 state.set_alpha(size.alpha_filtered)
                 state.set_offset(size.theta_o_centre)
             state.step(t, th_m, th_l + state.theta_o, om_m, om_l)

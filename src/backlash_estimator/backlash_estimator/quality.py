@@ -43,7 +43,8 @@ README's "When the estimate is not valid" explains what to do about each.
 :func:`alpha_uncertainty` gives alpha_hat's uncertainty: the filter's
 sigma, the spread of the per-traverse estimates, the traverses it rests on
 and the shift a +-10 % error of the shaft stiffness ``k`` would cause
-(the size estimator re-run on the same angles with the model changed).
+(two size estimators with the model changed, run beside the chain's on its
+inputs: :func:`stiffness_shadows`).
 """
 from __future__ import annotations
 
@@ -418,22 +419,21 @@ def filter_sigma(size_mode: np.ndarray, size_est: SizeEstimator, alpha0: float) 
     return 0.5 * math.sqrt(var[0] + var[1])
 
 
-def rerun_size(vehicle: Vehicle, params: SizeParams, size_inputs: np.ndarray,
-               ecs_t: np.ndarray, ecs_u: np.ndarray) -> float:
-    """Final alpha_hat of the size estimator re-run on recorded inputs (rad)."""
-    est = SizeEstimator(vehicle, params)
-    iu, nu = 0, len(ecs_t)
-    for t, th_m, th_l, om_m, om_l in size_inputs:
-        while iu < nu and ecs_t[iu] <= t + 1e-12:
-            est.push_request(float(ecs_t[iu]), float(ecs_u[iu]))
-            iu += 1
-        est.step(float(t), float(th_m), float(th_l), float(om_m), float(om_l))
-    return float(est.alpha_hat)
+#: the stiffness error whose shift of alpha_hat the uncertainty reports (-)
+STIFFNESS_ERROR = 0.10
+
+
+def stiffness_shadows(size_est: SizeEstimator, stiffness_error: float = STIFFNESS_ERROR) -> dict:
+    """Size estimators with the shaft stiffness off by -/+``stiffness_error`` (otherwise ``size_est``'s
+    model and tuning), to run beside it on the same inputs (the estimation loop's ``shadows``): their
+    final alpha_hat gives :func:`alpha_uncertainty`'s ``alpha_stiffness_shift_rad``."""
+    v = size_est.vehicle
+    return {f'{name}_{round(100 * stiffness_error)}pct': SizeEstimator(v.replace(k=v.k * f), size_est.params)
+            for name, f in (('k_minus', 1 - stiffness_error), ('k_plus', 1 + stiffness_error))}
 
 
 def alpha_uncertainty(cols: dict, size_every: int, size_est: SizeEstimator, traverses: int,
-                      size_inputs: Optional[np.ndarray] = None, ecs_t=None, ecs_u=None,
-                      stiffness_error: float = 0.10) -> dict:
+                      stiffness_alphas: Optional[dict] = None) -> dict:
     """Uncertainty of the final alpha_hat (rad; keys carry the unit).
 
     Parameters
@@ -446,9 +446,9 @@ def alpha_uncertainty(cols: dict, size_every: int, size_est: SizeEstimator, trav
         The estimator that ran (its model, tuning and covariance).
     traverses : int
         Traverses it counted.
-    size_inputs, ecs_t, ecs_u : array, optional
-        Its recorded inputs and the aligned ECS requests: with them the
-        shift for a stiffness error of +-``stiffness_error`` is computed.
+    stiffness_alphas : dict, optional
+        The final alpha_hat (rad) of each of :func:`stiffness_shadows` run beside it on its inputs:
+        with it (and a traverse) the shift for a stiffness error is reported.
     """
     t = np.asarray(cols['t'])[::size_every]
     a = np.asarray(cols['alpha_hat'])[::size_every]
@@ -467,13 +467,8 @@ def alpha_uncertainty(cols: dict, size_every: int, size_est: SizeEstimator, trav
         'alpha_per_traverse': [{'t_s': tt, 'alpha_rad': v} for tt, v in per],
         'alpha_stiffness_shift_rad': None,
     }
-    if traverses > 0 and size_inputs is not None and len(size_inputs) and ecs_t is not None:
-        v = size_est.vehicle
-        shifts = {}
-        for name, f in (('k_minus', 1 - stiffness_error), ('k_plus', 1 + stiffness_error)):
-            shifts[f'{name}_{round(100 * stiffness_error)}pct'] = rerun_size(
-                v.replace(k=v.k * f), size_est.params, size_inputs, ecs_t, ecs_u) - alpha
-        out['alpha_stiffness_shift_rad'] = shifts
+    if traverses > 0 and stiffness_alphas:
+        out['alpha_stiffness_shift_rad'] = {name: a - alpha for name, a in stiffness_alphas.items()}
     return out
 
 

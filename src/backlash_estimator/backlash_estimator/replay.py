@@ -116,7 +116,7 @@ from .replay_truth import CONVERGED_TOL, traverse_switches, truth_metrics  # noq
 from .node_path import replay_node_path  # noqa: E402
 from .params import load_estimator_config  # noqa: E402
 from .quality import (DEGRADED, INVALID, LEVELS, OK, Check, QualityThresholds, Verdict,  # noqa: E402
-                      alpha_uncertainty, assess, load_thresholds)
+                      alpha_uncertainty, assess, load_thresholds, stiffness_shadows)
 from .size_estimator import MODES, SizeParams  # noqa: E402
 from .state_estimator import StateParams  # noqa: E402
 
@@ -189,8 +189,8 @@ class _Setup:
         return EstimatorChain(*self.chain_args())
 
 
-def _finish(where, setup: _Setup, chain: EstimatorChain, res: ChainResult, spans: dict, ecs_t: np.ndarray,
-            ecs_u: np.ndarray, sync, has_speed: bool, can_log: Optional[CanLog] = None) -> tuple:
+def _finish(where, setup: _Setup, chain: EstimatorChain, res: ChainResult, spans: dict, sync, has_speed: bool,
+            can_log: Optional[CanLog] = None) -> tuple:
     """Uncertainty, quality verdict and the common summary of a chain run: (verdict, summary)."""
     cols = res.columns
     if not cols.rows:
@@ -201,7 +201,7 @@ def _finish(where, setup: _Setup, chain: EstimatorChain, res: ChainResult, spans
     st = res.size_table     # the size estimator's outputs at its rate (the 1 kHz rows repeat them)
     last = cols.last()
     unc = alpha_uncertainty({'t': st[:, 0], 'alpha_hat': st[:, 1], 'size_mode': st[:, 5]}, 1, chain.size,
-                            res.traverses, res.size_inputs, ecs_t, ecs_u)
+                            res.traverses, res.shadow_alphas)
     verdict = assess(spans=spans, counters=res.counters, vehicle=vehicle, cols=cols, sync=sync,
                      has_speed=has_speed, traverses=res.traverses,
                      innovations=res.innovations, uncertainty=unc, size_params=size_p,
@@ -248,7 +248,7 @@ def _chain_run(setup: _Setup, feed, progress, stage=None) -> tuple:
     def sink(rows: np.ndarray) -> None:
         c = rows_to_columns(rows, i_gear)
         store.append(np.column_stack([c[k] for k in OUTPUT_COLUMNS]))
-    loop = chain.loop(sink=sink, progress=progress, stage=stage)
+    loop = chain.loop(sink=sink, progress=progress, stage=stage, shadows=stiffness_shadows(chain.size))
     try:
         counters = feed(loop)
     except BaseException:
@@ -364,7 +364,7 @@ def replay(ds, params_file=None, use_prefilter: bool = True, ecs_sync: bool = Tr
         if remote is not None:
             remote.close()
     try:
-        verdict, summary = _finish(drive.folder, setup, chain, res, spans, ecs_t, ecs_u, sync,
+        verdict, summary = _finish(drive.folder, setup, chain, res, spans, sync,
                                    drive.has_engine_speed and ecs_sync and counted is None)
         if drive.truth is not None:
             summary.update(truth_metrics(drive.truth, res.columns, res.size_table, res.contacts))
@@ -403,7 +403,7 @@ def replay_can(log: CanLog, params_file=None, use_prefilter: bool = True, progre
     _check_common_window(log.path, spans)
     chain, res = _chain_run(setup, _feed_edges(log.edges, log.ecs_t, log.ecs_u, log.chain_counters), progress)
     try:
-        verdict, summary = _finish(log.path, setup, chain, res, spans, log.ecs_t, log.ecs_u, None, False, log)
+        verdict, summary = _finish(log.path, setup, chain, res, spans, None, False, log)
     except BaseException:
         res.columns.close()
         raise

@@ -150,6 +150,13 @@ def _nan_in_ecs(lines):
     lines[5] = ','.join(cells)
 
 
+def _nan_in_truth(lines):
+    header = lines[0].split(',')
+    cells = lines[5].split(',')
+    cells[header.index('theta_b')] = 'nan'
+    lines[5] = ','.join(cells)
+
+
 def _drop_engine_torque(lines):
     header = lines[0].split(',')
     k = header.index('engine_torque')
@@ -177,8 +184,10 @@ def _negative_k(lines):
     ('vehicle.yaml', _bad_vehicle_key, ["key 'stiffness'", 'unknown']),
     ('vehicle.yaml', _negative_k, ["key 'k'"]),
     ('wheel_pulses.csv', None, ['missing']),
+    # (read after the prefilter worker started: refused all the same, nothing written)
+    ('truth.csv', _nan_in_truth, ['data row 5 (file line 6)', "column 'theta_b'", 'not finite']),
 ], ids=['not-increasing', 'duplicate', 'nan', 'missing-column', 'vehicle-key', 'vehicle-value',
-        'missing-file'])
+        'missing-file', 'truth-nan'])
 def test_bad_input_exit_2_nothing_written(drive, tmp_path, capsys, file, edit, words):
     bad = _copy(drive, tmp_path)
     if edit is None:

@@ -14,7 +14,7 @@ stamps are (a spilled store's file, read-only, or the array); the worker
 sends back, pickled on its stdout, the readings in passes of
 ``_SAMPLE_CHUNK`` instants, then its decoder counters, its CPU time and its
 peak memory (the memory benchmark adds it to this process's). A reader
-thread here keeps at most :data:`QUEUE_CHUNKS` passes waiting (16 MiB):
+thread here keeps at most :data:`QUEUE_CHUNKS` passes waiting (32 MiB):
 the worker runs ahead while the ECS alignment runs, and waits when that is
 full. An error in the worker comes back as its message and type; a worker
 that dies is reported with its exit status.
@@ -35,8 +35,10 @@ from typing import Optional
 
 __all__ = ['RemoteStage', 'usable_cores', 'QUEUE_CHUNKS']
 
-#: passes of readings the reader thread keeps waiting for the estimators (8192 instants x 32 B each)
-QUEUE_CHUNKS = 64
+#: passes of readings the reader thread keeps waiting for the estimators (8192 instants x 32 B each: 32 MiB,
+#: 1 049 s of drive; the worker makes about 110 s of drive a second here, and this process reads the truth and
+#: aligns the ECS clock for 5.6 s of a one-hour drive before its estimators start: 64 made the worker wait)
+QUEUE_CHUNKS = 128
 #: edge stamps the worker pushes at a time (its decoder's bulk path needs >= 128)
 _PIECE = 16384
 

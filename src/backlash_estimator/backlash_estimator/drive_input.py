@@ -121,6 +121,20 @@ class DriveInput:
     truth: Optional[Mapping]
     ignored_columns: Dict[str, Tuple[str, ...]] = dataclasses.field(default_factory=dict)
     stores: list = dataclasses.field(default_factory=list)
+    truth_pending: Optional[Tuple[Path, Optional[Path]]] = None   # (truth.csv, tmp) not read yet
+
+    def load_truth(self) -> None:
+        """Read and check ``truth.csv`` into a store now, if :func:`spill_dataset` left it for later
+        (``defer_truth``); a bad file raises :class:`~.dataset_io.DatasetError` naming it."""
+        if self.truth_pending is None:
+            return
+        path, tmp = self.truth_pending
+        self.truth_pending = None
+        store, ignored = _spill(path, 'truth', TRUTH_COLUMNS, tmp)
+        self.stores.append(store)
+        self.truth = store
+        if ignored:
+            self.ignored_columns[TRUTH_FILE] = ignored
 
     @property
     def engine_t(self) -> np.ndarray:
@@ -157,13 +171,16 @@ def _spill(path: Path, kind: str, columns, folder: Optional[Path]) -> Tuple[Colu
 
 
 def spill_dataset(folder: str | os.PathLike, vehicle_file: Optional[str | os.PathLike] = None,
-                  tmp: Optional[Path] = None) -> DriveInput:
+                  tmp: Optional[Path] = None, defer_truth: bool = False) -> DriveInput:
     """Read and check a data-set folder block by block; edges and truth into stores on disk.
 
     Every check of :func:`~.dataset_io.load_dataset` (a bad file raises
     :class:`~.dataset_io.DatasetError` naming the file, row and column, and
     nothing is kept). ``tmp``: where the stores go (default the system's
-    temporary folder). :meth:`DriveInput.close` deletes them.
+    temporary folder). :meth:`DriveInput.close` deletes them. ``defer_truth``:
+    ``truth.csv`` (the largest file: 260 MB an hour) is read later, by
+    :meth:`DriveInput.load_truth` (the replay's prefilter worker starts on the
+    edges meanwhile).
     """
     path = _folder(folder)
     vehicle, vehicle_path = _vehicle(path, vehicle_file)
@@ -181,7 +198,8 @@ def spill_dataset(folder: str | os.PathLike, vehicle_file: Optional[str | os.Pat
         if not has_speed:
             ecs['engine_speed'] = np.full(len(ecs['t']), np.nan)
         truth = None
-        if (path / TRUTH_FILE).exists():
+        pending = (path / TRUTH_FILE, tmp) if (path / TRUTH_FILE).exists() and defer_truth else None
+        if (path / TRUTH_FILE).exists() and not defer_truth:
             truth, ignored[TRUTH_FILE] = _spill(path / TRUTH_FILE, 'truth', TRUTH_COLUMNS, tmp)
             stores.append(truth)
     except BaseException:
@@ -190,7 +208,7 @@ def spill_dataset(folder: str | os.PathLike, vehicle_file: Optional[str | os.Pat
         raise
     return DriveInput(path, path.resolve().name, vehicle, vehicle_path, Edges(store=eng), Edges(store=whl),
                       {c: ecs[c] for c in ECS_COLUMNS}, has_speed, truth,
-                      {k: v for k, v in ignored.items() if v}, stores)
+                      {k: v for k, v in ignored.items() if v}, stores, pending)
 
 
 def memory_truth(truth: Optional[Mapping]) -> Optional[MemoryColumns]:

@@ -342,8 +342,9 @@ def replay(ds, params_file=None, use_prefilter: bool = True, ecs_sync: bool = Tr
     ecs_t = np.asarray(drive.ecs['t'], dtype=float)
     _check_common_window(drive.folder, _spans(drive, ecs_t))
     remote = RemoteStage(setup.chain_args(), drive.engine, drive.wheel) if two_processes and counted is None \
-        else None         # (it decodes and filters the edges meanwhile the ECS clock is aligned)
+        else None         # (it decodes and filters the edges meanwhile the truth is read and the ECS clock aligned)
     try:
+        drive.load_truth()
         sync = None
         if counted is None and ecs_sync and 'engine_speed' in drive.ecs and \
                 np.any(np.isfinite(drive.ecs['engine_speed'])):
@@ -768,7 +769,8 @@ def _replay_one(path: Path, out: Path, cleanup: list, *, vehicle, dbc, params, t
             if not quiet:
                 _print_bag(bag)
         else:
-            drive = spill_dataset(path, vehicle_file=vehicle)  # validates everything first, keeps blocks
+            # validates everything before the chain, keeps blocks (the truth read by replay(), the worker running)
+            drive = spill_dataset(path, vehicle_file=vehicle, defer_truth=True)
         cleanup.append(drive)
         duration = drive.engine.last - drive.engine.first if drive.engine.count else 0.0
         if not quiet:

@@ -15,8 +15,8 @@ sends back, pickled on its stdout, the readings in passes of
 ``_SAMPLE_CHUNK`` instants, then its decoder counters, its CPU time and its
 peak memory (the memory benchmark adds it to this process's). A reader
 thread here keeps at most :data:`QUEUE_CHUNKS` passes waiting (32 MiB):
-the worker runs ahead while the ECS alignment runs, and waits when that is
-full. An error in the worker comes back as its message and type; a worker
+the worker runs ahead while this process reads the truth and aligns the ECS
+clock, and waits when that is full. An error in the worker comes back as its message and type; a worker
 that dies is reported with its exit status.
 """
 from __future__ import annotations
@@ -250,7 +250,8 @@ def _work(request: dict, send) -> None:
 def main() -> int:
     """The worker: a request pickled on stdin, the messages pickled on stdout."""
     out = os.fdopen(os.dup(sys.stdout.fileno()), 'wb')
-    sys.stdout = sys.stderr                 # nothing else may write into the message stream
+    os.dup2(sys.stderr.fileno(), sys.stdout.fileno())  # nothing else may write into the message stream:
+    sys.stdout = sys.stderr                             # prints and C-level writes go to stderr
 
     def send(msg) -> None:
         pickle.dump(msg, out, protocol=pickle.HIGHEST_PROTOCOL)

@@ -387,7 +387,9 @@ def test_hil_runs_a_switching_law_only_on_a_plausible_alpha_hat(hil_run):
     assert res.returncode == 0
     s = json.loads((out / 'summary.json').read_text())
     nominal = s['alpha_true']                          # the reference car's alpha (vehicle file = truth here)
-    print(f"\nHIL alpha_hat {s['alpha_hat_final']:.5f} rad (true {nominal}), takeover {s['realtime']['takeover_s']}")
+    live = s['alpha_hat_final']      # None: no size estimate reached the recorder (a CI run of 2026-12-25, loaded)
+    print(f"\nHIL alpha_hat {'none' if live is None else f'{live:.5f} rad'} (true {nominal}), "
+          f"takeover {s['realtime']['takeover_s']}")
     ran = [m for m in s['manoeuvres'] if 'lq' in (m['controller'] or '')]
     for m in ran:
         assert nominal / 4 <= m['alpha_hat'] <= nominal * 4, m

@@ -37,7 +37,7 @@ __all__ = ['RemoteStage', 'usable_cores', 'QUEUE_CHUNKS']
 
 #: passes of readings the reader thread keeps waiting for the estimators (8192 instants x 32 B each: 32 MiB,
 #: 1 049 s of drive; the worker makes about 110 s of drive a second here, and this process reads the truth and
-#: aligns the ECS clock for 5.6 s of a one-hour drive before its estimators start: 64 made the worker wait)
+#: aligns the ECS clock for 5.6 s of a one-hour drive before its estimators start: 64 would fill, 620 s made)
 QUEUE_CHUNKS = 128
 #: edge stamps the worker pushes at a time (its decoder's bulk path needs >= 128)
 _PIECE = 16384

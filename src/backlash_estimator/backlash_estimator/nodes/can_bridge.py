@@ -146,8 +146,8 @@ from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackRet
 from rclpy.parameter import Parameter  # noqa: E402
 
 from backlash_common.can_codec import default_dbc_path, load_dbc  # noqa: E402
-from backlash_common.ros import (COMMAND_QOS, DIAG_QOS, GC_WATCH, ParameterError, declare, diag_array,  # noqa: E402
-                                 diag_status, run_node)
+from backlash_common.ros import (COMMAND_QOS, DIAG_QOS, GC_WATCH, POSITIVE, ParameterError, declare,  # noqa: E402
+                                 diag_array, diag_status, run_node)
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
 from ..can_bridge_core import RECEIVE_STAMPS, CanBridgeCore  # noqa: E402
@@ -539,7 +539,7 @@ def _declare_parameters(node: CanBridgeNode) -> None:
     node.p_vehicle = declare(node, 'vehicle_file', '', 'vehicle file (tooth wheels, torque limits); empty: '
                              'the reference car' + at_configure)
     node.p_stale = declare(node, 'stale_after', 0.05, 's without a valid frame of a stream before it is '
-                           'reported stale' + at_configure, lambda v: v > 0, 'must be > 0', lo=0.0, hi=60.0)
+                           'reported stale' + at_configure, *POSITIVE, lo=0.0, hi=60.0)
     node.p_send = declare(node, 'send_requests', True, 'send powertrain/torque_request as TORQUE_REQUEST '
                           'frames; false: listen-only, nothing is ever sent' + at_configure)
     node.p_mode = declare(node, 'controller_mode', 1, 'ControllerMode of the TORQUE_REQUEST frames (raw '
@@ -552,10 +552,10 @@ def _declare_parameters(node: CanBridgeNode) -> None:
     node.autostart = declare(node, 'autostart', False, 'configure and activate at start (for the pip-only '
                              'runner, which cannot call lifecycle services)', read_only=True)
     node.p_rmin = declare(node, 'reconnect_min', 0.1, 'first wait (s) before reopening a failed bus; '
-                          'doubled per failed attempt' + at_configure, lambda v: v > 0, 'must be > 0',
+                          'doubled per failed attempt' + at_configure, *POSITIVE,
                           lo=0.0, hi=60.0)
     node.p_rmax = declare(node, 'reconnect_max', 5.0, 'longest wait (s) between attempts to reopen the bus'
-                          + at_configure, lambda v: v > 0, 'must be > 0', lo=0.0, hi=600.0)
+                          + at_configure, *POSITIVE, lo=0.0, hi=600.0)
     node.p_batch = declare(node, 'pulse_batch_frames', 10, 'accepted pulse frames (1 ms each) per published '
                            'PulseEvents message at most (-)' + at_configure, lo=1, hi=1000)
     node.p_batch_ecs = declare(node, 'batch_on_ecs', True, 'an ECS_TORQUE frame also closes the open pulse '

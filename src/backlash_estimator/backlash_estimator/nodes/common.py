@@ -72,8 +72,8 @@ class EstimatorInputs:
                                 'within [0.01, 600] s', lo=0.01, hi=600.0, read_only=True)
         self.wait_subscribers = declare(self, 'wait_subscribers', 0, 'lockstep start: subscribe '
                                         'sim/estimator_ready once the estimate output has this many matched '
-                                        'subscriptions (0: no gate, as in a car)', lambda v: v >= 0,
-                                        'must be >= 0', lo=0, hi=100, read_only=True)
+                                        'subscriptions (0: no gate, as in a car)', *NON_NEGATIVE, lo=0, hi=100,
+                                        read_only=True)
         self.timing_dir = declare(self, 'timing_log', '', 'folder for <node>_timing.npz (publish '
                                   'times, for the graph benchmark); empty: none', read_only=True)
 

@@ -38,7 +38,7 @@ from rclpy.clock import Clock, ClockType  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
 from backlash_common.inputs import SeqCounter, StampGate  # noqa: E402
-from backlash_common.ros import SENSOR_QOS, declare, ns_to_time, run_node, stamp_reference_ns, time_to_ns  # noqa: E402
+from backlash_common.ros import POSITIVE, SENSOR_QOS, declare, ns_to_time, run_node, stamp_reference_ns, time_to_ns  # noqa: E402
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
 from ..state_estimator import CONTACT, StateEstimator, StateParams  # noqa: E402
@@ -56,7 +56,7 @@ class StateEstimatorNode(EstimatorInputs, Node):
                                      'wait for the size estimate of each instant (reproducible lockstep '
                                      'runs; off in real time)', read_only=True)
         self.size_period = declare(self, 'size_period', 0.01, 'period of the size estimates (s)',
-                                   lambda v: v > 0, 'must be > 0', lo=0.0, hi=1.0, read_only=True)
+                                   *POSITIVE, lo=0.0, hi=1.0, read_only=True)
         self.max_queue = declare(self, 'max_queue', 20000, 'pairs kept while waiting for size estimates (-)',
                                  lambda v: v >= 1, 'must be >= 1', lo=1, hi=10_000_000, read_only=True)
         self.declare_inputs()

@@ -56,8 +56,8 @@ class ScenarioNode(Node):
         d = lambda *a, **k: declare(self, *a, **k)  # noqa: E731
         name = d('scenario', 'tip_in', f'driving scenario, one of {", ".join(SCENARIOS)}',
                  lambda v: v in SCENARIOS, f'must be one of {SCENARIOS}', read_only=True)
-        seconds = d('seconds', 0.0, 'length of the scenario (s); 0: its default', lambda v: v >= 0,
-                    'must be >= 0', lo=0.0, hi=1e6, read_only=True)
+        seconds = d('seconds', 0.0, 'length of the scenario (s); 0: its default', *NON_NEGATIVE,
+                    lo=0.0, hi=1e6, read_only=True)
         seed = d('seed', 0, 'seed of the estimation drive', lo=0, hi=SEED_MAX, read_only=True)
         t0 = d('t0', 1.0, 'instant of the tip-in/tip-out step (s)', *POSITIVE,
                lo=0.0, hi=1e6, read_only=True)
@@ -70,8 +70,8 @@ class ScenarioNode(Node):
                            "simulated time) or 'counter' (counter x ecs_period: a plant stamping on the "
                            'wall clock)', lambda v: v in ('stamp', 'counter'), "must be 'stamp' or 'counter'",
                            read_only=True)
-        self.ecs_period = d('ecs_period', 0.01, 'ECS period (s), for time_base counter', lambda v: v > 0,
-                            'must be > 0', lo=0.0, hi=1.0, read_only=True)
+        self.ecs_period = d('ecs_period', 0.01, 'ECS period (s), for time_base counter', *POSITIVE,
+                            lo=0.0, hi=1.0, read_only=True)
         rate = d('torque_rate_limit', 0.0, 'open loop: largest change of the request (Nm/s); '
                  '0: steps as in thesis Fig. 3.1', *NON_NEGATIVE, lo=0.0, hi=1e7,
                  read_only=True)

@@ -197,18 +197,21 @@ def spill_dataset(folder: str | os.PathLike, vehicle_file: Optional[str | os.Pat
         has_speed = 'engine_speed' in ecs
         if not has_speed:
             ecs['engine_speed'] = np.full(len(ecs['t']), np.nan)
-        truth = None
-        pending = (path / TRUTH_FILE, tmp) if (path / TRUTH_FILE).exists() and defer_truth else None
-        if (path / TRUTH_FILE).exists() and not defer_truth:
-            truth, ignored[TRUTH_FILE] = _spill(path / TRUTH_FILE, 'truth', TRUTH_COLUMNS, tmp)
-            stores.append(truth)
     except BaseException:
         for s in stores:
             s.close()
         raise
-    return DriveInput(path, path.resolve().name, vehicle, vehicle_path, Edges(store=eng), Edges(store=whl),
-                      {c: ecs[c] for c in ECS_COLUMNS}, has_speed, truth,
-                      {k: v for k, v in ignored.items() if v}, stores, pending)
+    drive = DriveInput(path, path.resolve().name, vehicle, vehicle_path, Edges(store=eng), Edges(store=whl),
+                       {c: ecs[c] for c in ECS_COLUMNS}, has_speed, None,
+                       {k: v for k, v in ignored.items() if v}, stores,
+                       (path / TRUTH_FILE, tmp) if (path / TRUTH_FILE).exists() else None)
+    if not defer_truth:
+        try:
+            drive.load_truth()
+        except BaseException:
+            drive.close()
+            raise
+    return drive
 
 
 def memory_truth(truth: Optional[Mapping]) -> Optional[MemoryColumns]:

@@ -115,7 +115,7 @@ def bench_memory(lengths: Sequence[float] = LENGTHS) -> dict:
                    'chain_speed_one_process': one_summary.get('speed_vs_realtime'),
                    'files_mb': sum(f.stat().st_size for f in drive.iterdir()) / 1e6}
             runs.append(row)
-            two = f'{"two processes" if worker else "one process"}'
+            two = 'two processes' if worker else 'one process'
             figures += [
                 Figure(f'generate {seconds:g} s: peak memory', gen['peak_mb'], f'<= {PEAK_MB:g}',
                        gen['peak_mb'] <= PEAK_MB, 'MB'),

@@ -53,10 +53,14 @@ import numpy as np  # noqa: E402
 
 from powertrain_sim.scenarios import make_profile  # noqa: E402
 
+from backlash_estimator.est_metrics import contact_switches  # noqa: E402
+
 from .laws import CONTROLLERS  # noqa: E402
 from .report import fmt  # noqa: E402
 
 __all__ = ['main', 'manoeuvre_table']
+
+_MODE_CONTACT = 0     # backlash_msgs/PowertrainStates.MODE_CONTACT
 
 #: option ranges (argparse types; ``.text`` is the range for the help)
 SECONDS = bounded_float('--seconds', 5, 3600, 's')      # a drive needs a few manoeuvres; <= 1 h
@@ -147,19 +151,13 @@ def with_recorder(config: str, overrides: dict) -> dict:
     return ov
 
 
-def _contact_switches(state_t, state_mode):
-    """Instants the state estimator switches backlash -> contact (s)."""
-    m = np.asarray(state_mode) == 0
-    idx = np.flatnonzero(m[1:] & ~m[:-1]) + 1
-    return np.asarray(state_t)[idx]
-
-
 def manoeuvre_table(truth: dict, profile, status: list, size: list, state: list, i_gear: float) -> list[dict]:
     """One row per manoeuvre: control metrics, alpha_hat at its end, contact-time error."""
     from .closed_loop import drive_metrics
     size_t = np.array([s[0] for s in size]) if size else np.zeros(0)
     size_a = np.array([s[2] for s in size]) if size else np.zeros(0)
-    sw = _contact_switches([s[0] for s in state], [s[3] for s in state]) if state else np.zeros(0)
+    sw = (contact_switches([s[0] for s in state], np.asarray([s[3] for s in state]) == _MODE_CONTACT)
+          if state else np.zeros(0))
     alpha = float(truth['alpha'][0])
     st = {'t': np.array([s[0] for s in status]), 'controller': [s[1] for s in status]}
     rows = []
@@ -189,7 +187,7 @@ def format_table(rows: list[dict]) -> str:
                      f'{fmt(r["time_to_contact"]):>9} {fmt(r["traverse_time"]):>7} '
                      f'{fmt(r["impact_speed"], 2):>7} {fmt(r["contact_jerk"], 1):>7} '
                      f'{fmt(r["alpha_hat"], 4):>8} {fmt(r["alpha_error"] and 100 * r["alpha_error"], 1):>5}% '
-                     f'{fmt(cte, 2):>9}  {r["controller"]}')
+                     f'{fmt(cte, 1):>9}  {r["controller"]}')
     return '\n'.join(lines)
 
 

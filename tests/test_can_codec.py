@@ -504,7 +504,7 @@ class _FullEnvelope:
 @pytest.mark.parametrize('backwards', [False, True])
 def test_envelope_kept_hull_equals_the_full_refit(windows, backwards):
     """The incrementally kept hull gives the line of a full refit, also when x goes back now and then."""
-    from backlash_common.can_codec import _Envelope
+    from backlash_common.sensor_timer import _Envelope
     for trial in range(20):
         rnd = random.Random(1000 * windows + trial)
         fast, full = _Envelope(50.0, windows), _FullEnvelope(50.0, windows)

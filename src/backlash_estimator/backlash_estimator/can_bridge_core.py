@@ -9,7 +9,7 @@ polls nor closes a bus. Per received frame (on the Notifier's thread):
   a rejected frame is counted by reason and gives nothing;
 - a pulse frame (``ENGINE_PULSES`` 0x100 -> sensor ``'engine'``,
   ``WHEEL_PULSES`` 0x101 -> ``'wheel'``, optional ``WHEEL2_PULSES`` 0x102 ->
-  ``'wheel2'``) goes through :class:`~backlash_common.can_codec.SensorTimer`
+  ``'wheel2'``) goes through :class:`~backlash_common.sensor_timer.SensorTimer`
   (the sensor ECU's microsecond timer mapped onto the receive clock),
   :class:`~backlash_common.can_codec.PulseFrameStream` (count, stamp of the
   latest edge) and :class:`~backlash_estimator.counted_pulses.CountedPulseDecoder`
@@ -107,7 +107,8 @@ from typing import Callable, Deque, Dict, List, Mapping, NamedTuple, Optional, T
 
 import can
 
-from backlash_common.can_codec import DecodedFrame, FrameDecoder, PulseFrameStream, SensorTimer
+from backlash_common.can_codec import DecodedFrame, FrameDecoder, PulseFrameStream
+from backlash_common.sensor_timer import SensorTimer
 from backlash_common.vehicle import Vehicle
 
 from .can_request import RequestEncoder

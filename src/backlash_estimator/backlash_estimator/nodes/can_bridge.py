@@ -69,7 +69,7 @@ more than 50 ms in the future (the core's ``AUTO_STAMP_AGE``/``AUTO_STAMP_LEAD``
 others (``restamped_frames``: e.g. a USB adapter counting from its power-up); ``'interface'``
 trusts the interface (0 = none: arrival), ``'arrival'`` always stamps on arrival. ECS and pedal
 messages carry their frame's receive time. The pulse edges carry the sensor ECU's microsecond
-timer mapped onto that clock by a :class:`~backlash_common.can_codec.SensorTimer` per pulse
+timer mapped onto that clock by a :class:`~backlash_common.sensor_timer.SensorTimer` per pulse
 stream (offset and drift from the lower envelope of the delays, the AliveCounter's send-tick
 model, the 32-bit wrap unwrapped): the two pulse streams carry independent stamps, a fault of
 one ECU timer stays on its stream. Offset, drift and uncertainty per stream are on

@@ -190,22 +190,23 @@ def test_replay_plots_label_every_axis_with_a_unit(drive, tmp_path, monkeypatch)
 
 
 def test_estimates_csv_written_in_chunks_is_the_same_file(tmp_path, monkeypatch):
-    """estimates.csv is formatted _CSV_CHUNK rows at a time (a one-hour drive's rows are not held as text at
+    """estimates.csv is formatted CSV_CHUNK rows at a time (a one-hour drive's rows are not held as text at
     once): cut into 37-row chunks it is byte for byte the file of one chunk, invalid marker included."""
     import numpy as np
-    from backlash_estimator import replay as rp
+    from backlash_estimator import replay_output as rp
     from backlash_estimator.chain import OUTPUT_COLUMNS
+    from backlash_estimator.quality import INVALID
     rng = np.random.default_rng(3)
     n = 1000
     cols = {c: rng.normal(size=n) for c in OUTPUT_COLUMNS}
     cols['t'] = np.arange(n) * 1e-3
     cols['size_mode'] = rng.integers(0, 4, n).astype(float)
     cols['state_mode'] = rng.integers(0, 2, n).astype(float)
-    for quality in ('ok', rp.INVALID):
-        rp._write_csv(tmp_path / f'one_{quality}.csv', cols, quality)
-        monkeypatch.setattr(rp, '_CSV_CHUNK', 37)
-        rp._write_csv(tmp_path / f'many_{quality}.csv', cols, quality)
-        monkeypatch.setattr(rp, '_CSV_CHUNK', 10 ** 6)
+    for quality in ('ok', INVALID):
+        rp.write_csv(tmp_path / f'one_{quality}.csv', cols, quality)
+        monkeypatch.setattr(rp, 'CSV_CHUNK', 37)
+        rp.write_csv(tmp_path / f'many_{quality}.csv', cols, quality)
+        monkeypatch.setattr(rp, 'CSV_CHUNK', 10 ** 6)
         one, many = (tmp_path / f'one_{quality}.csv').read_bytes(), (tmp_path / f'many_{quality}.csv').read_bytes()
-        assert one == many and one.count(b'\n') == n + (2 if quality == rp.INVALID else 1)
+        assert one == many and one.count(b'\n') == n + (2 if quality == INVALID else 1)
     assert not list(tmp_path.glob('*.part'))

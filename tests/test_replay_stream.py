@@ -14,7 +14,7 @@ import math
 
 import pytest
 
-from backlash_estimator import column_store, drive_input, replay as replay_mod, replay_truth, table_io
+from backlash_estimator import column_store, drive_input, replay as replay_mod, replay_output, replay_truth, table_io
 from backlash_estimator.dataset_io import load_dataset
 from powertrain_sim import generate
 
@@ -56,7 +56,7 @@ def test_the_folder_replay_is_the_in_memory_replay(drive, tmp_path):
             return _without_runtime(json.loads(json.dumps(s, default=float)))
         assert as_json(res['summary']) == as_json(mem['summary'])
         ref = tmp_path / 'mem.csv'
-        replay_mod._write_csv(ref, mem['columns'], mem['summary']['quality'])
+        replay_output.write_csv(ref, mem['columns'], mem['summary']['quality'])
         assert (tmp_path / 'out' / 'estimates.csv').read_bytes() == ref.read_bytes()
     finally:
         mem['columns'].close()

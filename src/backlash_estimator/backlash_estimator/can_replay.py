@@ -59,11 +59,13 @@ import numpy as np
 
 from backlash_common.vehicle import Vehicle
 
+from .quality import DEGRADED, INVALID, LEVELS, OK, Check, QualityThresholds, Verdict
+
 if TYPE_CHECKING:
     from .can_bridge_core import CanBridgeCore
 
 __all__ = ['CAN_LOG_EXTENSIONS', 'CanLog', 'CanLogError', 'SensorEdges', 'is_can_log', 'read_can_log',
-           'MAX_LISTED_REJECTS', 'print_progress']
+           'MAX_LISTED_REJECTS', 'print_progress', 'can_log_verdict', 'tooth_pattern_note']
 
 #: extensions of the CAN logs read (python-can readers)
 CAN_LOG_EXTENSIONS = ('.log', '.asc', '.blf')
@@ -423,3 +425,57 @@ def _check_usable(log: CanLog) -> None:
 def print_progress(frames: int, log_s: float) -> None:
     """A progress line on stderr: frames read, log seconds covered."""
     print(f'reading CAN log: {frames} frames, {log_s:.1f} s of log', file=sys.stderr, flush=True)
+
+
+def tooth_pattern_note(log: CanLog, prefilter: dict) -> dict:
+    """Per sensor: is the tooth pattern learnt, and on which share of the edges (a CAN log stamps only some)."""
+    out = {}
+    for sensor in ('engine', 'wheel'):
+        learn = bool((prefilter.get(sensor) or {}).get('learn_pattern', False))
+        share = log.stamped_share(sensor)
+        if not learn:
+            text = 'not learnt (prefilter.%s.learn_pattern off)' % sensor
+        elif share >= 0.999:
+            text = 'learnt on every edge (each edge stamped)'
+        else:
+            text = (f'learnt on the stamped edges only, {100 * share:.0f} % of the edges (the others share a '
+                    '1 ms frame with a later edge and carry no time): the fit window spans more than a revolution')
+        out[sensor] = {'learn_pattern': learn, 'stamped_share': share, 'text': text}
+    return out
+
+
+def can_log_verdict(verdict: Verdict, log: CanLog, th: QualityThresholds) -> Verdict:
+    """The gates of a CAN log: ``ecs_speed`` not applicable, ``can_frames`` added."""
+    na = Check('ecs_speed', OK, 'not applicable: the ECS_TORQUE frames are received on the clock of the pulse '
+                                'frames (no ECS clock to align) and carry no engine speed')
+    checks = [na if c.gate == 'ecs_speed' else c for c in verdict.checks] + [_can_frames_check(log, th)]
+    return Verdict(max((c.level for c in checks), key=LEVELS.index), checks)
+
+
+def _can_frames_check(log: CanLog, th: QualityThresholds) -> Check:
+    """Frames missing from the pulse and ECS streams (rejected or not in the log), re-bases and resets."""
+    h = log.health
+    names = ('ENGINE_PULSES', 'WHEEL_PULSES', 'ECS_TORQUE')
+    lost = sum(int(h.get(f'lost_{n}', 0)) for n in names)
+    accepted = sum(int(h.get(f'accepted_{n}', 0)) for n in names)
+    share = lost / (accepted + lost) if accepted + lost else 1.0
+    rejects = {k[len('rejected_'):]: v for k, v in h.items()
+               if k.startswith('rejected_') and v and k != 'rejected_unknown_id'}
+    resets = sum(int(h.get(f'{k}_{s}', 0)) for k in ('decoder_resets', 'timer_resets') for s in ('engine', 'wheel'))
+    text = (f'{log.frames} frames read; {lost} missing from the pulse and ECS streams ({100 * share:.3f} %, '
+            f'limits {100 * th.edge_share_degraded:g} / {100 * th.edge_share_invalid:g} %); rejected: '
+            + (', '.join(f'{v} {k}' for k, v in rejects.items()) or 'none'))
+    if h.get('rejected_unknown_id'):
+        text += f'; {h["rejected_unknown_id"]} frames of other ids ignored'
+    if log.rejected_frames:
+        r = log.rejected_frames[0]
+        text += f' (first: frame {r["frame"]} of the log, id {r["id"]}, t = {r["t_s"]:.6f} s, {r["reason"]})'
+    level = OK
+    if share > th.edge_share_invalid:
+        level = INVALID
+    elif share > th.edge_share_degraded:
+        level = DEGRADED
+    if resets:
+        text += f'; {resets} decoder or timer resets (stream re-based: the angle turned meanwhile is unknown)'
+        level = max(level, DEGRADED, key=LEVELS.index)
+    return Check('can_frames', level, text, share)

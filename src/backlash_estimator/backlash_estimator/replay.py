@@ -63,7 +63,7 @@ Long drives in bounded memory: a data-set folder is read and checked block
 by block into files in the temporary folder (:mod:`.drive_input`), the
 chain runs on the blocks (:mod:`.chain_loop`) and keeps its 1 kHz rows in
 a column store on disk (:mod:`.column_store`); the CSV is written from it a
-chunk at a time, the metrics against the truth run over blocks
+chunk at a time (:mod:`.replay_output`, with the plots and console lines), the metrics against the truth run over blocks
 (:mod:`.replay_truth`), the whole-drive plots draw at most
 :data:`~.column_store.PLOT_POINTS` rows (the envelope of theta_b beyond) and
 the ECS clock is aligned on the first :data:`~.drive_input.SYNC_HEAD_S` s.
@@ -83,7 +83,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 import time
 from pathlib import Path
@@ -103,21 +102,23 @@ from backlash_common.vehicle import config_dir, load_vehicle  # noqa: E402
 from backlash_common.bag import is_bag, open_bag  # noqa: E402
 
 from .bag_replay import BagDrive, bag_summary, read_bag  # noqa: E402
-from .can_replay import CanLog, is_can_log, print_progress, read_can_log  # noqa: E402
+from .can_replay import (CanLog, can_log_verdict, is_can_log, print_progress, read_can_log,  # noqa: E402
+                         tooth_pattern_note)
 from .chain import OUTPUT_COLUMNS, ChainResult, EstimatorChain, check_edges  # noqa: E402
 from .chain_loop import rows_to_columns  # noqa: E402
 from .chain_samples import interleave  # noqa: E402
 from .chain_worker import RemoteStage, usable_cores  # noqa: E402
-from .column_store import ColumnStore, MemoryColumns, envelope  # noqa: E402
+from .column_store import ColumnStore  # noqa: E402
 from .dataset_io import DatasetError  # noqa: E402
-from .drive_input import SYNC_HEAD_S, DriveInput, Edges, in_memory, memory_truth, spill_dataset  # noqa: E402
+from .drive_input import SYNC_HEAD_S, DriveInput, Edges, in_memory, spill_dataset  # noqa: E402
 from .ecs_sync import estimate_ecs_offset  # noqa: E402
+from .replay_output import print_bag, print_can, print_result, write_csv, write_plots  # noqa: E402
 from .replay_truth import CONVERGED_TOL, traverse_switches, truth_metrics  # noqa: E402,F401
 from .node_path import replay_node_path  # noqa: E402
 from .params import load_estimator_config  # noqa: E402
-from .quality import (DEGRADED, INVALID, LEVELS, OK, Check, QualityThresholds, Verdict,  # noqa: E402
-                      alpha_uncertainty, assess, load_thresholds, stiffness_shadows)
-from .size_estimator import MODES, SizeParams  # noqa: E402
+from .quality import (INVALID, QualityThresholds, alpha_uncertainty, assess, load_thresholds,  # noqa: E402
+                      stiffness_shadows)
+from .size_estimator import SizeParams  # noqa: E402
 from .state_estimator import StateParams  # noqa: E402
 
 __all__ = ['replay', 'replay_can', 'replay_input', 'main']
@@ -207,7 +208,7 @@ def _finish(where, setup: _Setup, chain: EstimatorChain, res: ChainResult, spans
                      innovations=res.innovations, uncertainty=unc, size_params=size_p,
                      thresholds=setup.thresholds)
     if can_log is not None:
-        verdict = _can_verdict(verdict, can_log, setup.thresholds)
+        verdict = can_log_verdict(verdict, can_log, setup.thresholds)
     is_estimate = res.traverses > 0
     summary = {
         'input': str(where), 'input_kind': 'dataset' if can_log is None else 'can_log',
@@ -410,170 +411,10 @@ def replay_can(log: CanLog, params_file=None, use_prefilter: bool = True, progre
         raise
     summary['can_log'] = log.summary()
     summary['ecs_clock'] = 'ECS_TORQUE receive times, the clock of the pulse frames (no alignment)'
-    summary['tooth_pattern'] = _pattern_note(log, setup.sections.get('prefilter') or {})
+    summary['tooth_pattern'] = tooth_pattern_note(log, setup.sections.get('prefilter') or {})
     return {'columns': res.columns, 'size_table': res.size_table, 'summary': summary, 'verdict': verdict,
             'contacts': res.contacts, 'vehicle': setup.vehicle, 'truth': None, 'ecs_t': log.ecs_t,
             'ecs_u': log.ecs_u, 'can_log': log}
-
-
-def _pattern_note(log: CanLog, prefilter: dict) -> dict:
-    """Per sensor: is the tooth pattern learnt, and on which share of the edges (a CAN log stamps only some)."""
-    out = {}
-    for sensor in ('engine', 'wheel'):
-        learn = bool((prefilter.get(sensor) or {}).get('learn_pattern', False))
-        share = log.stamped_share(sensor)
-        if not learn:
-            text = 'not learnt (prefilter.%s.learn_pattern off)' % sensor
-        elif share >= 0.999:
-            text = 'learnt on every edge (each edge stamped)'
-        else:
-            text = (f'learnt on the stamped edges only, {100 * share:.0f} % of the edges (the others share a '
-                    '1 ms frame with a later edge and carry no time): the fit window spans more than a revolution')
-        out[sensor] = {'learn_pattern': learn, 'stamped_share': share, 'text': text}
-    return out
-
-
-def _can_verdict(verdict: Verdict, log: CanLog, th: QualityThresholds) -> Verdict:
-    """The gates of a CAN log: ``ecs_speed`` not applicable, ``can_frames`` added."""
-    na = Check('ecs_speed', OK, 'not applicable: the ECS_TORQUE frames are received on the clock of the pulse '
-                                'frames (no ECS clock to align) and carry no engine speed')
-    checks = [na if c.gate == 'ecs_speed' else c for c in verdict.checks] + [_can_frames_check(log, th)]
-    return Verdict(max((c.level for c in checks), key=LEVELS.index), checks)
-
-
-def _can_frames_check(log: CanLog, th: QualityThresholds) -> Check:
-    """Frames missing from the pulse and ECS streams (rejected or not in the log), re-bases and resets."""
-    h = log.health
-    names = ('ENGINE_PULSES', 'WHEEL_PULSES', 'ECS_TORQUE')
-    lost = sum(int(h.get(f'lost_{n}', 0)) for n in names)
-    accepted = sum(int(h.get(f'accepted_{n}', 0)) for n in names)
-    share = lost / (accepted + lost) if accepted + lost else 1.0
-    rejects = {k[len('rejected_'):]: v for k, v in h.items()
-               if k.startswith('rejected_') and v and k != 'rejected_unknown_id'}
-    resets = sum(int(h.get(f'{k}_{s}', 0)) for k in ('decoder_resets', 'timer_resets') for s in ('engine', 'wheel'))
-    text = (f'{log.frames} frames read; {lost} missing from the pulse and ECS streams ({100 * share:.3f} %, '
-            f'limits {100 * th.edge_share_degraded:g} / {100 * th.edge_share_invalid:g} %); rejected: '
-            + (', '.join(f'{v} {k}' for k, v in rejects.items()) or 'none'))
-    if h.get('rejected_unknown_id'):
-        text += f'; {h["rejected_unknown_id"]} frames of other ids ignored'
-    if log.rejected_frames:
-        r = log.rejected_frames[0]
-        text += f' (first: frame {r["frame"]} of the log, id {r["id"]}, t = {r["t_s"]:.6f} s, {r["reason"]})'
-    level = OK
-    if share > th.edge_share_invalid:
-        level = INVALID
-    elif share > th.edge_share_degraded:
-        level = DEGRADED
-    if resets:
-        text += f'; {resets} decoder or timer resets (stream re-based: the angle turned meanwhile is unknown)'
-        level = max(level, DEGRADED, key=LEVELS.index)
-    return Check('can_frames', level, text, share)
-
-
-#: rows of estimates.csv formatted at a time (bounds the text held in memory: the file is the same)
-_CSV_CHUNK = 20_000
-
-
-def _write_csv(path: Path, cols, quality: str = 'ok') -> None:
-    """``estimates.csv`` (``NAME.part``, renamed when complete), written ``_CSV_CHUNK`` rows at a time
-    from the columns (a column store, or a dict of arrays): a one-hour drive's 3.6 million rows are
-    never held at once."""
-    if not hasattr(cols, 'chunks'):
-        cols = MemoryColumns(cols)
-    num = [c for c in OUTPUT_COLUMNS if c not in ('size_mode', 'state_mode')]
-    fmt = ['%.6f'] + ['%.9g'] * (len(num) - 1)
-    idx = {c: k for k, c in enumerate(num)}
-    tmp = path.with_name(path.name + '.part')
-    with open(tmp, 'w', encoding='utf-8', newline='\n') as f:
-        if quality == INVALID:
-            # marked where nobody can miss it (the data-set reader accepts '#' lines;
-            # pandas: read_csv(..., comment='#'))
-            f.write('# quality: invalid (see summary.json quality_reasons); these estimates '
-                    'are not to be used as they are\n')
-        f.write(','.join(OUTPUT_COLUMNS) + '\n')
-        for chunk in cols.chunks(rows=_CSV_CHUNK):
-            size_mode = np.asarray(chunk['size_mode'], dtype=int)
-            state_mode = np.asarray(chunk['state_mode'], dtype=int)
-            data = np.column_stack([np.asarray(chunk[c]) for c in num])
-            lines = []
-            for j in range(len(data)):
-                row = [fmt[idx[c]] % data[j, idx[c]] if c in idx else
-                       (MODES[size_mode[j]] if c == 'size_mode' else
-                        ('contact' if state_mode[j] else 'backlash')) for c in OUTPUT_COLUMNS]
-                lines.append(','.join(row) + '\n')
-            f.write(''.join(lines))
-    os.replace(tmp, path)
-
-
-#: truth margin around a plot window (s): np.interp of the estimates' instants takes the same truth
-#: neighbours from the window as from the whole truth (1 kHz)
-_TRUTH_MARGIN = 0.01
-
-
-def _plots(out: Path, result: dict, baseline) -> list:
-    """The PNGs: the whole-drive plots from the columns' plot view (decimated beyond
-    :data:`~.column_store.PLOT_POINTS` rows), the traverse plots from windows of the columns."""
-    from . import plots
-    cols = result['columns']
-    if not hasattr(cols, 'view'):
-        cols = MemoryColumns(cols)
-    truth = memory_truth(result['truth'])
-    if baseline is not None and not hasattr(baseline, 'window'):
-        baseline = MemoryColumns(baseline)
-    alpha_true = (truth.first()['alpha'] if truth is not None else None)
-    trav = result['summary'].get('traverses') or []
-    t_contacts = [tv['t_contact'] for tv in trav] if trav else []
-    view = cols.view()
-    paths = [plots.plot_alpha(view, out / 'alpha.png', alpha_true, t_contacts,
-                              result['summary']['alpha_uncertainty'], result['summary']['quality']),
-             plots.plot_startup(view, out / 'startup.png', alpha_true),
-             plots.plot_switching(view, out / 'switching.png', *envelope(result['ecs_t'], result['ecs_u']))]
-    del view
-    if truth is not None and trav:
-        # a converged traverse late in the drive, as the thesis shows
-        tv = trav[len(trav) * 3 // 4]
-        for name, half, fn in (('theta_b.png', 0.1, plots.plot_theta_b), ('theta_d.png', 1.0, plots.plot_theta_d)):
-            w = (tv['t_enter'] - half, tv['t_contact'] + half)
-            tw = truth.window(w[0] - _TRUTH_MARGIN, w[1] + _TRUTH_MARGIN)
-            paths.append(fn(cols.window(*w), tw, out / name, w, alpha_true,
-                            None if baseline is None else baseline.window(*w)))
-    return paths
-
-
-def _print_result(s: dict, wall: float) -> None:
-    """Console lines: alpha with its uncertainty (or 'no estimate'), truth, verdict."""
-    u = s['alpha_uncertainty']
-    if s['alpha_is_estimate']:
-        a = s['alpha_hat']
-        spread = u['alpha_spread_rad']
-        shift = u['alpha_stiffness_shift_rad'] or {}
-        k_txt = ', '.join(f'{v:+.5f}' for v in shift.values()) or 'n/a'
-        print(f"alpha (half the backlash gap, load side) = {a:.5f} rad = {math.degrees(a):.3f} deg; "
-              f"filter sigma {u['alpha_sigma_filter_rad']:.5f} rad, spread of per-traverse "
-              f"estimates {'n/a' if spread is None else f'{spread:.5f} rad'}, "
-              f"{s['traverses_detected']} traverses, shift for k -/+10 %: {k_txt} rad "
-              f"(initial guess {s['alpha_initial_guess']:.5f} rad; {wall:.1f} s wall)")
-    else:
-        print(f"alpha: NO ESTIMATE - the size estimator never estimated both contact sides "
-              f"({s['traverses_detected']} traverses); the filter still holds the initial guess "
-              f"{s['alpha_initial_guess']:.5f} rad, which is not an estimate ({wall:.1f} s wall)")
-    if 'alpha_true' in s:
-        def pct(x):
-            return 'n/a' if x is None else f'{100 * x:.2f} %'
-
-        def ms(x):
-            return 'n/a' if x is None else f'{1e3 * x:.2f} ms'
-        print(f"truth: alpha = {s['alpha_true']:.5f} rad; alpha_error {pct(s.get('alpha_error'))}, "
-              f"converged after {s.get('traverses_to_converge')} traverses, theta_b RMS error "
-              f"{pct(s.get('theta_b_rms_error'))} of alpha, contact time error median "
-              f"{ms(s.get('contact_time_error_median'))} max {ms(s.get('contact_time_error_max'))}")
-        print(f"after convergence: theta_b RMS error {pct(s.get('theta_b_rms_error_converged'))}, "
-              f"contact time error median {ms(s.get('contact_time_error_median_converged'))} "
-              f"max {ms(s.get('contact_time_error_max_converged'))}")
-    print(f"quality: {s['quality'].upper()}" + ('' if s['quality'] == 'ok' else
-                                                 ' - ' + '; '.join(s['quality_reasons'][:1])))
-    for reason in s['quality_reasons'][1:]:
-        print(f'  also {reason}')
 
 
 def _node_path(path: Path, bag: BagDrive, params: Optional[Path], initial_alpha: Optional[float],
@@ -591,26 +432,6 @@ def _node_path(path: Path, bag: BagDrive, params: Optional[Path], initial_alpha:
         print(f"replay: node path: {size['compared']} of {size['live']} live size estimates compared, "
               f"max |alpha_hat - live| = {'n/a' if d is None else f'{d:.3g}'} rad", file=sys.stderr, flush=True)
     return res.summary
-
-
-def _print_bag(bag: BagDrive) -> None:
-    n = {t: c for t, (_, c) in bag.topics.items()}
-    print(f'replay: bag {bag.dataset.folder}: ' + ', '.join(f'{t} {c}' for t, c in sorted(n.items()))
-          + (f' (recovered: {bag.recovered})' if bag.recovered else ''), file=sys.stderr, flush=True)
-
-
-def _print_can(log: CanLog) -> None:
-    """Console line of a CAN log's decode: frames, rejects by reason, lost frames, resets, stamped share."""
-    h = log.health
-    rejects = ', '.join(f'{v} {k[len("rejected_"):]}' for k, v in h.items() if k.startswith('rejected_') and v)
-    lost = sum(v for k, v in h.items() if k.startswith('lost_'))
-    resets = sum(v for k, v in h.items() if k.startswith(('decoder_resets_', 'timer_resets_')))
-    print(f'CAN log: {log.frames} frames; rejected: {rejects or "none"}; {lost} frames missing from the streams; '
-          f'{resets} decoder/timer resets; edges stamped: engine {100 * log.stamped_share("engine"):.0f} %, wheel '
-          f'{100 * log.stamped_share("wheel"):.0f} % ({log.wall_s:.1f} s wall)', file=sys.stderr, flush=True)
-    for r in log.rejected_frames[:3]:
-        print(f'  rejected frame {r["frame"]} of the log: id {r["id"]} at {r["t_s"]:.6f} s, {r["reason"]}',
-              file=sys.stderr)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -757,7 +578,7 @@ def _replay_one(path: Path, out: Path, cleanup: list, *, vehicle, dbc, params, t
         t_last = log.edges['engine'].last
         duration = t_last - log.edges['engine'].first
         if not quiet:
-            _print_can(log)
+            print_can(log)
             prog = Progress(t_last, 'replaying')
 
         def run(prefilter, progress, two=False):     # (decoded edges: one process)
@@ -767,7 +588,7 @@ def _replay_one(path: Path, out: Path, cleanup: list, *, vehicle, dbc, params, t
             bag = read_bag(path, vehicle)       # validates every message first, spills edges and truth
             drive = bag.dataset
             if not quiet:
-                _print_bag(bag)
+                print_bag(bag)
         else:
             # validates everything before the chain, keeps blocks (the truth read by replay(), the worker running)
             drive = spill_dataset(path, vehicle_file=vehicle, defer_truth=True)
@@ -805,11 +626,11 @@ def _replay_one(path: Path, out: Path, cleanup: list, *, vehicle, dbc, params, t
     s['wall_time_s'] = wall
     s['speed_vs_realtime'] = duration / wall if wall > 0 else None
     with ResultDir(out, 'replay', force) as tmp:
-        _write_csv(tmp / 'estimates.csv', result['columns'], s['quality'])
-        pngs = [] if not plots else _plots(tmp, result, baseline['columns'] if baseline else None)
+        write_csv(tmp / 'estimates.csv', result['columns'], s['quality'])
+        pngs = [] if not plots else write_plots(tmp, result, baseline['columns'] if baseline else None)
         (tmp / 'summary.json').write_text(json.dumps(s, indent=2, default=float) + '\n')
     if not quiet:
-        _print_result(s, wall)
+        print_result(s, wall)
         print(f'wrote {out}: estimates.csv, summary.json'
               + (', ' + ', '.join(p.name for p in pngs) if pngs else ''))
     return {'summary': s, 'duration_s': duration, 'wall_s': wall, 'pngs': [p.name for p in pngs]}

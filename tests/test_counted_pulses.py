@@ -317,9 +317,12 @@ def test_prefilter_on_counted_sparse_edges_follows_as_well_as_on_every_edge(can_
     assert rms_c < 0.01 * pitch
 
 
-@pytest.mark.parametrize('name', ['ENGINE_PULSES', 'WHEEL_PULSES'])
-def test_can_plant_sensor_timer_stamps_after_2_s(can_run, name):
-    """The SensorTimer stamps against the ideal ones (the plant's own ECU timer) on can_plant's frames."""
+@pytest.mark.parametrize('name,since_s,bound_us', [('ENGINE_PULSES', 1.0, 20.0), ('WHEEL_PULSES', 2.0, 80.0)])
+def test_can_plant_sensor_timer_stamps_settle_within_bounds(can_run, name, since_s, bound_us):
+    """The SensorTimer stamps against the ideal ones (the plant's own ECU timer) on can_plant's frames:
+    within ``bound_us`` once the timer has settled (``since_s``; the wheel's fewer edges per frame settle
+    later). Measured (2026-12-25): engine max 632 / 7.0 / 1.8 us over 0-1 / 1-2 / 2-4 s, wheel
+    962 / 43 / 67 us. The figures per span are printed."""
     _, events, streams, _ = can_run
     t = np.array([t_frame for t_frame, _, _ in events[name]]) * 1e-9
     err = np.array([ev.stamp_ns - ideal for _, ev, ideal in events[name]]) / 1000.0     # us
@@ -328,15 +331,9 @@ def test_can_plant_sensor_timer_stamps_after_2_s(can_run, name):
                         for a, b in spans)
     late = getattr(streams[name].timer, 'late', None)
     print(f'\n{name}: SensorTimer stamp error vs the ECU timer: {figures}; late {late}')
-
-
-def test_can_plant_sensor_timer_stamps_bounds(can_run):
-    """Tighter than the 0.5 pitch above (SensorTimer fed with the AliveCounter: the tick model)."""
-    _, events, _, _ = can_run
-    for name, since_s, bound_us in (('ENGINE_PULSES', 1.0, 20.0), ('WHEEL_PULSES', 2.0, 80.0)):
-        t = np.array([t_frame for t_frame, _, _ in events[name]]) * 1e-9
-        err = np.array([ev.stamp_ns - ideal for _, ev, ideal in events[name]]) / 1000.0
-        assert np.max(np.abs(err[t >= since_s])) < bound_us, name
+    settled = err[t >= since_s]
+    assert len(settled) >= 100, (name, len(settled))      # (measured: 2993 engine, 208 wheel stamps)
+    assert np.max(np.abs(settled)) < bound_us, (name, figures)
 
 
 # ============================================ SensorChannel with the sender's tooth indexes

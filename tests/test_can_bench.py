@@ -5,18 +5,20 @@ python-can's virtual bus, the bridge node in this process: the suite returns the
 frame is lost, the latencies are finite and the CPU figure is a plausible fraction of a core. The
 figures themselves are the benchmark's (``make bench``), not asserted here; the result must be
 JSON as ``make bench`` writes it. Also the load generator's frames (counters, CRC, counts) through
-a fresh decoder.
+a fresh decoder, and the nominal load's vehicle side over a long run (stepped, not in real time).
 """
 from __future__ import annotations
 
 import json
 import math
+import uuid
 
 import pytest
 
 pytest.importorskip('rclpy')
 from backlash_common.can_codec import FrameDecoder, load_dbc  # noqa: E402
 from backlash_estimator.can_bench import KEYS, PulseLoad, bench_can  # noqa: E402
+from backlash_estimator.can_load import nominal_plant  # noqa: E402
 from graph_util import domain_fixture  # noqa: E402
 
 domain = domain_fixture('can_bench')
@@ -36,6 +38,36 @@ def test_pulse_load_sends_valid_frames_at_its_rate():
         counts = [f.signals['EdgeCount'] for f in decoded if f.name == name]
         steps = [(b - a) % 65536 for a, b in zip(counts, counts[1:])]
         assert 1200 <= len(counts) <= 1270 and max(steps) <= 2 and 0.7 < sum(steps) / len(steps) < 0.9
+
+
+def test_nominal_load_stays_a_drive_for_a_minute():
+    """The nominal load's plant, stepped for 60 s (a long ``--nominal-seconds``): every frame decodes and
+    the engine stays in a car's range. (Its run-long tip-in passed 16 000 rpm at 29 s, and the bridge
+    rightly rejected every further engine frame as an edge jump.)"""
+    import can
+    channel = f'test-nominal-{uuid.uuid4().hex[:8]}'
+    tx = can.Bus(interface='virtual', channel=channel, receive_own_messages=False)
+    rx = can.Bus(interface='virtual', channel=channel, receive_own_messages=False)
+    seconds = 60
+    plant = nominal_plant(tx, seconds, record_truth=True)
+    dec = FrameDecoder(load_dbc())
+    frames = 0
+    try:
+        plant.start()
+        for _ in range(seconds * 1000):
+            plant.step()
+            while (msg := rx.recv(timeout=0)) is not None:
+                msg.timestamp = plant.t_ns * 1e-9               # received on the plant's time
+                frames += 1
+                assert dec.decode(msg) is not None, (plant.t_ns * 1e-9, dec.counters)
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+    names, rows = plant.truth()
+    omega_m = [r[names.index('omega_m')] for r in rows]
+    rpm = max(omega_m) * 60 / (2 * math.pi)
+    assert frames >= 2 * seconds * 1000 and sum(dec.counters.values()) == 0
+    assert 1500 < rpm < 6000, rpm                           # (measured: 3112 rpm at most)
 
 
 def test_bench_on_the_virtual_bus_returns_the_figures(domain):

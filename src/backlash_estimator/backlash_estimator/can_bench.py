@@ -24,8 +24,9 @@ Set-up
   and not counted. (The DDS delivery to a subscriber in the same process may run in the
   publishing thread, so this counts a little of the subscriber's side.)
 
-Loads (:mod:`.can_load`): ``'nominal'`` is the :class:`~powertrain_sim.can_plant.CanPlant` in real time (tip-in
-profile: pedal frames too); a rate ``R`` (frames/s) is :class:`PulseLoad`: ECS_TORQUE and
+Loads (:mod:`.can_load`): ``'nominal'`` is the :class:`~powertrain_sim.can_plant.CanPlant` in
+real time (the estimation drive of SPEC section 6, seed 0: tip-ins and tip-outs between 3 and 10
+m/s; pedal frames too); a rate ``R`` (frames/s) is :class:`PulseLoad`: ECS_TORQUE and
 DRIVER_PEDAL every 10 ms and ``R - 200`` pulse frames/s spread evenly over ENGINE_PULSES,
 WHEEL_PULSES and WHEEL2_PULSES, sent in 1 ms bursts, each frame with its AliveCounter and CRC
 (FrameEncoder) and the count and latest-edge time of a tooth wheel turning at constant speed

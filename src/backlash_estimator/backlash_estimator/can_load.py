@@ -2,6 +2,7 @@
 
 - :class:`PulseLoad` -- ECS_TORQUE and DRIVER_PEDAL every 10 ms and the rest of ``rate`` as pulse
   frames of three tooth wheels turning at constant speed (each frame with its AliveCounter and CRC);
+- :func:`nominal_plant` -- the nominal load's vehicle side (the CAN plant on a drive);
 - :func:`generate` -- a load (``'nominal'``: the CAN plant in real time; a rate: a
   :class:`PulseLoad`) sent on a bus in 1 ms bursts, absolute deadlines on the monotonic clock;
 - :func:`receive_only` -- a bus's own receive cost (a ``can.Notifier`` and a counting listener).
@@ -18,7 +19,7 @@ from typing import Callable, Dict, List, Optional
 
 import can
 
-__all__ = ['PulseLoad', 'generate', 'receive_only', 'PULSE_FRAMES', 'WARMUP_S']
+__all__ = ['PulseLoad', 'generate', 'nominal_plant', 'receive_only', 'PULSE_FRAMES', 'WARMUP_S']
 
 PULSE_FRAMES = ('ENGINE_PULSES', 'WHEEL_PULSES', 'WHEEL2_PULSES')
 #: s after the first received frame left out of :func:`receive_only`'s window
@@ -99,6 +100,20 @@ class PulseLoad:
         return out
 
 
+def nominal_plant(bus: can.BusABC, seconds: float, record_truth: bool = False):
+    """The nominal load's vehicle side: a :class:`~powertrain_sim.can_plant.CanPlant` of the reference
+    car on the estimation drive (SPEC section 6, seed 0) for ``seconds`` (s), not started.
+
+    Tip-ins and tip-outs between 3 and 10 m/s: engine about 1000-3500 rpm in first gear, 1-3.5 edges
+    per pulse frame, as in a drive. (It was a tip-in for the whole run: past 11 000 rpm at 20 s, and
+    at 29 s more edges per frame than the bridge accepts, every further engine frame rejected.)
+    """
+    from backlash_common.vehicle import default_vehicle
+    from powertrain_sim.can_plant import CanPlant
+    from powertrain_sim.scenarios import estimation_drive
+    return CanPlant(bus, default_vehicle(), profile=estimation_drive(seconds + 1.0, seed=0), record_truth=record_truth)
+
+
 def generate(bus: can.BusABC, load, seconds: float, on_start: Optional[Callable[[], None]] = None,
              stop: Optional[threading.Event] = None) -> dict:
     """Send a load on ``bus`` for ``seconds`` of wall time (in the calling thread).
@@ -108,7 +123,8 @@ def generate(bus: can.BusABC, load, seconds: float, on_start: Optional[Callable[
     bus : can.BusABC
         The bus (not shut down here).
     load : str or float
-        ``'nominal'``: the CAN plant in real time (tip-in); a number: :class:`PulseLoad` at that rate
+        ``'nominal'``: the CAN plant in real time (the estimation drive: tip-ins and tip-outs); a
+        number: :class:`PulseLoad` at that rate
         (frames/s), 1 ms bursts on the monotonic clock (absolute deadlines: no drift).
     seconds : float
         Wall seconds to send (> 0).
@@ -126,10 +142,7 @@ def generate(bus: can.BusABC, load, seconds: float, on_start: Optional[Callable[
     """
     cpu0 = time.thread_time()
     if load == 'nominal':
-        from backlash_common.vehicle import default_vehicle
-        from powertrain_sim.can_plant import CanPlant
-        from powertrain_sim.scenarios import tip_in
-        plant = CanPlant(bus, default_vehicle(), profile=tip_in(t0=1.0, duration=seconds + 1.0), record_truth=False)
+        plant = nominal_plant(bus, seconds)
         if on_start is not None:
             on_start()
         t0 = time.monotonic()

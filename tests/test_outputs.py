@@ -386,7 +386,8 @@ def test_sim_demo_sigint_leaves_previous_result_and_stops_nodes(tmp_path):
     out.mkdir()
     before = previous_result(out, 'demo')
     env = command_env(domain=True)
-    cmd = Command('powertrain_sim.demo', ['--out', out, '--seconds', '120', '--quiet'], tmp_path, env)
+    # (11 s: the longest tip-in the engine's speed range allows; about 10 s of wall time here)
+    cmd = Command('powertrain_sim.demo', ['--out', out, '--seconds', '11', '--quiet'], tmp_path, env)
     # the graph's logs are written into the temporary folder
     cmd.wait_for(lambda: any(out.parent.glob('.demo.partial-*/logs/plant.log'))
                  and len(tagged_processes(env['BACKLASH_TEST_TAG'])) >= 3,

@@ -159,6 +159,12 @@ def test_override_outside_range_stops_the_node(ctx, key, name, bad):
         _classes()[key](context=ctx, parameter_overrides=[Parameter(name, value=bad)])
 
 
+def test_scenario_node_refuses_a_drive_no_engine_turns(ctx):
+    """Inside every range, but a tip-in held for 60 s plans 93 m/s (32 000 rpm in first gear)."""
+    with pytest.raises(ParameterError, match=r'scenario, seconds, t0: scenario tip_in for 60 s.*at most 11\.4 s'):
+        _classes()[('powertrain_sim', 'scenario')](context=ctx, parameter_overrides=[Parameter('seconds', value=60.0)])
+
+
 def test_estimator_tuning_ranges_come_from_param_spec(make):
     from backlash_estimator.nodes.size_estimator import SizeEstimatorNode
     from backlash_estimator.size_estimator import SizeParams

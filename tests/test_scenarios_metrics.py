@@ -6,7 +6,7 @@ import pytest
 
 from powertrain_sim.metrics import gap_episodes, jerk, manoeuvre_metrics
 from backlash_common.road import RoadLoad, RoadParams
-from powertrain_sim.scenarios import (DriverProfile, OpenLoopTorque, estimation_drive,
+from powertrain_sim.scenarios import (DriverProfile, OpenLoopTorque, check_drivable, estimation_drive,
                                       feedforward_torque, make_profile, tip_in, tip_out)
 from powertrain_sim.simulate import simulate
 
@@ -156,6 +156,42 @@ def synthetic_tip_in(sign=1.0):
     w_l = np.full_like(t, 15.0)
     return {'t': t, 'theta_b': sign * tb, 'accel': sign * acc, 'omega_l': w_l,
             'omega_m': 12.0 * (w_l + sign * w_rel), 'alpha': np.full_like(t, ALPHA)}
+
+
+# ---- a drive a car can drive: the engine's speed range (the plant has no clutch, stall or rev limiter)
+# reference car: rpm = v / r_wheel * i * 60 / (2 pi); 7000 rpm <-> 20.159 m/s, 300 rpm <-> 0.864 m/s
+def test_tip_in_refused_past_the_engine_speed_limit(ref_vehicle):
+    """v_plan = 5 - 0.5 t up to t0 = 1 s, then 4.5 + 1.5 (t - 1): 20.159 m/s at t = 11.44 s."""
+    check_drivable(tip_in(t0=1.0, duration=11.4), ref_vehicle)
+    with pytest.raises(ValueError) as exc:
+        check_drivable(tip_in(t0=1.0, duration=11.5), ref_vehicle)
+    text = str(exc.value)
+    assert 'tip_in for 11.5 s' in text and 'exceeds 20.2 m/s at 11.4 s' in text and 'at most 11.4 s' in text
+    assert '300-7000 rpm' in text and 'estimation_drive' in text
+
+
+def test_tip_out_refused_before_it_stops_the_car(ref_vehicle):
+    """v_plan = 5 + 1.5 t up to 1 s, then 6.5 - 0.5 (t - 1): 0.864 m/s at t = 12.27 s (then backwards)."""
+    check_drivable(tip_out(t0=1.0, duration=12.2), ref_vehicle)
+    with pytest.raises(ValueError, match=r'falls below 0\.9 m/s at 12\.3 s.*at most 12\.2 s'):
+        check_drivable(tip_out(t0=1.0, duration=13.0), ref_vehicle)
+    with pytest.raises(ValueError, match='starts at 0.5 m/s'):
+        check_drivable(DriverProfile('slow', (0.0,), (0.0,), 0.5, 1.0), ref_vehicle)
+    # a segment after the end of the profile is not driven
+    check_drivable(DriverProfile('short', (0.0, 2.0), (0.0, 100.0), 5.0, 1.9), ref_vehicle)
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2, 3, 4])
+def test_long_estimation_drives_are_drivable(ref_vehicle, seed):
+    check_drivable(estimation_drive(3600.0, seed=seed), ref_vehicle)
+
+
+def test_generate_refuses_an_undrivable_scenario_before_simulating(tmp_path, capsys):
+    from powertrain_sim.generate import main
+    from backlash_common.cli import run_main
+    assert run_main(main, [str(tmp_path / 'd'), '--scenario', 'tip_in', '--seconds', '60', '--quiet']) == 2
+    assert 'scenario tip_in for 60 s' in capsys.readouterr().err
+    assert not (tmp_path / 'd').exists()
 
 
 @pytest.mark.parametrize('sign', [1.0, -1.0])

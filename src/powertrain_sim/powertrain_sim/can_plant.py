@@ -456,12 +456,14 @@ def drive_plant(bus: can.BusABC, seconds: float, *, scenario: Optional[str] = No
     """
     import random
     from backlash_common.vehicle import load_vehicle, reference_vehicle_path
-    from .scenarios import make_profile
+    from .scenarios import check_drivable, make_profile
     vehicle = vehicle if vehicle is not None else load_vehicle(reference_vehicle_path())
     if alpha is not None:
         vehicle = vehicle.replace(alpha=alpha)
     offset = ecu_offset_us if ecu_offset_us is not None else random.Random(seed).randrange(TIMER_MODULUS)
     profile = make_profile(scenario, seconds, seed=seed) if scenario else None
+    if profile is not None:
+        check_drivable(profile, vehicle)
     plant = CanPlant(bus, vehicle, engine_timer=EcuTimer(offset, ecu_drift_ppm), profile=profile,
                      engine_sensor=ToothWheelConfig(engine_tooth_error, 0.0, seed * 7 + 1),
                      wheel_sensor=ToothWheelConfig(wheel_tooth_error, 0.0, seed * 7 + 2),

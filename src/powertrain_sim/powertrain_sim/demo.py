@@ -43,7 +43,7 @@ from .metrics import METRIC_KEYS, manoeuvre_metrics  # noqa: E402
 from .plant import PlantConfig  # noqa: E402
 from .plots import plot_manoeuvre  # noqa: E402
 from .run_graph import BUSY_THREADS, GraphRunner  # noqa: E402
-from .scenarios import OpenLoopTorque, tip_in  # noqa: E402
+from .scenarios import OpenLoopTorque, check_drivable, tip_in  # noqa: E402
 from .simulate import simulate  # noqa: E402
 from backlash_common.vehicle import default_vehicle  # noqa: E402
 
@@ -228,6 +228,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if not args.t0 + 0.5 <= args.seconds:
         raise ValueError(f'--t0 {args.t0:g} s: the tip-in must come at least 0.5 s before the end '
                          f'(--seconds {args.seconds:g} s)')
+    check_drivable(tip_in(t0=args.t0, duration=args.seconds), default_vehicle())   # (--seconds, --t0)
     out: Path = check_target(args.out, args.force)   # before the graph is started
     try:
         with ResultDir(out, command='demo', force=args.force) as tmp:

@@ -32,7 +32,7 @@ single_threaded_blas()
 from .dataset import DatasetWriter  # noqa: E402
 from .plant import PlantConfig  # noqa: E402
 from backlash_common.road import RoadParams  # noqa: E402
-from .scenarios import SCENARIOS, OpenLoopTorque, make_profile  # noqa: E402
+from .scenarios import SCENARIOS, OpenLoopTorque, check_drivable, make_profile  # noqa: E402
 from .sensors import EcsConfig, ToothWheelConfig  # noqa: E402
 from .simulate import simulate  # noqa: E402
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
@@ -108,6 +108,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     true_vehicle = file_vehicle if args.alpha is None else file_vehicle.replace(alpha=args.alpha)
     written = file_vehicle if args.guess_alpha is None else file_vehicle.replace(alpha=args.guess_alpha)
     profile = make_profile(args.scenario, args.seconds, seed=args.seed)
+    check_drivable(profile, file_vehicle)       # (--scenario, --seconds: before minutes of simulation)
     road = RoadParams(random_walk_intensity=args.road_random_walk)
     plant_cfg = PlantConfig(backlash_model=args.backlash_model, road=road)
     engine_err = args.tooth_error / 3 if args.engine_tooth_error is None else args.engine_tooth_error

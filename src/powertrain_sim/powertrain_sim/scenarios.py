@@ -12,6 +12,11 @@ thesis's Fig. 3.1 applies a step in requested torque.
   stepwise acceleration reference of Paper V) keeping the planned speed
   between v_min + 1 and v_max - 1 m/s, with a backlash traverse at every
   change of sign.
+
+:func:`check_drivable` refuses a profile whose planned speed takes the
+engine out of :data:`ENGINE_RPM_RANGE` in the vehicle's gear (a tip-in held
+for a minute is no drive: 33 000 rpm in first gear; a tip-out held past
+14 s runs the car backwards on engine braking).
 """
 from __future__ import annotations
 
@@ -27,9 +32,15 @@ from backlash_common.road import RoadLoad, RoadParams
 from backlash_common.vehicle import Vehicle
 
 __all__ = ['DriverProfile', 'Manoeuvre', 'tip_in', 'tip_out', 'estimation_drive',
-           'make_profile', 'SCENARIOS', 'OpenLoopTorque', 'feedforward_torque']
+           'make_profile', 'SCENARIOS', 'OpenLoopTorque', 'feedforward_torque', 'check_drivable',
+           'ENGINE_RPM_RANGE']
 
 SCENARIOS = ('tip_in', 'tip_out', 'estimation_drive')
+#: engine speed (rpm) a profile's planned drive must keep in the vehicle's gear: the plant has no clutch,
+#: no stall and no rev limiter, so below the range the car would stand or roll backwards in gear and
+#: above it no engine turns (this project's choice; the estimation drive keeps 1040-3470 rpm in the
+#: reference car's first gear)
+ENGINE_RPM_RANGE = (300.0, 7000.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -177,6 +188,50 @@ def make_profile(name: str, seconds: Optional[float] = None, seed: int = 0,
     if name == 'estimation_drive':
         return estimation_drive(seconds=60.0 if seconds is None else seconds, seed=seed)
     raise ValueError(f'unknown scenario {name!r} (choose from {", ".join(SCENARIOS)})')
+
+
+def check_drivable(profile: DriverProfile, vehicle: Vehicle,
+                   rpm_range: tuple = ENGINE_RPM_RANGE) -> None:
+    """Refuse a profile whose planned speed (:meth:`DriverProfile.v_plan`, piecewise linear) takes the
+    engine out of ``rpm_range`` (rpm) in the vehicle's gear (``i``, ``r_wheel``) before its end.
+
+    Raises
+    ------
+    ValueError
+        Naming the scenario, its length, the instant and speed where it leaves the range, and the
+        longest length that keeps it.
+    """
+    rpm_per_ms = vehicle.i / vehicle.r_wheel * 60.0 / (2.0 * math.pi)      # engine rpm per m/s
+    lo, hi = rpm_range[0] / rpm_per_ms, rpm_range[1] / rpm_per_ms          # m/s
+    t_out = None
+    v = profile.v0
+    if not lo <= v <= hi:
+        t_out = 0.0
+    else:
+        starts = list(profile.times) + [math.inf]
+        for k, a in enumerate(profile.accels):
+            t_a, t_b = starts[k], min(starts[k + 1], profile.duration)
+            if t_a >= profile.duration:
+                break
+            v_b = v + a * (t_b - t_a)
+            if v_b > hi or v_b < lo:
+                t_out = t_a + ((hi if v_b > hi else lo) - v) / a
+                break
+            v = v_b
+    if t_out is None:
+        return
+    v_out = profile.v_plan(t_out)
+    where = (f'starts at {profile.v0:g} m/s' if t_out == 0.0 else
+             f'{"exceeds" if v_out >= hi else "falls below"} {v_out:.1f} m/s at {t_out:.1f} s')
+    hint = ('give a start speed inside the range' if t_out == 0.0 else
+            f'at most {math.floor(t_out * 10) / 10:.1f} s of it')
+    if profile.name in ('tip_in', 'tip_out'):
+        hint += ('; a tip-in or tip-out is a manoeuvre of a few seconds, the estimation_drive scenario keeps '
+                 '3-10 m/s for any length')
+    raise ValueError(f'scenario {profile.name} for {profile.duration:g} s: its planned speed {where}, the '
+                     f'engine outside {rpm_range[0]:.0f}-{rpm_range[1]:.0f} rpm ({lo:.1f}-{hi:.1f} m/s in this '
+                     f'vehicle\'s gear: i {vehicle.i:g}, wheel radius {vehicle.r_wheel:g} m; the plant has no '
+                     f'clutch, stall or rev limiter): {hint}')
 
 
 class OpenLoopTorque:

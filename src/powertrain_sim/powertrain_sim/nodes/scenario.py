@@ -41,11 +41,11 @@ from rclpy.node import Node  # noqa: E402
 from backlash_common.match_gate import MatchGate  # noqa: E402
 from backlash_common.pedal import PedalMap  # noqa: E402
 from backlash_common.road import RoadParams  # noqa: E402
-from ..scenarios import SCENARIOS, OpenLoopTorque, make_profile  # noqa: E402
+from ..scenarios import SCENARIOS, OpenLoopTorque, check_drivable, make_profile  # noqa: E402
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 from backlash_common.cli import SEED_MAX  # noqa: E402
-from backlash_common.ros import (COMMAND_QOS, DIAG_QOS, NON_NEGATIVE, POSITIVE, SENSOR_QOS, declare,  # noqa: E402
-                                 diag_array, diag_status, run_node, time_to_ns)
+from backlash_common.ros import (COMMAND_QOS, DIAG_QOS, NON_NEGATIVE, POSITIVE, SENSOR_QOS, ParameterError,  # noqa: E402
+                                 declare, diag_array, diag_status, run_node, time_to_ns)
 
 
 class ScenarioNode(Node):
@@ -88,6 +88,10 @@ class ScenarioNode(Node):
                    read_only=True)
         vehicle = load_vehicle(vehicle_file or reference_vehicle_path())
         self.profile = make_profile(name, seconds or None, seed=seed, t0=t0)
+        try:
+            check_drivable(self.profile, vehicle)
+        except ValueError as exc:
+            raise ParameterError(f'parameters scenario, seconds, t0: {exc}') from None
         self.driver = OpenLoopTorque(vehicle, RoadParams(), self.profile,
                                      rate_limit=rate if rate > 0 else math.inf)
         self.sub = self.create_subscription(EngineTorque, 'powertrain/engine/torque', self._on_tick,

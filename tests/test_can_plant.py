@@ -295,6 +295,19 @@ def _cli(*args, cwd=None):
                           text=True, timeout=120, cwd=cwd)
 
 
+def test_cli_warns_that_a_run_without_a_driver_stops_the_car():
+    """No --scenario and nobody sending requests: the held engine braking stops the car after ~10 s."""
+    res = _cli('--interface', 'virtual', '--channel', f'nd-{uuid.uuid4().hex[:8]}', '--seconds', '12', '--fast')
+    assert res.returncode == 0, res.stderr
+    assert 'warning: no --scenario' in res.stderr and '-19.4 Nm of engine braking' in res.stderr
+    res = _cli('--interface', 'virtual', '--channel', f'nd-{uuid.uuid4().hex[:8]}', '--seconds', '12', '--fast',
+               '--scenario', 'estimation_drive')
+    assert res.returncode == 0 and 'warning' not in res.stderr, res.stderr
+    res = _cli('--interface', 'virtual', '--channel', f'nd-{uuid.uuid4().hex[:8]}', '--seconds', '12', '--fast',
+               '--scenario', 'tip_in')
+    assert res.returncode == 2 and 'scenario tip_in for 12 s' in res.stderr and 'at most 11.4 s' in res.stderr
+
+
 def test_cli_bad_option_exit_2():
     res = _cli('--interface', 'virtual', '--channel', 'x', '--seconds', '-1')
     assert res.returncode == 2 and '--seconds must be a number within (0, 86400] s' in res.stderr
@@ -324,7 +337,8 @@ def test_cli_runs_one_second_and_writes_truth(tmp_path):
 def test_cli_signal_shuts_down_and_writes_nothing(tmp_path, signum, code):
     out = tmp_path / 'out'
     proc = subprocess.Popen([sys.executable, '-m', 'powertrain_sim.can_plant', '--interface', 'virtual',
-                             '--channel', f'sig-{uuid.uuid4().hex[:8]}', '--seconds', '60', '--out', str(out)],
+                             '--channel', f'sig-{uuid.uuid4().hex[:8]}', '--seconds', '60', '--out', str(out),
+                             '--scenario', 'estimation_drive'],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stderr.readline()                 # printed once the bus is open and the run starts

@@ -426,6 +426,11 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+#: seconds after which the car of a run without a driver (no --scenario) and without requests stands still:
+#: the initial state's engine braking, -0.5 m/s^2 from 5 m/s (CanPlant's v0, a0)
+NO_DRIVER_STOP_S = 10.0
+
+
 def drive_plant(bus: can.BusABC, seconds: float, *, scenario: Optional[str] = None, seed: int = 0,
                 vehicle: Optional[Vehicle] = None, alpha: Optional[float] = None, engine_tooth_error: float = 0.0,
                 wheel_tooth_error: float = 0.0, ecu_offset_us: Optional[int] = None, ecu_drift_ppm: float = 0.0,
@@ -493,6 +498,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                                     wheel_tooth_error=args.wheel_tooth_error, ecu_offset_us=args.ecu_offset_us,
                                     ecu_drift_ppm=args.ecu_drift_ppm, record_truth=args.out is not None,
                                     request_timeout=args.request_timeout)
+        if args.scenario is None and args.seconds > NO_DRIVER_STOP_S:
+            # no driver: nothing but a controller's TORQUE_REQUEST changes the torque, and the held
+            # engine braking stops the car and then turns the engine backwards (no clutch, no stall)
+            print(f'can_plant: warning: no --scenario, so no driver and no DRIVER_PEDAL frames: until a '
+                  f'TORQUE_REQUEST comes the ECS holds the initial request, '
+                  f'{plant.sim.plant.u_request:.1f} Nm of engine braking, which stops the car after about '
+                  f'{NO_DRIVER_STOP_S:g} s (then it would roll backwards); give --scenario estimation_drive for a '
+                  'drive', file=sys.stderr, flush=True)
         print(f'can_plant: running {args.seconds:g} s on {args.interface}:{args.channel} '
               f'({"as fast as possible" if args.fast else f"real time x{args.factor:g}"}), ECU timer offset '
               f'{offset} us, drift {args.ecu_drift_ppm:g} ppm', file=sys.stderr, flush=True)

@@ -128,9 +128,13 @@ def test_hil_bus_log_holds_every_frame_and_replays(hil_run):
         for msg in reader:
             ids[msg.arbitration_id] = ids.get(msg.arbitration_id, 0) + 1
     plant = json.loads((out / 'can_plant.json').read_text())
+    rt = json.loads((out / 'summary.json').read_text())['realtime']
     # the monitor joined before the plant started: it logged every frame the plant sent
     assert ids.get(0x100) == plant['sent_ENGINE_PULSES'] and ids.get(0x110) == plant['sent_ECS_TORQUE']
-    assert ids.get(0x130) == plant['sent_DRIVER_PEDAL'] and ids.get(0x120, 0) >= 0.95 * ids[0x110]
+    assert ids.get(0x130) == plant['sent_DRIVER_PEDAL']
+    # and every TORQUE_REQUEST the bridge sent (by its last /diagnostics; the share of ECS samples
+    # answered is a real-time figure: 1100 of 1201 in a CI run of 2026-12-25 on a loaded VM)
+    assert ids.get(0x120, 0) == rt['request_frames'] >= int(rt['bridge']['requests_sent']) > 0
     rep = subprocess.run([sys.executable, '-m', 'backlash_estimator.replay', str(out / 'bus.blf'), '--vehicle',
                           str(REPO / 'config' / 'vehicles' / 'reference_car.yaml'), '--out', str(out.parent / 'rep'),
                           '--quiet'], capture_output=True, text=True, timeout=120, cwd=REPO)

@@ -15,7 +15,7 @@ thesis's Fig. 3.1 applies a step in requested torque.
 
 :func:`check_drivable` refuses a profile whose planned speed takes the
 engine out of :data:`ENGINE_RPM_RANGE` in the vehicle's gear (a tip-in held
-for a minute is no drive: 33 000 rpm in first gear; a tip-out held past
+for a minute is no drive: 32 000 rpm in first gear; a tip-out held past
 14 s runs the car backwards on engine braking).
 """
 from __future__ import annotations
@@ -203,28 +203,22 @@ def check_drivable(profile: DriverProfile, vehicle: Vehicle,
     """
     rpm_per_ms = vehicle.i / vehicle.r_wheel * 60.0 / (2.0 * math.pi)      # engine rpm per m/s
     lo, hi = rpm_range[0] / rpm_per_ms, rpm_range[1] / rpm_per_ms          # m/s
-    t_out = None
-    v = profile.v0
-    if not lo <= v <= hi:
-        t_out = 0.0
-    else:
-        starts = list(profile.times) + [math.inf]
-        for k, a in enumerate(profile.accels):
-            t_a, t_b = starts[k], min(starts[k + 1], profile.duration)
-            if t_a >= profile.duration:
-                break
-            v_b = v + a * (t_b - t_a)
-            if v_b > hi or v_b < lo:
-                t_out = t_a + ((hi if v_b > hi else lo) - v) / a
-                break
-            v = v_b
-    if t_out is None:
+    # v_plan is piecewise linear: its extremes are at the segment starts within the profile and its end
+    starts = np.asarray(profile.times, dtype=float)
+    t = np.append(starts[starts < profile.duration], profile.duration)
+    a = np.asarray(profile.accels[:len(t) - 1], dtype=float)
+    v = profile.v0 + np.concatenate(([0.0], np.cumsum(a * np.diff(t))))
+    outside = np.flatnonzero((v < lo) | (v > hi))
+    if not len(outside):
         return
-    v_out = profile.v_plan(t_out)
-    where = (f'starts at {profile.v0:g} m/s' if t_out == 0.0 else
-             f'{"exceeds" if v_out >= hi else "falls below"} {v_out:.1f} m/s at {t_out:.1f} s')
-    hint = ('give a start speed inside the range' if t_out == 0.0 else
-            f'at most {math.floor(t_out * 10) / 10:.1f} s of it')
+    k = int(outside[0])
+    edge = hi if v[k] > hi else lo
+    if k == 0:
+        where, hint = f'starts at {profile.v0:g} m/s', 'give a start speed inside the range'
+    else:
+        t_out = t[k - 1] + (edge - v[k - 1]) / a[k - 1]
+        where = f'{"exceeds" if edge == hi else "falls below"} {edge:.1f} m/s at {t_out:.1f} s'
+        hint = f'at most {math.floor(t_out * 10) / 10:.1f} s of it'
     if profile.name in ('tip_in', 'tip_out'):
         hint += ('; a tip-in or tip-out is a manoeuvre of a few seconds, the estimation_drive scenario keeps '
                  '3-10 m/s for any length')

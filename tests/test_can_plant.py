@@ -296,10 +296,14 @@ def _cli(*args, cwd=None):
 
 
 def test_cli_warns_that_a_run_without_a_driver_stops_the_car():
-    """No --scenario and nobody sending requests: the held engine braking stops the car after ~10 s."""
+    """No --scenario and nobody sending requests: the held engine braking (-0.5 m/s^2 from 5 m/s) takes the
+    engine below 300 rpm (0.864 m/s) at (5 - 0.864) / 0.5 = 8.27 s."""
     res = _cli('--interface', 'virtual', '--channel', f'nd-{uuid.uuid4().hex[:8]}', '--seconds', '12', '--fast')
     assert res.returncode == 0, res.stderr
     assert 'warning: no --scenario' in res.stderr and '-19.4 Nm of engine braking' in res.stderr
+    assert 'falls below 0.9 m/s at 8.3 s' in res.stderr
+    res = _cli('--interface', 'virtual', '--channel', f'nd-{uuid.uuid4().hex[:8]}', '--seconds', '8', '--fast')
+    assert res.returncode == 0 and 'warning' not in res.stderr, res.stderr
     res = _cli('--interface', 'virtual', '--channel', f'nd-{uuid.uuid4().hex[:8]}', '--seconds', '12', '--fast',
                '--scenario', 'estimation_drive')
     assert res.returncode == 0 and 'warning' not in res.stderr, res.stderr

@@ -80,7 +80,7 @@ from backlash_common.timing import Stats  # noqa: E402
 from backlash_common.vehicle import Vehicle  # noqa: E402
 
 from .plant import NS, PlantConfig  # noqa: E402
-from .scenarios import DriverProfile  # noqa: E402
+from .scenarios import DriverProfile, check_drivable  # noqa: E402
 from .sensors import EcsConfig, ToothWheelConfig  # noqa: E402
 from .scenarios import OpenLoopTorque  # noqa: E402
 from .simulate import Simulator  # noqa: E402
@@ -158,6 +158,7 @@ class CanPlant:
             raise ValueError(f'request_timeout must be a number >= 0 s, got {request_timeout!r}')
         self.bus = bus
         self.vehicle = vehicle
+        self.v0, self.a0 = v0, a0           # the initial steady state (m/s, m/s^2)
         self.sim = Simulator(vehicle, plant_config, engine_sensor, wheel_sensor, ecs, v0=v0, a0=a0, seed=seed,
                              record=False)
         self.step_ns = self.sim.plant.step_ns
@@ -426,11 +427,6 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-#: seconds after which the car of a run without a driver (no --scenario) and without requests stands still:
-#: the initial state's engine braking, -0.5 m/s^2 from 5 m/s (CanPlant's v0, a0)
-NO_DRIVER_STOP_S = 10.0
-
-
 def drive_plant(bus: can.BusABC, seconds: float, *, scenario: Optional[str] = None, seed: int = 0,
                 vehicle: Optional[Vehicle] = None, alpha: Optional[float] = None, engine_tooth_error: float = 0.0,
                 wheel_tooth_error: float = 0.0, ecu_offset_us: Optional[int] = None, ecu_drift_ppm: float = 0.0,
@@ -461,7 +457,7 @@ def drive_plant(bus: can.BusABC, seconds: float, *, scenario: Optional[str] = No
     """
     import random
     from backlash_common.vehicle import load_vehicle, reference_vehicle_path
-    from .scenarios import check_drivable, make_profile
+    from .scenarios import make_profile
     vehicle = vehicle if vehicle is not None else load_vehicle(reference_vehicle_path())
     if alpha is not None:
         vehicle = vehicle.replace(alpha=alpha)
@@ -498,14 +494,18 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                                     wheel_tooth_error=args.wheel_tooth_error, ecu_offset_us=args.ecu_offset_us,
                                     ecu_drift_ppm=args.ecu_drift_ppm, record_truth=args.out is not None,
                                     request_timeout=args.request_timeout)
-        if args.scenario is None and args.seconds > NO_DRIVER_STOP_S:
-            # no driver: nothing but a controller's TORQUE_REQUEST changes the torque, and the held
-            # engine braking stops the car and then turns the engine backwards (no clutch, no stall)
-            print(f'can_plant: warning: no --scenario, so no driver and no DRIVER_PEDAL frames: until a '
-                  f'TORQUE_REQUEST comes the ECS holds the initial request, '
-                  f'{plant.sim.plant.u_request:.1f} Nm of engine braking, which stops the car after about '
-                  f'{NO_DRIVER_STOP_S:g} s (then it would roll backwards); give --scenario estimation_drive for a '
-                  'drive', file=sys.stderr, flush=True)
+        if args.scenario is None:
+            # no driver: nothing but a controller's TORQUE_REQUEST changes the torque, so the drive is the
+            # initial steady state's acceleration held (engine braking: the car stops, then rolls backwards)
+            held = DriverProfile('without a driver (the initial request held)', (0.0,), (plant.a0,), plant.v0,
+                                 args.seconds)
+            try:
+                check_drivable(held, vehicle)
+            except ValueError as exc:
+                print(f'can_plant: warning: no --scenario, so no driver and no DRIVER_PEDAL frames: until a '
+                      f'TORQUE_REQUEST comes the ECS holds the initial request, {plant.sim.plant.u_request:.1f} Nm '
+                      f'of engine braking: {exc}; give --scenario estimation_drive for a drive',
+                      file=sys.stderr, flush=True)
         print(f'can_plant: running {args.seconds:g} s on {args.interface}:{args.channel} '
               f'({"as fast as possible" if args.fast else f"real time x{args.factor:g}"}), ECU timer offset '
               f'{offset} us, drift {args.ecu_drift_ppm:g} ppm', file=sys.stderr, flush=True)

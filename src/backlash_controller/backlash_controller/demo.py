@@ -60,8 +60,6 @@ from .report import fmt  # noqa: E402
 
 __all__ = ['main', 'manoeuvre_table']
 
-_MODE_CONTACT = 0     # backlash_msgs/PowertrainStates.MODE_CONTACT
-
 #: option ranges (argparse types; ``.text`` is the range for the help)
 SECONDS = bounded_float('--seconds', 5, 3600, 's')      # a drive needs a few manoeuvres; <= 1 h
 ALPHA = bounded_float('--alpha', 0, 0.5, 'rad', lo_open=True)   # 17 x the reference car's 0.029
@@ -153,10 +151,11 @@ def with_recorder(config: str, overrides: dict) -> dict:
 
 def manoeuvre_table(truth: dict, profile, status: list, size: list, state: list, i_gear: float) -> list[dict]:
     """One row per manoeuvre: control metrics, alpha_hat at its end, contact-time error."""
+    from backlash_msgs.msg import PowertrainStates
     from .closed_loop import drive_metrics
     size_t = np.array([s[0] for s in size]) if size else np.zeros(0)
     size_a = np.array([s[2] for s in size]) if size else np.zeros(0)
-    sw = (contact_switches([s[0] for s in state], np.asarray([s[3] for s in state]) == _MODE_CONTACT)
+    sw = (contact_switches([s[0] for s in state], np.asarray([s[3] for s in state]) == PowertrainStates.MODE_CONTACT)
           if state else np.zeros(0))
     alpha = float(truth['alpha'][0])
     st = {'t': np.array([s[0] for s in status]), 'controller': [s[1] for s in status]}

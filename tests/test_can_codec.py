@@ -260,6 +260,40 @@ def test_a_delayed_frame_is_not_a_silence(db):
     assert frame is not None and frame.resync
 
 
+def _standing_wheel(enc, dec, sends, receives):
+    """WHEEL_PULSES of a standing wheel (no new edge: the ECU time says nothing) sent at tick ``sends``
+    (ms, the AliveCounter follows the tick) and received at ``receives`` (s); the decoded frames."""
+    out = []
+    for tick, rx in zip(sends, receives):
+        out.append(dec.decode(pulse(enc, 7, 500, name='WHEEL_PULSES', alive_counter=int(tick) % 16, timestamp=rx)))
+    assert all(f is not None for f in out)
+    return out
+
+
+def test_frames_held_up_and_delivered_in_a_burst_are_not_counted_lost(db):
+    """A stalled sender (the HIL plant on a loaded machine), relay or receiver holds frames and delivers
+    them in a burst: the silence before the burst is counted lost from its length, and the frames that
+    then come faster than the cycle take it back. A bus that was gone stays counted: its frames never
+    come, the stream goes on at the cycle (jitter and all)."""
+    enc, dec = FrameEncoder(db), FrameDecoder(db)
+    rng = np.random.default_rng(4)
+    ticks = np.arange(1, 401)
+    rx = ticks * 1e-3 + rng.uniform(0, 3e-4, ticks.size)            # on time, 0-0.3 ms of bus delay
+    held = (ticks >= 101) & (ticks <= 140)                            # sent at 101-140 ms, all at 140.2 ms
+    rx[held] = 0.1402 + np.arange(held.sum()) * 2e-5
+    late = (ticks >= 201) & (ticks <= 260)                            # a lagging sender: 40 ms late at 201 ms,
+    rx[late] = ticks[late] * 1e-3 + 0.040 - (ticks[late] - 201) * 0.040 / 59   # on time again at 260 ms
+    frames = _standing_wheel(enc, dec, ticks, rx)
+    assert frames[100].resync and frames[100].lost_before == 39       # the silence, counted from its length
+    assert frames[200].resync and frames[200].lost_before == 40
+    assert dec.resyncs['WHEEL_PULSES'] == 3 and dec.lost_frames['WHEEL_PULSES'] == 0
+    # 40 frames never sent (the bus gone 401-440 ms), then on time with jitter: 40 lost, none taken back
+    ticks2 = np.arange(441, 1441)
+    _standing_wheel(enc, dec, ticks2, ticks2 * 1e-3 + rng.uniform(0, 3e-4, ticks2.size))
+    assert dec.resyncs['WHEEL_PULSES'] == 4 and dec.lost_frames['WHEEL_PULSES'] == 40
+    assert dec.accepted['WHEEL_PULSES'] == 1400 and sum(dec.counters.values()) == 0
+
+
 # --------------------------------------------------------------------------
 # Fuzz
 # --------------------------------------------------------------------------

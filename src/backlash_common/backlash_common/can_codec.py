@@ -339,6 +339,11 @@ class FrameEncoder:
 # --------------------------------------------------------------------------
 # Decoder
 # --------------------------------------------------------------------------
+#: cycles after a silence during which frames that come faster than the cycle are taken back from the
+#: frames counted lost for it (FrameDecoder._catch_up); 1000: 1 s of the 1 ms pulse frames
+CATCH_UP_CYCLES = 1000
+
+
 @dataclasses.dataclass(slots=True)
 class DecodedFrame:
     """One accepted frame (a plain slotted record: frozen would cost 0.7 us per frame).
@@ -385,7 +390,7 @@ class DecodedFrame:
 
 
 class _StreamState:
-    __slots__ = ('counter', 'edges', 'stamp', 'jumps', 'edge_time')
+    __slots__ = ('counter', 'edges', 'stamp', 'jumps', 'edge_time', 'k', 't0', 'held', 'ref', 'until')
 
     def __init__(self, counter: int, edges: int, stamp: float, edge_time: int = 0):
         self.counter = counter
@@ -393,6 +398,14 @@ class _StreamState:
         self.stamp = stamp
         self.jumps = 0
         self.edge_time = edge_time
+        # the catch-up after silences (FrameDecoder._catch_up): send ticks counted since the reference
+        # (silences as counted lost), its receive time, frames counted lost that a catch-up may still
+        # take back, the ticks' lead over the receive time before the silences, the end of the watch (s)
+        self.k = 0
+        self.t0 = stamp
+        self.held = 0
+        self.ref = 0.0
+        self.until = 0.0
 
 
 class FrameDecoder:
@@ -440,7 +453,10 @@ class FrameDecoder:
     never moves the reference, so it is also counted as lost by the next
     accepted frame: ``lost_frames`` counts the frames missing from the
     accepted stream, whatever the cause. A stream whose counter restarted
-    elsewhere re-enters the window within 8 frames.
+    elsewhere re-enters the window within 8 frames. After a silence
+    (``resync_cycles``) the lost frames are estimated from its length; frames
+    that then come faster than the cycle were held up, not lost, and are taken
+    back (:meth:`_catch_up`).
     """
 
     def __init__(self, db, max_edges_per_frame: Union[int, Mapping[str, int]] = DEFAULT_MAX_EDGES_PER_FRAME,
@@ -495,6 +511,25 @@ class FrameDecoder:
         dt_us = (edge_time - state.edge_time) & 0xFFFFFFFF
         return dt_us <= cycles * frame.cycle_s * 1e6   # the ECU's timer went on by no more than the silence
 
+    def _catch_up(self, frame, state: _StreamState, stamp: float) -> None:
+        """After silences counted lost: frames that come faster than the cycle were held up, not lost.
+
+        A silence's frames are counted lost from its length (as the counter allows). A stalled sender,
+        relay or receiver then delivers what it held in a burst: the counted send ticks run ahead of
+        the receive time by more than they did before the silence, and each tick of that lead takes
+        back a frame from ``lost_frames`` (at most those counted for the silences), while within
+        :data:`CATCH_UP_CYCLES` cycles of the latest silence. (A HIL run on a loaded machine: every
+        frame on the bus, 131 silences of 17-59 ms in the wheel stream, and 4995 frames counted lost.)
+        """
+        if stamp > state.until:
+            state.held = 0                   # the watch is over: what is left was lost
+            return
+        back = min(round(state.k - (stamp - state.t0) / frame.cycle_s - state.ref), state.held)
+        if back > 0:
+            state.held -= back
+            state.ref += back
+            self.lost_frames[frame.name] -= back
+
     def _reject(self, reason: str) -> None:
         self.counters[reason] += 1
 
@@ -536,11 +571,12 @@ class FrameDecoder:
         lost = 0
         resync = state is None
         known = not resync
+        silence = False
         if state is not None and frame.cycle_s is not None and \
                 stamp - state.stamp > self._resync_cycles * frame.cycle_s and \
                 not (frame.pulse and self._delayed(state, edges, edge_time, frame.cycle_s)):
             lost = max(0, round((stamp - state.stamp) / frame.cycle_s) - 1)
-            resync = True
+            resync = silence = True
             known = frame.pulse and self._count_goes_on(frame, state, edges, edge_time, stamp)
         if not resync:
             step = (counter - state.counter) & _COUNTER_MASK
@@ -557,13 +593,26 @@ class FrameDecoder:
                 known = False
         if resync:
             self.resyncs[frame.name] += 1
-            self._state[frame.frame_id] = _StreamState(counter, edges, stamp, edge_time)
+            if silence:
+                cycle = frame.cycle_s
+                if not state.held:           # the lead before the silence (a lagging sender's, if it lags)
+                    state.ref = state.k - (state.stamp - state.t0) / cycle
+                state.held += lost
+                state.until = stamp + CATCH_UP_CYCLES * cycle
+                state.k += lost + 1
+                state.counter, state.edges, state.stamp, state.jumps, state.edge_time = \
+                    counter, edges, stamp, 0, edge_time
+            else:
+                self._state[frame.frame_id] = _StreamState(counter, edges, stamp, edge_time)
         else:
             state.counter = counter
             state.edges = edges
             state.stamp = stamp
             state.jumps = 0
             state.edge_time = edge_time
+            state.k += lost + 1
+            if state.held:
+                self._catch_up(frame, state, stamp)
         self.lost_frames[frame.name] += lost
         self.accepted[frame.name] += 1
         values = {}

@@ -473,6 +473,40 @@ def test_a_burst_of_held_frames_keeps_the_horizon_at_their_send_ticks(db):
     assert np.all(np.diff(edges) > 0)
 
 
+def test_held_frames_of_a_slow_wheel_keep_the_horizon_at_their_send_ticks(db):
+    """A slow wheel (an edge every 9 ms) and a 30 ms stall of the vehicle side: the frames without a
+    new edge come in the burst, the ECS frames cut batches inside it. The horizon is the counted send
+    tick of the batch's last frame; whole counter periods from the receive time step (before) put
+    it 16-32 ms ahead, and the next edges of the burst were moved after it (a loaded HIL run: 204 of
+    1759 wheel edges, up to 50 ms, and the bag's replay gave 0 rad for 0.029)."""
+    enc = FrameEncoder(db)
+    core = CanBridgeCore(db, default_vehicle(), now_ns=lambda: 0, batch_frames=10)
+    sent = {}                                          # batch -> the send tick of its last pulse frame (ns)
+    count, edge_us, last_tick = 0, 0, 0
+    for ms in range(1, 1001):
+        if ms % 9 == 0:
+            count, edge_us = count + 1, 1000 * ms - 100
+        t_rx = 0.5253 + (ms - 496) * 1e-5 if 496 <= ms <= 525 else ms * 1e-3 + 0.0002
+        core.on_message_received(_pulse(enc, 'WHEEL_PULSES', count, edge_us, t_rx))
+        last_tick = ms
+        if ms % 10 == 0:
+            core.on_message_received(enc.encode('ECS_TORQUE', {'TorqueRequest': 1.0, 'EngineTorque': 2.0},
+                                                timestamp=t_rx + 1e-6))
+            sent[len(sent)] = last_tick * 1_000_000
+    batches = core.take_batches('wheel')
+    v, _ = core.health()
+    assert v['edges_behind_horizon_wheel'] == 0 and v['stream_resyncs_wheel'] == 0
+    assert len(batches) == 100
+    heads = np.array([b.stamp_ns for b in batches])
+    ticks = np.array([sent[i] for i in range(100)])
+    # never past the send tick of the batch's last frame (the bus delay of the grid, 0.2 ms, on top)
+    assert np.all(heads <= ticks + 250_000), (heads - ticks)[heads > ticks + 250_000]
+    assert np.all(heads[10:] >= ticks[10:] - 1_000_000)                 # and not behind it either, settled
+    edges = np.array([e.stamp_ns for b in batches for e in b.edges])
+    assert np.all(np.diff(edges) > 0) and len(edges) == 111
+    assert np.all(np.abs(edges - (np.arange(1, 112) * 9_000_000 - 100_000)) < 400_000)
+
+
 def _timed(core, frames) -> float:
     t0 = time.perf_counter()
     for msg in frames:

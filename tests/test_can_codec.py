@@ -483,10 +483,16 @@ def test_sensor_timer_tick_of_a_frame_after_the_latest_sample():
     # frames of a burst (held 5 ms, received within 0.1 ms) keep their counter steps
     ticks = [timer.tick_ns((2999 + j) % 16, last + 5_000_000 + 10_000 * j) for j in range(1, 12)]
     assert np.allclose(np.diff(ticks), 1_000_000, atol=1_000)
-    assert SensorTimer().tick_ns(0, r0) is None
+    # counted ticks (a receiver that counts the frames since the sample): exact, whatever the receive times
+    assert timer.tick_index == 2999
+    assert timer.tick_time_ns(2999 + 40) == pytest.approx(last + 40_000_000, abs=20_000)
+    assert timer.tick_time_ns(2999 + 40) == timer.tick_ns((2999 + 40) % 16, last + 40_000_000)
+    assert SensorTimer().tick_ns(0, r0) is None and SensorTimer().tick_index is None
     untimed = SensorTimer()
     untimed.update(1000, r0)
-    assert untimed.tick_ns(0, r0) is None                   # no counters given: no tick model
+    assert untimed.tick_ns(0, r0) is None and untimed.tick_index is None   # no counters given: no tick model
+    with pytest.raises(RuntimeError, match='no tick model'):
+        untimed.tick_time_ns(0)
 
 
 def test_sensor_timer_restarts_when_the_ecu_timer_jumps():

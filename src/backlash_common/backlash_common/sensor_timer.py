@@ -388,9 +388,29 @@ class SensorTimer:
         mod = self._counter_mod
         dc = (int(counter) - self._c) % mod
         steps = (int(receive_ns) - self._r) / self._tick
-        k = dc + mod * max(0, round((steps - dc) / mod))
-        m = float(self._m + k)
-        return round(self._r0 + m * self._tick + self._grid(m))
+        return self.tick_time_ns(self._m + dc + mod * max(0, round((steps - dc) / mod)))
+
+    @property
+    def tick_index(self) -> Optional[int]:
+        """Tick index of the latest sample's frame (-, 0 at the (re)start's reference); None without the
+        tick model or a sample. A receiver that counts the frames after it (their AliveCounter steps)
+        knows a later frame's index exactly, held up or not: :meth:`tick_time_ns` gives its send tick."""
+        if self._tick is None or self._last_raw is None:
+            return None
+        return self._m
+
+    def tick_time_ns(self, m: int) -> int:
+        """Receiver-clock time (ns) of send tick ``m`` (:attr:`tick_index` counting); tick model only.
+
+        Raises
+        ------
+        RuntimeError
+            No tick model or no sample yet.
+        """
+        if self._tick is None or self._last_raw is None:
+            raise RuntimeError('SensorTimer: no tick model or no sample yet')
+        x = float(m)
+        return round(self._r0 + x * self._tick + self._grid(x))
 
     def to_receiver_ns(self, ecu_us: int) -> int:
         """Receiver-clock time (ns) of an ECU timer value (raw, wrapping; near the latest sample's).

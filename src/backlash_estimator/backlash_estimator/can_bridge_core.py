@@ -234,6 +234,11 @@ class _PulseChain:
         self.last_frame_ns = -1                    # receive time of the latest accepted frame (ns)
         self.last_counter = 0                      # its AliveCounter
         self.edges_behind_horizon = 0              # edges stamped before a published horizon: moved after it
+        # the send tick of the latest frame, counted (cut): the timer's tick index of this stream's latest
+        # sample, the send ticks since (the frames' AliveCounter steps) and the timer's restarts then
+        self.sample_tick: Optional[int] = None
+        self.ticks_since = 0
+        self.sample_resets = 0
 
     def reset(self) -> None:
         self.decoder.reset()
@@ -243,9 +248,21 @@ class _PulseChain:
 
     def feed(self, frame: DecodedFrame) -> bool:
         """One accepted frame of this sensor; True when something was queued (edges, or a batch)."""
-        queued = self._decode(frame)
         if not self.batch_frames:
-            return queued
+            return self._decode(frame)
+        stream = self.stream
+        events = stream.events
+        self._decode(frame)
+        if stream.events != events:             # a new edge time: the timer has this frame's tick
+            timer = stream.timer
+            self.sample_tick, self.ticks_since, self.sample_resets = timer.tick_index, 0, timer.resets
+        elif frame.resync:
+            # after a silence (or an edge-count reference) the counter step is all that is known: the
+            # fewest ticks it allows (never a horizon past the true send tick; frames held up and
+            # delivered in a burst are in sequence, their receive times say nothing)
+            self.ticks_since += (frame.alive_counter - self.last_counter) % 16 or 16
+        else:
+            self.ticks_since += 1 + frame.lost_before
         self.frames += 1
         self.last_frame_ns = frame.timestamp_ns
         self.last_counter = frame.alive_counter
@@ -258,20 +275,30 @@ class _PulseChain:
         """Close the open batch (if it has frames) and queue it; True if one was queued.
 
         Its stamp, the horizon up to which its edges are complete: the send tick of its last frame on
-        the receive clock (:meth:`SensorTimer.tick_ns`: a frame without a new edge says there was
-        none up to then, so a slow or standing wheel's horizon moves on with its frames; frames held
-        up and delivered in a burst keep the ticks the ECU sent them at), at most the last frame's
-        receive time ``r``, never before the stream's latest edge nor the previous batch's; ``r`` while
-        the stream has had no edge (its timer no sample). (``r`` minus a 5 ms margin broke on a burst:
-        after a 58 ms stall of the vehicle side every edge of the held frames lay before it, 837 were
-        moved, and the size estimate drifted from 0.028 to 0.0155 rad.)
+        the receive clock (a frame without a new edge says there was none up to then, so a slow or
+        standing wheel's horizon moves on with its frames), at most the last frame's receive time
+        ``r``, never before the stream's latest edge nor the previous batch's; ``r`` while the stream
+        has had no edge (its timer no sample). The tick is counted, not guessed: the tick index of the
+        stream's latest sample (:attr:`SensorTimer.tick_index`) plus the AliveCounter steps of the
+        frames since (lost frames included; across a silence the fewest ticks the counter allows), so
+        frames held up and delivered in a burst keep the ticks the ECU sent them at. (``r`` minus a
+        5 ms margin broke on a burst: after a 58 ms stall of the vehicle side every edge of the held
+        frames lay before it, 837 were moved, and the size estimate drifted from 0.028 to 0.0155 rad.
+        Whole counter periods from the receive time step, :meth:`SensorTimer.tick_ns`, broke on a
+        slow wheel's held frames without edges: a HIL run on a loaded machine moved 204 of 1759 wheel
+        edges by up to 50 ms, and its bag's replay gave 0 rad for 0.029.)
         """
         if not self.frames:
             return False
         r = self.last_frame_ns
         horizon = r
         if self.last_stamp is not None:      # an edge came: the timer has a sample (and its tick model)
-            horizon = min(r, max(self.stream.timer.tick_ns(self.last_counter, r), self.last_stamp))
+            timer = self.stream.timer
+            if self.sample_tick is not None and timer.resets == self.sample_resets:
+                tick = timer.tick_time_ns(self.sample_tick + self.ticks_since)
+            else:                            # a shared timer restarted by another stream: from the receive time
+                tick = timer.tick_ns(self.last_counter, r)
+            horizon = min(r, max(tick, self.last_stamp))
         horizon = max(horizon, self.batch_stamp + 1)
         self.batch_stamp = horizon
         self.queue.put(PulseBatch(horizon, self.pending, self.stream.edges, self.frames))

@@ -25,3 +25,4 @@
     reconnect_max: 5.0          # s, longest wait (doubled per failed attempt up to this)
     pulse_batch_frames: 10      # pulse frames (1 ms) per PulseEvents message at most
     batch_on_ecs: true          # an ECS_TORQUE frame closes the pulse batches first (pulses before each tick)
+    timer_max_drift_ppm: 500.0  # ppm, the steepest ECU-timer drift the mapping fits (steeper: a sender falling behind)

@@ -466,6 +466,37 @@ def test_sensor_timer_tick_model_survives_receiver_stalls():
     assert timer.resets == 0
 
 
+def test_sensor_timer_does_not_take_a_sender_falling_behind_for_a_drift():
+    """A sender that falls 60 ms behind over 1 s, stays there for 1 s, then catches up in a burst (the
+    HIL plant on a loaded machine; three times in 8 s): a free fit takes the ramps for a clock running
+    6 % slow and maps the edges up to 112 ms off; with the drift bounded (500 ppm) the mapping stays
+    on the on-time frames, within 1.6 ms (measured)."""
+    counts, raw_us, recv_ns, true_ns, alive = simulate(8.0, drift=30e-6, rate=800.0, counters=True)
+    t = (recv_ns - recv_ns[0]) * 1e-9
+    lag = np.zeros_like(t)
+    for start in (0.5, 3.0, 5.5):
+        ramp = (t >= start) & (t < start + 1.0)
+        lag[ramp] = (t[ramp] - start) * 0.060
+        lag[(t >= start + 1.0) & (t < start + 2.0)] = 0.060
+    recv = recv_ns + np.round(lag * 1e9).astype(np.int64)
+    new = np.flatnonzero(np.concatenate([[True], np.diff(counts) != 0]))
+    worst = {}
+    for max_drift in (0.1, None):
+        timer = SensorTimer(min_delay_ns=230_000) if max_drift is None else \
+            SensorTimer(min_delay_ns=230_000, max_drift=max_drift)
+        errors = []
+        for k in new:
+            timer.update(int(raw_us[k]), int(recv[k]), int(alive[k]))
+            errors.append(timer.to_receiver_ns(int(raw_us[k])) - int(true_ns[k]))
+        worst[max_drift] = np.abs(np.array(errors))[t[new] >= 1.0].max() / 1e6
+        assert abs(timer.drift) < 100e-6                   # 30 ppm true: the lag is no drift at the end
+    print(f'\nsender falling behind: |error| max {worst[0.1]:.1f} ms (free fit), {worst[None]:.2f} ms (bounded)')
+    assert worst[0.1] > 50.0 and worst[None] < 3.0
+    for bad in (0.0, -1e-4, 0.2):
+        with pytest.raises(ValueError, match='max_drift'):
+            SensorTimer(max_drift=bad)
+
+
 def test_sensor_timer_tick_of_a_frame_after_the_latest_sample():
     """tick_ns: the send tick of a later frame from its AliveCounter step, whole counter periods from
     its receive time step; a burst of held frames keeps its ticks; None without the tick model."""

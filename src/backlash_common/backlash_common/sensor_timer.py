@@ -11,7 +11,12 @@ from __future__ import annotations
 import math
 from typing import Optional, Sequence
 
-__all__ = ['SensorTimer']
+__all__ = ['MAX_DRIFT', 'SensorTimer']
+
+#: largest rate difference of an ECU timer against the receiver's clock the mapping believes (-): 500
+#: ppm, past two crystals' tolerances (about 100 ppm each, temperature and ageing included); a steeper
+#: fitted slope is a sender falling behind, not a clock
+MAX_DRIFT = 5e-4
 
 
 def _turn(p: tuple, q: tuple, r: tuple) -> float:
@@ -45,11 +50,13 @@ class _Envelope:
     has left, each refit rebuilds the hull from all of them, as the chain would.
     """
 
-    __slots__ = ('_window', '_windows', '_pts', '_hull', '_sum_x', '_unordered', 'a', 'b', '_start', '_min')
+    __slots__ = ('_window', '_windows', '_pts', '_hull', '_sum_x', '_unordered', 'a', 'b', '_start', '_min',
+                 '_max_b')
 
-    def __init__(self, window: float, windows: int):
+    def __init__(self, window: float, windows: int, max_slope: float = math.inf):
         self._window = float(window)
         self._windows = max(1, int(windows))
+        self._max_b = float(max_slope)  # |b| at most this: the physical drift bound (the LP optimum under it)
         self._pts: list = []            # the kept minima, oldest first
         self._hull: list = []           # indexes into _pts of their lower hull
         self._sum_x = 0.0
@@ -120,7 +127,7 @@ class _Envelope:
                 if q[0] >= mean_x:
                     break
             if q[0] > p[0]:
-                self.b = (q[1] - p[1]) / (q[0] - p[0])
+                self.b = max(-self._max_b, min(self._max_b, (q[1] - p[1]) / (q[0] - p[0])))
         b = self.b
         # the lowest point under slope b is a vertex of the lower hull (of all of them if unordered)
         self.a = min(p[1] - b * p[0] for p in (hull if points is None else points))
@@ -194,12 +201,18 @@ class SensorTimer:
         Width of the frame counter, tick model. Default 4 (AliveCounter).
     ready_samples, ready_ns, ready_s : optional
         :attr:`ready` thresholds. Defaults 50 samples, 20 us, 2 s.
+    max_drift : float, optional
+        Largest rate difference of the two clocks (-), within (0, 0.1]: the fitted drift of the edges
+        and of the send tick grid stays within it. Default :data:`MAX_DRIFT` (500 ppm). A sender whose
+        frames fall behind (a loaded HIL plant, its lag growing tens of ms a second) looks like a clock
+        running slow by percents to a free fit: the grid's slope came out at 52 us per 1 ms tick, its
+        line 30 ms past the frames' send ticks, and 600 engine edges were moved behind batch horizons.
     """
 
     def __init__(self, window_s: float = 0.05, windows: int = 400, min_delay_ns: int = 0,
                  reset_ns: int = 200_000_000, reset_samples: int = 20, wrap_bits: int = 32,
                  tick_ns: int = 1_000_000, counter_bits: int = 4, ready_samples: int = 50,
-                 ready_ns: int = 20_000, ready_s: float = 2.0):
+                 ready_ns: int = 20_000, ready_s: float = 2.0, max_drift: float = MAX_DRIFT):
         self._window_us = float(window_s) * 1e6
         self._windows = int(windows)
         self._min_delay = int(min_delay_ns)
@@ -211,6 +224,9 @@ class SensorTimer:
         if self._tick_ns <= 0:
             raise ValueError(f'SensorTimer: tick_ns must be > 0, got {tick_ns!r}')
         self._counter_mod = 1 << int(counter_bits)
+        self._max_drift = float(max_drift)
+        if not 0.0 < self._max_drift <= 0.1:
+            raise ValueError(f'SensorTimer: max_drift must be within (0, 0.1], got {max_drift!r}')
         self._ready_samples = int(ready_samples)
         self._ready_ns = float(ready_ns)
         self._ready_us = float(ready_s) * 1e6
@@ -235,11 +251,14 @@ class SensorTimer:
         self._r = 0
         self._e = 0
         # lines in x = e - e0 (us), y = d - d0 (ns): the lower edge of d, and (tick mode) the lower edge of -d
-        self._low = _Envelope(self._window_us, self._windows)
+        # the offset line's and the grid's slopes within the drift bound: ns per us, ns per tick (the upper
+        # edge's slope is no drift: it converges slowly, from the delays' maxima, 1 % at 0.5 s)
+        self._low = _Envelope(self._window_us, self._windows, 1000.0 * self._max_drift)
         self._up = _Envelope(self._window_us, self._windows)
         # tick mode: receive time - r0 - m * tick_ns over the tick index m (the send tick grid plus the
         # shortest bus delay)
-        self._grid = _Envelope(self._window_us * 1000.0 / self._tick_ns, self._windows)
+        self._grid = _Envelope(self._window_us * 1000.0 / self._tick_ns, self._windows,
+                               self._tick_ns * self._max_drift)
 
     @property
     def ready(self) -> bool:

@@ -146,6 +146,7 @@ from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackRet
 from rclpy.parameter import Parameter  # noqa: E402
 
 from backlash_common.can_codec import default_dbc_path, load_dbc  # noqa: E402
+from backlash_common.sensor_timer import MAX_DRIFT  # noqa: E402
 from backlash_common.ros import (COMMAND_QOS, DIAG_QOS, GC_WATCH, POSITIVE, ParameterError, declare,  # noqa: E402
                                  diag_array, diag_status, run_node)
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
@@ -325,6 +326,7 @@ class CanBridgeNode(LifecycleNode):
         self.p_rmin, self.p_rmax = float(g('reconnect_min').value), float(g('reconnect_max').value)
         self.p_batch = g('pulse_batch_frames').value
         self.p_batch_ecs = g('batch_on_ecs').value
+        self.p_drift = float(g('timer_max_drift_ppm').value)
         if self.p_rmax < self.p_rmin:
             raise ParameterError(f"parameter 'reconnect_max' ({self.p_rmax:g} s) must be >= reconnect_min "
                                  f'({self.p_rmin:g} s)')
@@ -358,6 +360,7 @@ class CanBridgeNode(LifecycleNode):
             self.core = CanBridgeCore(db, self.vehicle, now_ns=time.time_ns, stale_after=self.p_stale,
                                       batch_frames=self.p_batch, batch_on_ecs=self.p_batch_ecs,
                                       receive_stamps=self.p_stamps,
+                                      timer_options={'max_drift': self.p_drift * 1e-6},
                                       on_output=self.io.on_output)
         except Exception as exc:  # noqa: BLE001 - a bad parameter, DBC or vehicle file (ValueError, OSError, ...)
             self.last_failure = str(exc) if isinstance(exc, (ValueError, OSError)) else f'{type(exc).__name__}: {exc}'
@@ -561,6 +564,10 @@ def _declare_parameters(node: CanBridgeNode) -> None:
     node.p_batch_ecs = declare(node, 'batch_on_ecs', True, 'an ECS_TORQUE frame also closes the open pulse '
                                'batches, published before its sample (the pulses up to each control tick come '
                                'before the tick)' + at_configure)
+    node.p_drift = declare(node, 'timer_max_drift_ppm', MAX_DRIFT * 1e6, "largest rate difference (ppm) of a "
+                           "sensor ECU's timer against this clock that the timer mapping fits: a steeper fitted "
+                           'drift is a sender falling behind, not a clock' + at_configure, *POSITIVE,
+                           lo=0.0, hi=100_000.0)
 
 
 #: the node class (for the composed mode, backlash_common.container)

@@ -184,7 +184,12 @@ def test_hil_records_the_bridge_topics_into_a_bag_that_replays(tmp_path):
     # with the frames. Not the same data: the bag holds what the live bridge made of the frames in real
     # time (on a machine too slow for the loop, late frames' edges moved past the batch horizon), the log
     # replay decodes them at leisure. Measured on the slow VM (2026-12-23): 0.0261 from the bag, 0.0292 from
-    # the log (11 %), 5 traverses each; the live graph ended at 0.0274
+    # the log (11 %), 5 traverses each; the live graph ended at 0.0274. CI on 83fdd62 (0.82 of the periods in
+    # time): 0.0047 from the bag, 0.0213 from the log -- the bridge's batch horizons ran ahead of the send
+    # ticks (a lagging plant's frames read as a slow clock; held frames' ticks guessed from receive times)
+    # and edges were moved after them by up to 64 ms. With the ticks counted and the drift bounded
+    # (2026-12-25, CPU quotas of 1.2-1.7 cores, 0.38-0.84 of the periods in time): bag / log 0.0247 / 0.0254,
+    # 0.0270 / 0.0270, 0.0296 / 0.0296, 0.0293 / 0.0299, 0.0285 / 0.0287
     def _replay(src, dst, *extra):
         r = subprocess.run([sys.executable, '-m', 'backlash_estimator.replay', str(src), '--out', str(dst),
                             '--initial-alpha', '0.0145', '--quiet', *extra], capture_output=True, text=True,
@@ -207,10 +212,14 @@ def test_hil_records_the_bridge_topics_into_a_bag_that_replays(tmp_path):
     elif from_bag['traverses_detected'] == 0 or from_log['traverses_detected'] == 0:
         pytest.skip(f'{why}, and its bag or bus log holds no traverse the estimator accepted: nothing to compare')
     else:
-        # both estimated, from a ragged drive, the bag from what the late bridge made of it live (its
-        # edges moved past batch horizons already out): no agreement to expect (seen: 0.0120 from the
-        # bag, 0.0294 from the log, 0.73 of the periods in time), a number from a working chain
-        assert 0 < a_bag < 0.5 and 0 < a_log < 0.5, (a_bag, a_log, why)
+        # both estimated, from a ragged drive (the plant's torque mixing the driver's demand with late
+        # requests): a number from a working chain, or the lower clamp that the verdict calls invalid
+        # (seen: 0 rad from the bag and 0.0087 from the log, 0.35 of the periods in time)
+        for rep, a in ((from_bag, a_bag), (from_log, a_log)):
+            assert 0 <= a < 0.5, (a_bag, a_log, why)
+            if a == 0:
+                check = next(c for c in rep['quality_checks'] if c['gate'] == 'alpha_range')
+                assert rep['quality'] == 'invalid' and check['level'] == 'invalid', (rep['quality'], check)
 
 
 def test_hil_in_one_process_on_the_virtual_bus(tmp_path):

@@ -374,9 +374,13 @@ def test_can_player_drives_the_live_bridge(hil_run, tmp_path):
             while player.poll() is None and time.monotonic() < end:
                 rclpy.spin_once(node, timeout_sec=0.05)
             assert player.returncode == 0, player.stderr.read()[-2000:]
-            quiet = time.monotonic() + 2.0
-            while time.monotonic() < quiet:
+            # until the bridge has published what it had queued: 2 s without a new sample (a bridge
+            # seconds behind the bus, on a loaded machine, still delivers), 60 s at most
+            quiet, limit, seen = time.monotonic() + 2.0, time.monotonic() + 60.0, len(ecs)
+            while time.monotonic() < min(quiet, limit):
                 rclpy.spin_once(node, timeout_sec=0.05)
+                if len(ecs) != seen:
+                    quiet, seen = time.monotonic() + 2.0, len(ecs)
         finally:
             bridge.send_signal(2)
             bridge.wait(timeout=20)

@@ -73,8 +73,10 @@ timer mapped onto that clock by a :class:`~backlash_common.sensor_timer.SensorTi
 stream (offset and drift from the lower envelope of the delays, the AliveCounter's send-tick
 model, the 32-bit wrap unwrapped): the two pulse streams carry independent stamps, a fault of
 one ECU timer stays on its stream. Offset, drift and uncertainty per stream are on
-``/diagnostics`` (``timer_*_<sensor>``); the first second of a stream is coarse (up to ~1 ms,
-``timer_ready_<sensor>`` false). Staleness is judged on the node clock at arrival (``stale_after``).
+``/diagnostics`` (``timer_*_<sensor>``); the first second of a stream is coarse (up to ~1 ms when
+its first frames come on time; as late as they came otherwise -- 43 ms on a HIL run whose plant
+started behind -- since the envelope learns the shorter delays only as they come;
+``timer_ready_<sensor>`` false). The fitted drift is bounded (``timer_max_drift_ppm``). Staleness is judged on the node clock at arrival (``stale_after``).
 
 Threads and publishing
 ----------------------

@@ -196,6 +196,48 @@ def test_the_node_path_comparison_sees_a_different_estimator(lockstep_bag):
     assert other['compared'] == same['compared'] and other['alpha_hat_max_abs_diff_rad'] > 1e-4
 
 
+class _RequestsLate:
+    """A bag reader whose torque requests come ``lag`` messages after their place in the bag: the
+    order a loaded machine's DDS delivers them in (the requests and the angles have different
+    publishers)."""
+
+    def __init__(self, reader, lag: int):
+        self.reader, self.lag, self.topics = reader, lag, reader.topics
+
+    def messages(self, topics):
+        queue = []
+        for m in self.reader.messages(topics):
+            if m.topic == 'powertrain/torque_request':
+                queue.append([self.lag, m])
+                continue
+            yield m
+            for item in queue:
+                item[0] -= 1
+            while queue and queue[0][0] <= 0:
+                yield queue.pop(0)[1]
+        yield from (m for _, m in queue)
+
+
+def test_the_node_path_does_not_depend_on_the_order_requests_and_angles_come_in(lockstep_bag):
+    """In lockstep the size estimator waits for the request each pair needs, so the order in which the
+    requests and the angle batches arrive cannot change an estimate. It did: the pair at exactly one
+    request interval plus L_e past the newest request was released before the request it takes (the
+    live graph under a 1-core quota differed from its bag's replay by 3.9e-5 rad, the replay with the
+    requests 3 and 6 messages late by 3.5e-5 and 5.0e-5)."""
+    from backlash_common.vehicle import load_vehicle, reference_vehicle_path
+    from backlash_estimator.node_path import replay_node_path
+    from backlash_estimator.params import load_estimator_config
+    bag, _ = lockstep_bag
+    sections = load_estimator_config(REPO / 'config' / 'estimator.yaml')
+    vehicle = load_vehicle(reference_vehicle_path())
+    ref = replay_node_path(open_bag(bag), vehicle, sections, 0.0145).alpha_hat
+    for lag in (1, 3, 6):
+        late = replay_node_path(_RequestsLate(open_bag(bag), lag), vehicle, sections, 0.0145).alpha_hat
+        assert np.array_equal(late['t_ns'], ref['t_ns']) and len(ref['t_ns']) > 0.9 * SECONDS * 100
+        assert np.array_equal(late['alpha_hat'], ref['alpha_hat']), \
+            (lag, np.abs(late['alpha_hat'] - ref['alpha_hat']).max())
+
+
 def _recorder(bag: Path, env: dict, flush: float, *params: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, '-m', 'backlash_estimator.nodes.bag_recorder', '--ros-args',
                              '-p', f'out:={bag}', '-p', "topics:=['powertrain/engine/torque']",

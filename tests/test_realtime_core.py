@@ -942,19 +942,22 @@ def _pairs(*ms):
 
 def test_request_horizon_holds_pairs_a_missing_request_could_change():
     """L_e = 10 ms, requests every 10 ms: with the newest request at 20 ms, a missing
-    one is stamped >= 30 ms and changes u(t - L_e) from t = 40 ms on."""
+    one is stamped >= 30 ms and changes u(t - L_e) from t = 40 ms on (40 ms included: the
+    DelayLine takes the last request at or before t - L_e). Releasing the 40 ms pair (before)
+    made a lockstep run depend on whether its request or its angles came first: a bag's
+    replay with the requests delivered 3 messages late differed by 3.5e-5 rad."""
     from backlash_estimator.align import RequestHorizon
     h = RequestHorizon(delay=0.010, timeout=0.05)
     assert h.offer(_pairs(1), now=0.0) == []           # no request yet: nothing is final
     h.request(10_000_000)
     h.request(20_000_000)
-    assert h.horizon_ns() == 40_000_000
+    assert h.horizon_ns() == 40_000_000 - 1
     assert [p[0] for p in h.release(now=0.001)] == [1_000_000]
     out = h.offer(_pairs(39, 40, 41, 42), now=0.002)
-    assert [p[0] for p in out] == [39_000_000, 40_000_000]
-    assert h.counters['waited'] == 3 and h.counters['held_max'] == 2
+    assert [p[0] for p in out] == [39_000_000]
+    assert h.counters['waited'] == 4 and h.counters['held_max'] == 3
     h.request(30_000_000)                                # the request for 30 ms arrives
-    assert [p[0] for p in h.release(now=0.003)] == [41_000_000, 42_000_000]
+    assert [p[0] for p in h.release(now=0.003)] == [40_000_000, 41_000_000, 42_000_000]
     assert h.counters['released_on_timeout'] == 0
 
 

@@ -175,8 +175,9 @@ class RequestHorizon:
     An estimator step at time t uses the request in force at t - L_e
     (:class:`~.delay.DelayLine`). With requests every ``interval`` and the
     newest one stamped s, a request not yet received is stamped s + interval
-    or later, so the pairs with t <= s + interval + L_e are final; later
-    pairs wait. Requests and angles come from different publishers: in a
+    or later, so the pairs with t < s + interval + L_e are final (the one at
+    s + interval + L_e takes the request stamped s + interval); later pairs
+    wait. Requests and angles come from different publishers: in a
     lockstep run an angle batch can be delivered before the request that
     the plant waited for (an estimator would then step on the previous
     request and can learn a wrong gap). In real time the request of a period
@@ -218,7 +219,9 @@ class RequestHorizon:
         """Last pair stamp (ns) that no missing request can change; None before any request."""
         if self.last_ns is None:
             return None
-        return self.last_ns + self.interval_ns + self.delay_ns
+        # before, not at: the pair at s + interval + L_e takes the request stamped s + interval
+        # (DelayLine: the last sample at or before t - L_e), which may not have come yet
+        return self.last_ns + self.interval_ns + self.delay_ns - 1
 
     def request(self, t_ns: int) -> None:
         """A request stamped t_ns (ns) was accepted."""

@@ -76,7 +76,8 @@ one ECU timer stays on its stream. Offset, drift and uncertainty per stream are 
 ``/diagnostics`` (``timer_*_<sensor>``); the first second of a stream is coarse (up to ~1 ms when
 its first frames come on time; as late as they came otherwise -- 43 ms on a HIL run whose plant
 started behind -- since the envelope learns the shorter delays only as they come;
-``timer_ready_<sensor>`` false). The fitted drift is bounded (``timer_max_drift_ppm``). Staleness is judged on the node clock at arrival (``stale_after``).
+``timer_ready_<sensor>`` false). The fitted drift is bounded (``timer_max_drift_ppm``). Staleness
+is judged on the node clock at arrival (``stale_after``).
 
 Threads and publishing
 ----------------------

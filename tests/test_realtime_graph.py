@@ -255,8 +255,10 @@ def _run_losing_estimators(spec: GraphSpec, log_dir):
     """One run of the lossy schedule: (watch, kills, ticks in the last 2 wall s).
 
     The schedule follows the loop, not fixed times, where a slow machine
-    needs longer: the state estimator is killed 1 s after the configured
-    law came back on the restarted size estimator (at 40 s at the latest);
+    needs longer: the size estimator is killed at 10 s if the configured law
+    has run by then, else 1 s after it first does (at 30 s at the latest); the
+    state estimator 1 s after the law came back on the restarted size
+    estimator (at 40 s at the latest);
     the engine prefilter 4 s later; the run ends 4 s after that.
     """
     node = rclpy.create_node('test_loop_watch')
@@ -286,19 +288,24 @@ def _run_losing_estimators(spec: GraphSpec, log_dir):
 
             seen = {'n': 0}
 
-            def lq_back() -> bool:
-                """The configured law ran again after the restart (the status messages read since the last call)."""
+            def lq_since(key=None) -> bool:
+                """The configured law ran (after the kill ``key``; the status messages read since the last call)."""
                 new, seen['n'] = w.status[seen['n']:], len(w.status)
-                t0 = kills['size_again'][0]
+                t0 = kills[key][0] if key else 0
                 return any(m.controller == 'lq' and not m.fallback and time_to_ns(m.header.stamp) > t0 for m in new)
 
+            # the size estimator is killed at 10 s once the law has run on the estimates, else 1 s after it
+            # first does (under a 1-core CPU quota it had not by 10 s: nothing to fall back from)
             at(10.0)
+            if not lq_since():
+                at(30.0, until=lq_since)
+                at(w.wall_t() + 1.0)
             kill('size_estimator')
             at(14.0)
             _start_again(runner, spec, 'size_estimator', tmp_path=log_dir)
             kills['size_again'] = (time.time_ns(), time.monotonic())
             # a process start took 5-10 s on a slow, loaded machine; the law needs recover_time of good inputs
-            at(40.0, until=lq_back)
+            at(40.0, until=lambda: lq_since('size_again'))
             at(w.wall_t() + 1.0)
             kill('state_estimator')
             at(w.wall_t() + 4.0)
@@ -379,9 +386,9 @@ def test_realtime_loop_falls_back_when_an_estimator_is_lost(domain, tmp_path):
     assert rows, log_tails(tmp_path, {'arbiter': 1})
     u = np.array([m.torque for m in w.requests])
     assert np.all((u >= v.u_min) & (u <= v.T_m_max)), 'every request within [u_min, T_m_max]'
-    # before the first kill the configured law runs on the estimates
+    # before the first kill the configured law ran on the estimates
     t_kill = kills['size_estimator'][0]
-    assert any(r[1] == 'lq' and not r[2] for r in rows if t_kill - 2 * 10**9 < r[0] < t_kill)
+    assert any(r[1] == 'lq' and not r[2] for r in rows if r[0] < t_kill)
     # size estimator gone: fallback within one period of the first missing estimate
     last_size = max(s for s in w.size if s <= t_kill + PERIOD_NS)
     fb = _first_fallback_after(rows, last_size)

@@ -593,25 +593,21 @@ class FrameDecoder:
                 known = False
         if resync:
             self.resyncs[frame.name] += 1
-            if silence:
-                cycle = frame.cycle_s
-                if not state.held:           # the lead before the silence (a lagging sender's, if it lags)
-                    state.ref = state.k - (state.stamp - state.t0) / cycle
-                state.held += lost
-                state.until = stamp + CATCH_UP_CYCLES * cycle
-                state.k += lost + 1
-                state.counter, state.edges, state.stamp, state.jumps, state.edge_time = \
-                    counter, edges, stamp, 0, edge_time
-            else:
-                self._state[frame.frame_id] = _StreamState(counter, edges, stamp, edge_time)
+        if resync and not silence:
+            self._state[frame.frame_id] = _StreamState(counter, edges, stamp, edge_time)
         else:
+            if silence:                      # its frames counted lost; a catch-up may take them back
+                if not state.held:           # the lead before the silence (a lagging sender's, if it lags)
+                    state.ref = state.k - (state.stamp - state.t0) / frame.cycle_s
+                state.held += lost
+                state.until = stamp + CATCH_UP_CYCLES * frame.cycle_s
             state.counter = counter
             state.edges = edges
             state.stamp = stamp
             state.jumps = 0
             state.edge_time = edge_time
             state.k += lost + 1
-            if state.held:
+            if state.held and not silence:
                 self._catch_up(frame, state, stamp)
         self.lost_frames[frame.name] += lost
         self.accepted[frame.name] += 1

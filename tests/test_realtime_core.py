@@ -556,8 +556,8 @@ def test_batcher_same_seed_same_batches():
 # ================================================================= timing: Stats, TimingLog
 def test_stats_percentiles_and_cap_keeps_newest():
     """1..100: p50 = 50.5, p99 = 99 + 0.01 = 99.01 (linear between ranks). With cap 10 and
-    1..25 added, each overflow keeps the newest cap/2 = 5: 7..11, then 13..17, 19..23, and
-    24, 25 join: 19..25 kept (p0 = 19, p50 = 22); the count and the max see all samples."""
+    1000, 2..25 added, the ring keeps the newest 10: 16..25 (p0 = 16, p50 = 20.5, oldest first);
+    the count and the max see all samples. Before the ring wraps: exactly what was added."""
     s = Stats()
     for v in range(1, 101):
         s.add(float(v))
@@ -568,9 +568,19 @@ def test_stats_percentiles_and_cap_keeps_newest():
     c.add(1000.0)
     for v in range(2, 26):
         c.add(float(v))
-    assert c.values == [float(v) for v in range(19, 26)]
-    assert c.percentile(0) == 19 and c.percentile(50) == 22
+    assert c.values == [float(v) for v in range(16, 26)]
+    assert c.percentile(0) == 16 and c.percentile(50) == 20.5
+    assert c.percentiles((0, 50, 100)) == [16.0, 20.5, 25.0]
     assert c.count == 25 and c.max == 1000.0
+    d = Stats(cap=10)
+    for v in (3.0, 1.0, 2.0):
+        d.add(v)
+    assert d.values == [3.0, 1.0, 2.0] and d.percentile(50) == 2.0
+    for v in range(4, 11):                       # exactly full: 3, 1, 2, 4..10
+        d.add(float(v))
+    assert d.values == [3.0, 1.0, 2.0] + [float(v) for v in range(4, 11)]
+    with pytest.raises(ValueError, match='cap'):
+        Stats(cap=0)
     e = Stats()
     assert math.isnan(e.percentile(50))
     es = e.summary('x')

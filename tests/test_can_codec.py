@@ -9,9 +9,9 @@ import cantools
 import numpy as np
 import pytest
 
-from backlash_common.can_codec import (PULSE_FRAMES, REJECT_REASONS, FrameDecoder, FrameEncoder, PulseFrameStream,
-                                       SensorTimer, crc8_sae_j1850, crc8_sae_j1850_bitwise, default_dbc_path,
-                                       load_dbc)
+from backlash_common.can_codec import (ALIVE_COUNTER_MODULUS, PULSE_FRAMES, REJECT_REASONS, FrameDecoder,
+                                       FrameEncoder, PulseFrameStream, SensorTimer, crc8_sae_j1850,
+                                       crc8_sae_j1850_bitwise, default_dbc_path, load_dbc)
 
 #: every frame of the DBC with a valid set of signals (extremes included)
 SAMPLES = {
@@ -53,6 +53,7 @@ def test_dbc_file_loads_with_cantools_and_holds_the_contract():
         assert msg.length == 8 and not msg.is_extended_frame and msg.comment
         counter, crc = msg.get_signal_by_name('AliveCounter'), msg.get_signal_by_name('CRC')
         assert (counter.start, counter.length, crc.start, crc.length) == (48, 4, 56, 8)
+        assert 2 ** counter.length == ALIVE_COUNTER_MODULUS        # the modulus the bridge's counters use
         for sig in msg.signals:
             assert sig.byte_order == 'little_endian' and sig.comment
     torque = raw.get_message_by_name('ECS_TORQUE').get_signal_by_name('EngineTorque')

@@ -42,7 +42,7 @@ from .sensor_timer import SensorTimer
 
 __all__ = ['crc8_sae_j1850', 'crc8_sae_j1850_bitwise', 'load_dbc', 'default_dbc_path', 'FrameEncoder',
            'FrameDecoder', 'DecodedFrame', 'SensorTimer', 'PulseFrameStream', 'PulseEvent',
-           'PULSE_FRAMES', 'REJECT_REASONS', 'DEFAULT_MAX_EDGES_PER_FRAME']
+           'PULSE_FRAMES', 'REJECT_REASONS', 'DEFAULT_MAX_EDGES_PER_FRAME', 'ALIVE_COUNTER_MODULUS']
 
 #: frames whose payload is (EdgeCount, LastEdgeTime) of a tooth wheel
 PULSE_FRAMES = ('ENGINE_PULSES', 'WHEEL_PULSES', 'WHEEL2_PULSES')
@@ -73,7 +73,9 @@ _CONTRACT = {
 }
 _OPTIONAL_FRAMES = ('WHEEL2_PULSES',)
 _FRAME_LENGTH = 8
-_COUNTER_MASK = 0x0F
+#: values of the 4-bit AliveCounter (it steps +1 mod 16 per frame of an id)
+ALIVE_COUNTER_MODULUS = 16
+_COUNTER_MASK = ALIVE_COUNTER_MODULUS - 1
 
 
 # --------------------------------------------------------------------------

@@ -107,6 +107,7 @@ from typing import Callable, Deque, Dict, List, Mapping, NamedTuple, Optional, T
 
 import can
 
+from backlash_common.can_codec import ALIVE_COUNTER_MODULUS as _ALIVE
 from backlash_common.can_codec import DecodedFrame, FrameDecoder, PulseFrameStream
 from backlash_common.sensor_timer import SensorTimer
 from backlash_common.vehicle import Vehicle
@@ -260,7 +261,7 @@ class _PulseChain:
             # after a silence (or an edge-count reference) the counter step is all that is known: the
             # fewest ticks it allows (never a horizon past the true send tick; frames held up and
             # delivered in a burst are in sequence, their receive times say nothing)
-            self.ticks_since += (frame.alive_counter - self.last_counter) % 16 or 16
+            self.ticks_since += (frame.alive_counter - self.last_counter) % _ALIVE or _ALIVE
         else:
             self.ticks_since += 1 + frame.lost_before
         self.frames += 1
@@ -520,7 +521,7 @@ class CanBridgeCore(can.Listener):
             c = alive
         else:
             c += 1 + frame.lost_before
-            c = (c + (alive - c) % 16) % _COUNTER_MOD
+            c = (c + (alive - c) % _ALIVE) % _COUNTER_MOD
         self._ecs_counter = c
         if self.batch_on_ecs:
             # the pulses up to this tick go out before it (module docstring, ``batch_on_ecs``)

@@ -313,6 +313,12 @@ def test_full_plant_tip_in_completes(name):
     assert m['rise_time'] is not None and m['rise_time'] < 0.45
     assert np.all((res.status['u'] >= V.u_min) & (res.status['u'] <= V.T_m_max))
     assert not res.status['fallback'][res.status['t'] >= res.t0].any()
+    # what the law said it ran, counted by the arbiter per period it ran: plans in both phases, then
+    # its lq (before the tip-in and after the traverse)
+    lp = res.law_periods
+    assert lp.get(f'{name}_phase1', 0) >= 3 and lp.get(f'{name}_phase2', 0) >= 3, lp
+    assert lp.get(f'{name}_lq', 0) > 0 and all(k.startswith(name + '_') for k in lp), lp
+    assert sum(lp.values()) == sum(c == name for c in res.status['controller'])    # (industrial: no status)
 
 
 def test_full_plant_tip_out_completes():

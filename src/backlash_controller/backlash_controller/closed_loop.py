@@ -82,6 +82,9 @@ class LoopResult:
         Start (s) and request (m/s^2) of the evaluated manoeuvre.
     counters : dict
         The arbiter's counters.
+    law_periods : dict
+        The arbiter's control periods per ``<law>_<status>`` of a law that reports its status (the
+        MPC laws: ``phase1``, ``phase2`` planned; ``lq``, ``backup``, ``timeout`` its back-up ran).
     """
 
     truth: dict
@@ -91,6 +94,7 @@ class LoopResult:
     t0: float
     a_ref: float
     counters: dict
+    law_periods: dict = dataclasses.field(default_factory=dict)
 
 
 def scenario_profile(scenario: str, warmup: float, v0: float = 5.0,
@@ -239,7 +243,8 @@ class ClosedLoop:
             est = {'t': e[:, 0], 'theta_d': e[:, 1], 'alpha': e[:, 2]}
         m = manoeuvre_metrics(truth, t0, a_ref, t_end, alpha=float(truth['alpha'][0]),
                               i_gear=self.sim.vehicle.i)
-        return LoopResult(truth, status, est, m, t0, a_ref, dict(self.arbiter.counters))
+        return LoopResult(truth, status, est, m, t0, a_ref, dict(self.arbiter.counters),
+                          dict(self.arbiter.law_periods))
 
 
 def _check(alpha_scale: float, noise: float) -> None:

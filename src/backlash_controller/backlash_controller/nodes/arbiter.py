@@ -39,6 +39,11 @@ one look old), non-finite values, lost messages (``seq``) -- dropped or
 counted on ``/diagnostics``; a pedal outside [0, 1] is clamped. The torque
 request always lies in [u_min, T_m_max].
 
+A law that says what ran in each period (the MPC laws: ``phase1`` and
+``phase2`` when a plan was solved, ``lq``, ``backup`` or ``timeout`` when
+their ``lq`` back-up ran) has its periods counted on ``/diagnostics`` as
+``periods_<law>_<status>``.
+
 Parameters: ``controller``, ``rate`` (must match the ECS period; 100 Hz
 default, 1 kHz with a 1 ms ECS period), the other
 :class:`~backlash_controller.arbiter.ArbiterParams`, ``params_file`` (tuned
@@ -322,6 +327,7 @@ class ArbiterNode(Node):
         for s in self.seqs.values():
             values.update(s.counters)
         values.update({f'arbiter_{k}': v for k, v in self.arbiter.counters.items()})
+        values.update({f'periods_{k}': v for k, v in self.arbiter.law_periods.items()})
         out = self.last_out
         tick = self.last_tick_ns
         if tick is not None:

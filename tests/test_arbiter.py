@@ -111,7 +111,7 @@ def test_bumpless_bound_at_every_switch():
 class Scripted:
     """A law whose outputs are given (Nm), one per period."""
 
-    name, switching, mode, params = 'scripted', False, 'contact', None
+    name, switching, mode, params, last_status = 'scripted', False, 'contact', None, None
 
     def __init__(self, outs):
         self.outs = list(outs)

@@ -76,7 +76,7 @@ class Stats:
         """The qs-th percentiles (0..100, linear between ranks) of the kept samples; NaN each if none."""
         if not self.count:
             return [math.nan for _ in qs]
-        return [float(v) for v in np.percentile(self._kept(), list(qs))]
+        return [float(v) for v in np.percentile(self._kept(), list(qs), overwrite_input=True)]   # (a copy)
 
     def percentile(self, q: float) -> float:
         """The q-th percentile (0..100) of the kept samples; NaN if none."""

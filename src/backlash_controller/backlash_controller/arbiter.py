@@ -64,7 +64,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Dict, Optional, Sequence
+from typing import Dict, Optional, Sequence, Tuple
 
 from backlash_estimator.params import ParamSpec, ValidatedParams
 from backlash_common.pedal import PedalMap
@@ -192,13 +192,17 @@ class Arbiter:
                          'invalid_inputs': 0, 'fallbacks': 0, 'law_failures': 0, 'mode_switches': 0,
                          'tip_ins': 0, 'tip_outs': 0, 'limited': 0, 'gap_timeouts': 0,
                          'inputs_gone': 0, 'implausible_alpha': 0}
-        #: control periods per ``<law>_<its last_status>`` of a law that reports one (the MPC laws:
+        #: control periods per (law, its ``last_status``) of a law that reports one (the MPC laws:
         #: ``phase1``, ``phase2``, ``lq``, ``backup``, ``timeout``): how often it planned, how often its back-up ran
-        self.law_periods: Dict[str, int] = {}
+        self.law_periods: Dict[Tuple[str, str], int] = {}
         self._mode_note = ''
         self._last_speed = 0.0
         #: run ``industrial`` before this time whatever the inputs (warm-up, commissioning) (s)
         self.force_industrial_until = -math.inf
+
+    def law_period_counts(self) -> Dict[str, int]:
+        """:attr:`law_periods` keyed ``<law>_<status>`` (``/diagnostics``, :class:`~.closed_loop.LoopResult`)."""
+        return {f'{law}_{status}': n for (law, status), n in self.law_periods.items()}
 
     def set_primary(self, name: str, params=None) -> None:
         """Make ``name`` the configured law (bumpless at the next period)."""
@@ -392,9 +396,9 @@ class Arbiter:
         # ---- the law
         x = inp if inp is not None else self._dummy(t)
         u_law = law.update(x, a_ref, demand, self.mode, self.side)
-        status = getattr(law, 'last_status', None)
+        status = law.last_status
         if status is not None:
-            key = f'{self.active}_{status}'
+            key = (self.active, status)
             self.law_periods[key] = self.law_periods.get(key, 0) + 1
         if not math.isfinite(u_law):
             self.counters['law_failures'] += 1

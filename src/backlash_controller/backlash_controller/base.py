@@ -16,6 +16,7 @@ from ``u_prev`` (bumpless transfer), used whenever the law is activated.
 from __future__ import annotations
 
 import math
+from typing import Optional
 
 from .signals import ControlInput
 
@@ -60,6 +61,9 @@ class Controller:
     name = 'base'
     switching = False  #: whether the law has a backlash-mode part (uses the mode)
     step_budget_ms = 2.0   #: CPU time budget of one update() (ms): the arbiter node's control_step budget
+    #: what ran in the last update(), for a law of several parts (the MPC laws: 'phase1', 'phase2', 'lq',
+    #: 'backup', 'timeout'); None: the law does not say (the arbiter counts the periods per status)
+    last_status: Optional[str] = None
 
     def __init__(self, vehicle, params, dt: float):
         if not (math.isfinite(dt) and dt > 0):

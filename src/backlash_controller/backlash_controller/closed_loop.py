@@ -244,7 +244,7 @@ class ClosedLoop:
         m = manoeuvre_metrics(truth, t0, a_ref, t_end, alpha=float(truth['alpha'][0]),
                               i_gear=self.sim.vehicle.i)
         return LoopResult(truth, status, est, m, t0, a_ref, dict(self.arbiter.counters),
-                          dict(self.arbiter.law_periods))
+                          self.arbiter.law_period_counts())
 
 
 def _check(alpha_scale: float, noise: float) -> None:

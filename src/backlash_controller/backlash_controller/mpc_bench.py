@@ -87,7 +87,7 @@ class StepTimer:
         def timed(law, inp, *a, **k):
             t = time.perf_counter()
             out = orig(law, inp, *a, **k)
-            rec.append((inp.t, (time.perf_counter() - t) * 1e3, getattr(law, 'last_status', '')))
+            rec.append((inp.t, (time.perf_counter() - t) * 1e3, law.last_status))
             return out
 
         cls.update = timed

@@ -107,8 +107,7 @@ from typing import Callable, Deque, Dict, List, Mapping, NamedTuple, Optional, T
 
 import can
 
-from backlash_common.can_codec import ALIVE_COUNTER_MODULUS as _ALIVE
-from backlash_common.can_codec import DecodedFrame, FrameDecoder, PulseFrameStream
+from backlash_common.can_codec import ALIVE_COUNTER_MODULUS as _ALIVE, DecodedFrame, FrameDecoder, PulseFrameStream
 from backlash_common.sensor_timer import SensorTimer
 from backlash_common.vehicle import Vehicle
 

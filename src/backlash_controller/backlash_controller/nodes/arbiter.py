@@ -327,7 +327,7 @@ class ArbiterNode(Node):
         for s in self.seqs.values():
             values.update(s.counters)
         values.update({f'arbiter_{k}': v for k, v in self.arbiter.counters.items()})
-        values.update({f'periods_{k}': v for k, v in self.arbiter.law_periods.items()})
+        values.update({f'periods_{k}': v for k, v in self.arbiter.law_period_counts().items()})
         out = self.last_out
         tick = self.last_tick_ns
         if tick is not None:

@@ -1,0 +1,459 @@
+"""Messages on the wire without rclpy's Python message classes: CDR bytes <-> light objects.
+
+Why: on the project machine, a message that an rclpy subscription turns into its Python class costs
+its subscriber process 181-207 us of CPU, taken raw (``raw=True``: the CDR bytes) 97-106 us; a
+publish of a message built with its class 188-227 us, of CDR bytes 96-110 us (four 100 Hz topics
+between two processes, the events executor; BENCHMARKS.md "Messages as CDR bytes"). In the tight loop
+rclpy's ``deserialize_message`` takes 16-27 us, the decoder here 1-4 us. The hot topics of the
+in-vehicle nodes (100 Hz each) therefore travel as CDR bytes, decoded and encoded here.
+
+:func:`codec` gives the :class:`Codec` of a message class (cached): a decoder and an encoder
+generated once from the class's field types (``SLOT_TYPES``), as rclpy's own type support is
+generated, and a light class with the same fields.
+
+- :meth:`Codec.decode` turns the bytes of a raw subscription into an instance of the light class
+  whose fields hold what rclpy's class would: ``int``, ``float``, ``bool``, ``str``, ``array.array``
+  for numeric sequences (same type codes), ``list`` of ``bool`` for ``boolean[]``, NumPy arrays for
+  fixed-size numeric arrays, nested light objects for nested messages (``header.stamp.sec``). A
+  callback written for rclpy's messages reads them unchanged.
+- :meth:`Codec.encode` turns any object with the fields (a light object, or an rclpy message) into
+  CDR bytes that rclpy's ``deserialize_message`` reads back to the same fields (tested for every
+  ``backlash_msgs`` type), which ``Publisher.publish`` sends as they are. (They differ from
+  ``serialize_message``'s only where Fast DDS leaves bytes unset: the padding, which it does not
+  zero, and a few bytes it adds at the end.)
+- :meth:`Codec.new` makes a light object with rclpy's default values.
+
+The layout is plain CDR (XCDR1), little endian, as Fast DDS writes it for ROS 2: a 4-byte
+encapsulation header (``00 01 00 00``), then each field aligned to its own size from the end of that
+header; strings as ``uint32`` length (the terminating NUL counted), bytes, NUL; sequences as a
+``uint32`` count and the elements. Supported field types: the numeric and boolean basic types,
+strings, nested messages, unbounded and bounded sequences and fixed arrays of numeric and boolean
+types (what ``backlash_msgs`` uses); a class with other fields raises ``TypeError`` in :func:`codec`.
+
+Bad input: :meth:`Codec.decode` raises :class:`WireError` (a ``ValueError``) for bytes too short,
+a foreign encapsulation (big endian, XCDR2) or a string that is not UTF-8; the nodes count it as a
+rejected message, as a failed check of a decoded one.
+"""
+from __future__ import annotations
+
+import importlib
+import struct
+from array import array
+from typing import Any, Callable, Dict, List, Optional, Tuple
+
+import numpy as np
+
+__all__ = ['Codec', 'WireError', 'codec', 'subscribe', 'ENCAPSULATION']
+
+#: the CDR_LE encapsulation header Fast DDS writes for ROS 2 messages
+ENCAPSULATION = b'\x00\x01\x00\x00'
+
+#: ROS basic type -> (struct code, size in bytes, array type code, NumPy dtype)
+_BASIC = {
+    'boolean': ('?', 1, None, np.bool_),
+    'octet': ('B', 1, 'B', np.uint8),
+    'float': ('f', 4, 'f', np.float32),
+    'double': ('d', 8, 'd', np.float64),
+    'int8': ('b', 1, 'b', np.int8),
+    'uint8': ('B', 1, 'B', np.uint8),
+    'int16': ('h', 2, 'h', np.int16),
+    'uint16': ('H', 2, 'H', np.uint16),
+    'int32': ('i', 4, 'i', np.int32),
+    'uint32': ('I', 4, 'I', np.uint32),
+    'int64': ('q', 8, 'q', np.int64),
+    'uint64': ('Q', 8, 'Q', np.uint64),
+}
+_INT_RANGE = {'int8': (-2 ** 7, 2 ** 7), 'uint8': (0, 2 ** 8), 'octet': (0, 2 ** 8), 'int16': (-2 ** 15, 2 ** 15),
+              'uint16': (0, 2 ** 16), 'int32': (-2 ** 31, 2 ** 31), 'uint32': (0, 2 ** 32),
+              'int64': (-2 ** 63, 2 ** 63), 'uint64': (0, 2 ** 64)}
+
+
+class WireError(ValueError):
+    """CDR bytes that do not decode as the message type (too short, foreign encapsulation, bad UTF-8)."""
+
+
+def _zeros(n: int) -> bytes:
+    return b'\x00' * n
+
+
+_PAD = tuple(_zeros(n) for n in range(8))
+
+
+def _seq_bytes(value, tc: str) -> bytes:
+    """The elements of a numeric sequence as little-endian bytes (array, NumPy array or any iterable)."""
+    if type(value) is array and value.typecode == tc:
+        return value.tobytes()
+    if isinstance(value, np.ndarray):
+        return np.ascontiguousarray(value, dtype=np.dtype(tc).newbyteorder('<')).tobytes()
+    return array(tc, value).tobytes()
+
+
+def _bool_bytes(value) -> bytes:
+    return bytes(1 if v else 0 for v in value)
+
+
+def _str_bytes(value: str) -> bytes:
+    s = value.encode('utf-8')
+    return struct.pack('<I', len(s) + 1) + s + b'\x00'
+
+
+class _Gen:
+    """Source lines of one decoder or encoder, with the position's alignment known statically where it is.
+
+    ``mod``/``rem``: the position relative to the end of the encapsulation header is known to be
+    ``rem`` modulo ``mod`` (``mod`` 1: nothing known).
+    """
+
+    def __init__(self, runtime_pad: str, static_pad: str, flush: Callable[['_Gen'], None]):
+        self.lines: List[str] = []
+        self.mod = 8
+        self.rem = 0
+        self.names: Dict[str, Any] = {}
+        self._n = 0
+        self._runtime_pad, self._static_pad, self._flush = runtime_pad, static_pad, flush
+        #: scalars grouped into one struct call: (expression, struct code, pad bytes before)
+        self.pending: List[Tuple[str, str, int]] = []
+
+    def flush(self) -> None:
+        """Emit the grouped scalars (one ``struct`` call)."""
+        if self.pending:
+            self._flush(self)
+            self.pending.clear()
+
+    def align(self, a: int) -> None:
+        """Emit the padding before a field of alignment ``a`` (statically if known)."""
+        pad = self.static_pad(a)
+        if pad is None:
+            self.flush()
+            self.lines.append(self._runtime_pad.format(a=a))
+            self.mod, self.rem = a, 0
+        elif pad:
+            self.flush()
+            self.lines.append(self._static_pad.format(pad=pad))
+            self.advance(pad)
+
+    def scalar(self, expr: str, typename: str) -> None:
+        """A basic-type field, grouped with its neighbours when its padding is known statically."""
+        code, size = _BASIC[typename][:2]
+        pad = self.static_pad(size)
+        if pad is None:
+            self.align(size)
+            pad = 0
+        self.pending.append((expr, code, pad))
+        self.advance(pad + size)
+
+    def struct_of_pending(self) -> Tuple[str, int]:
+        """The name of the ``struct.Struct`` of the grouped scalars (pads as ``x``) and its size."""
+        fmt = '<' + ''.join(('x' * pad) + code for _, code, pad in self.pending)
+        return self.const(struct.Struct(fmt), 'S'), struct.calcsize(fmt)
+
+    def var(self, prefix: str) -> str:
+        self._n += 1
+        return f'{prefix}{self._n}'
+
+    def const(self, value, prefix: str = 'K') -> str:
+        name = self.var('_' + prefix)
+        self.names[name] = value
+        return name
+
+    def static_pad(self, align: int) -> Optional[int]:
+        """The padding before a field of alignment ``align`` if known statically, else None."""
+        if align <= self.mod:
+            return (-self.rem) % align
+        return None
+
+    def advance(self, size: int) -> None:
+        self.rem = (self.rem + size) % self.mod
+
+    def unknown(self, align: int) -> None:
+        """After data of unknown length whose size is a multiple of ``align``."""
+        self.mod = min(self.mod, align)
+        self.rem %= self.mod
+
+    def after_sequence(self, size: int) -> None:
+        """After a sequence (its count aligned to 4) of elements of ``size`` bytes, none or some: the
+        position is a multiple of ``size`` (of 4 for 8-byte elements, when there are none)."""
+        self.mod, self.rem = min(size, 4), 0
+
+
+def _fields(cls) -> List[Tuple[str, Any]]:
+    return list(zip(cls.get_fields_and_field_types().keys(), cls.SLOT_TYPES))
+
+
+def _nested_class(t):
+    return getattr(importlib.import_module('.'.join(t.namespaces)), t.name)
+
+
+def _kind(t) -> Tuple[str, Any]:
+    """('basic', typename) | ('string', None) | ('nested', class) | ('seq'|'array', (typename, size or bound))."""
+    from rosidl_parser.definition import (AbstractNestedType, AbstractString, Array, BasicType, BoundedSequence,
+                                          NamespacedType)
+    if isinstance(t, BasicType):
+        if t.typename not in _BASIC:
+            raise TypeError(f'basic type {t.typename!r} is not supported')
+        return 'basic', t.typename
+    if isinstance(t, AbstractString):
+        if type(t).__name__ not in ('UnboundedString', 'BoundedString'):
+            raise TypeError(f'{type(t).__name__} is not supported')
+        return 'string', None
+    if isinstance(t, NamespacedType):
+        return 'nested', _nested_class(t)
+    if isinstance(t, AbstractNestedType):
+        v = t.value_type
+        if not isinstance(v, BasicType) or v.typename not in _BASIC:
+            raise TypeError(f'sequences and arrays of {getattr(v, "typename", type(v).__name__)!r} are not supported')
+        if isinstance(t, Array):
+            return 'array', (v.typename, t.size)
+        return 'seq', (v.typename, t.maximum_size if isinstance(t, BoundedSequence) else None)
+    raise TypeError(f'field type {type(t).__name__} is not supported')
+
+
+# ---------------------------------------------------------------------------------------------- light classes
+_LIGHT: Dict[type, type] = {}
+
+
+def _light_class(cls) -> type:
+    """A ``__slots__`` class with the fields of the rclpy message class ``cls`` and its defaults."""
+    if cls in _LIGHT:
+        return _LIGHT[cls]
+    fields = _fields(cls)
+    names = [n for n, _ in fields]
+    env: Dict[str, Any] = {'array': array, 'np': np}
+    body = []
+    for name, t in fields:
+        kind, arg = _kind(t)
+        if kind == 'basic':
+            default = 'False' if arg == 'boolean' else '0.0' if arg in ('float', 'double') else '0'
+            body.append(f'    self.{name} = {default}')
+        elif kind == 'string':
+            body.append(f"    self.{name} = ''")
+        elif kind == 'nested':
+            env[f'_C_{name}'] = _light_class(arg)
+            body.append(f'    self.{name} = _C_{name}()')
+        elif kind == 'seq':
+            tn = arg[0]
+            body.append(f'    self.{name} = []' if tn == 'boolean' else f"    self.{name} = array('{_BASIC[tn][2]}')")
+        else:
+            tn, size = arg
+            body.append(f'    self.{name} = [False] * {size}' if tn == 'boolean'
+                        else f'    self.{name} = np.zeros({size}, dtype=np.{np.dtype(_BASIC[tn][3]).name})')
+    src = 'def __init__(self):\n' + ('\n'.join(body) or '    pass') + '\n'
+    exec(compile(src, f'<wire {cls.__name__}.__init__>', 'exec'), env)   # noqa: S102 - generated from the type
+
+    def __repr__(self):
+        return f'{cls.__name__}(' + ', '.join(f'{n}={getattr(self, n)!r}' for n in names) + ')'
+
+    light = type(cls.__name__, (), {'__slots__': tuple(names), '__init__': env['__init__'], '__repr__': __repr__,
+                                    '__module__': __name__, '__qualname__': f'light.{cls.__name__}',
+                                    '_fields': tuple(names), 'msg_class': cls})
+    _LIGHT[cls] = light
+    return light
+
+
+# ---------------------------------------------------------------------------------------------- decoder
+def _flush_decode(g: _Gen) -> None:
+    st, size = g.struct_of_pending()
+    g.lines.append(', '.join(e for e, _, _ in g.pending) + (',' if len(g.pending) == 1 else '')
+                   + f' = {st}.unpack_from(b, p)')
+    g.lines.append(f'p += {size}')
+
+
+def _emit_decode(g: _Gen, cls, target: str) -> None:
+    light = g.const(_light_class(cls), 'L')
+    g.lines.append(f'{target} = _new({light})')
+
+    for name, t in _fields(cls):
+        kind, arg = _kind(t)
+        if kind == 'basic':
+            g.scalar(f'{target}.{name}', arg)
+            continue
+        g.flush()
+        if kind == 'nested':
+            sub = g.var('o')
+            _emit_decode(g, arg, sub)
+            g.lines.append(f'{target}.{name} = {sub}')
+        elif kind == 'string':
+            g.align(4)
+            n = g.var('n')
+            g.lines += [f'{n}, = _U32.unpack_from(b, p)', 'p += 4',
+                        f'if {n} < 1 or p + {n} > len(b): raise WireError("string {name}: length " + str({n}))',
+                        f'{target}.{name} = _utf8(b[p:p + {n} - 1])', f'p += {n}']
+            g.unknown(1)
+        elif kind == 'seq':
+            tn, bound = arg
+            code, size, tc, _ = _BASIC[tn]
+            g.align(4)
+            n = g.var('n')
+            g.lines += [f'{n}, = _U32.unpack_from(b, p)', 'p += 4']
+            if bound is not None:
+                g.lines.append(f'if {n} > {bound}: raise WireError("{name}: " + str({n}) + " elements > {bound}")')
+            if size > 1:
+                g.lines.append(f'if {n}: p += (4 - p) % {size}')
+            g.lines.append(f'if p + {n} * {size} > len(b): raise WireError("{name}: " + str({n}) + " elements")')
+            if tn == 'boolean':
+                g.lines.append(f'{target}.{name} = [x != 0 for x in b[p:p + {n}]]')
+            else:
+                v = g.var('a')
+                g.lines += [f"{v} = _array('{tc}')", f'{v}.frombytes(b[p:p + {n} * {size}])',
+                            f'{target}.{name} = {v}']
+            g.lines.append(f'p += {n} * {size}')
+            g.after_sequence(size)
+        else:                                  # fixed array
+            tn, count = arg
+            code, size, tc, dtype = _BASIC[tn]
+            g.align(size)
+            if tn == 'boolean':
+                g.lines.append(f'{target}.{name} = [x != 0 for x in b[p:p + {count}]]')
+            else:
+                dt = g.const(np.dtype(dtype).newbyteorder('<'), 'D')
+                g.lines.append(f'{target}.{name} = _frombuffer(b, {dt}, {count}, p).astype({dt}.newbyteorder("="))')
+            g.lines.append(f'p += {count * size}')
+            g.advance(count * size)
+    g.flush()
+
+
+# ---------------------------------------------------------------------------------------------- encoder
+def _flush_encode(g: _Gen) -> None:
+    st, _ = g.struct_of_pending()
+    g.lines.append(f'out += {st}.pack({", ".join(e for e, _, _ in g.pending)})')
+
+
+def _emit_encode(g: _Gen, cls, src: str) -> None:
+    for name, t in _fields(cls):
+        kind, arg = _kind(t)
+        expr = f'{src}.{name}'
+        if kind == 'basic':
+            g.scalar(expr, arg)
+            continue
+        g.flush()
+        if kind == 'nested':
+            sub = g.var('m')
+            g.lines.append(f'{sub} = {expr}')
+            _emit_encode(g, arg, sub)
+        elif kind == 'string':
+            g.align(4)
+            g.lines.append(f'out += _str_bytes({expr})')
+            g.unknown(1)
+        elif kind == 'seq':
+            tn, bound = arg
+            code, size, tc, _ = _BASIC[tn]
+            g.align(4)
+            v, n = g.var('v'), g.var('n')
+            g.lines += [f'{v} = {expr}', f'{n} = len({v})']
+            if bound is not None:
+                g.lines.append(f'if {n} > {bound}: raise ValueError("{name}: " + str({n}) + " elements > {bound}")')
+            g.lines.append(f'out += _U32.pack({n})')
+            if size > 1:
+                g.lines.append(f'if {n}: out += _PAD[(4 - len(out)) % {size}]')
+            g.lines.append(f'out += _bool_bytes({v})' if tn == 'boolean' else f"out += _seq_bytes({v}, '{tc}')")
+            g.after_sequence(size)
+        else:
+            tn, count = arg
+            code, size, tc, _ = _BASIC[tn]
+            g.align(size)
+            v = g.var('v')
+            g.lines += [f'{v} = {expr}',
+                        f'if len({v}) != {count}:',
+                        f'    raise ValueError("{name}: " + str(len({v})) + " elements, not {count}")']
+            g.lines.append(f'out += _bool_bytes({v})' if tn == 'boolean' else f"out += _seq_bytes({v}, '{tc}')")
+            g.advance(count * size)
+    g.flush()
+
+
+def _utf8(raw: bytes) -> str:
+    try:
+        return raw.decode('utf-8')
+    except UnicodeDecodeError as exc:
+        raise WireError(f'a string is not UTF-8: {exc}') from None
+
+
+_ENV = {'_new': object.__new__, '_array': array, '_frombuffer': np.frombuffer, '_U32': struct.Struct('<I'),
+        '_utf8': _utf8, 'WireError': WireError, '_PAD': _PAD, '_seq_bytes': _seq_bytes, '_bool_bytes': _bool_bytes,
+        '_str_bytes': _str_bytes, 'struct': struct}
+
+
+class Codec:
+    """Decoder, encoder and light class of one rclpy message class (see the module docstring).
+
+    Parameters
+    ----------
+    msg_class : type
+        An rclpy message class (``backlash_msgs.msg.PulseEvents``, ...).
+    """
+
+    def __init__(self, msg_class):
+        self.msg_class = msg_class
+        self.light = _light_class(msg_class)
+        self.decode: Callable[[bytes], Any] = self._build_decoder()
+        self.encode: Callable[[Any], bytes] = self._build_encoder()
+
+    def _build_decoder(self):
+        g = _Gen('p += (4 - p) % {a}', 'p += {pad}', _flush_decode)
+        _emit_decode(g, self.msg_class, 'o')
+        body = '\n'.join('        ' + line for line in g.lines)
+        src = (f'def decode(b):\n'
+               f'    """CDR bytes -> a light {self.msg_class.__name__}."""\n'
+               f'    if b[:4] != _ENC:\n'
+               f'        raise WireError("not a little-endian CDR message (encapsulation "\n'
+               f'                        + bytes(b[:4]).hex() + ")")\n'
+               f'    p = 4\n'
+               f'    try:\n{body}\n'
+               f'    except WireError:\n'
+               f'        raise\n'
+               f'    except (struct.error, ValueError) as exc:\n'
+               f'        raise WireError("{self.msg_class.__name__}: " + str(len(b)) + " bytes are too few: "'
+               f' + str(exc)) from None\n'
+               f'    return o\n')
+        return self._compile(src, g, 'decode')
+
+    def _build_encoder(self):
+        g = _Gen('out += _PAD[(4 - len(out)) % {a}]', 'out += _PAD[{pad}]', _flush_encode)
+        _emit_encode(g, self.msg_class, 'm')
+        body = '\n'.join('    ' + line for line in g.lines)
+        src = (f'def encode(m):\n'
+               f'    """A {self.msg_class.__name__} (light or rclpy) -> CDR bytes."""\n'
+               f'    out = bytearray(_ENC)\n{body}\n'
+               f'    return bytes(out)\n')
+        return self._compile(src, g, 'encode')
+
+    def _compile(self, src: str, g: _Gen, name: str):
+        env = dict(_ENV, _ENC=ENCAPSULATION, **g.names)
+        exec(compile(src, f'<wire {self.msg_class.__name__}.{name}>', 'exec'), env)   # noqa: S102 - generated
+        return env[name]
+
+    def new(self):
+        """A light message with rclpy's default field values."""
+        return self.light()
+
+
+_CODECS: Dict[type, Codec] = {}
+
+
+def codec(msg_class) -> Codec:
+    """The (cached) :class:`Codec` of an rclpy message class."""
+    c = _CODECS.get(msg_class)
+    if c is None:
+        c = _CODECS[msg_class] = Codec(msg_class)
+    return c
+
+
+def subscribe(node, msg_class, topic: str, callback: Callable[[Any], None], qos,
+              on_error: Optional[Callable[[str, Exception], None]] = None):
+    """A raw subscription whose callback gets light messages (decoded here); returns the subscription.
+
+    ``on_error(topic, exc)`` is called for bytes that do not decode (:class:`WireError`); without it
+    they raise into the executor.
+    """
+    decode = codec(msg_class).decode
+    if on_error is None:
+        def cb(raw: bytes) -> None:
+            callback(decode(raw))
+    else:
+        def cb(raw: bytes) -> None:
+            try:
+                msg = decode(raw)
+            except WireError as exc:
+                on_error(topic, exc)
+                return
+            callback(msg)
+    return node.create_subscription(msg_class, topic, cb, qos, raw=True)

@@ -68,8 +68,9 @@ from rclpy.node import Node  # noqa: E402
 
 from backlash_common.inputs import SeqCounter, StampGate  # noqa: E402
 from backlash_common.match_gate import MatchGate  # noqa: E402
+from backlash_common.ros_wire import WireIO  # noqa: E402
 from backlash_common.ros import (GC_WATCH, COMMAND_QOS, DIAG_QOS, NON_NEGATIVE, POSITIVE, SENSOR_QOS,  # noqa: E402
-                                 declare, diag_array, diag_status, ns_to_time, run_node, stamp_reference_ns,
+                                 declare, diag_array, diag_status, run_node, stamp_reference_ns,
                                  time_to_ns)
 from backlash_common.timing import Budget, TimingLog  # noqa: E402
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
@@ -145,16 +146,16 @@ class ArbiterNode(Node):
         self.last_out = None
         self.has_pedal = False     # a driver/pedal publisher exists (refreshed once a second, set by a pedal)
         self._pedal_query = 0.0    # monotonic s of the last graph query while no pedal publisher is known
-        self.create_subscription(DriverDemand, 'driver/pedal', self._on_pedal, COMMAND_QOS)
-        self.create_subscription(EngineTorque, 'powertrain/engine/torque', self._on_tick, SENSOR_QOS)
+        wire = self.wire = WireIO(self)     # the 100 Hz inputs and outputs as CDR bytes
+        wire.subscribe(DriverDemand, 'driver/pedal', self._on_pedal, COMMAND_QOS)
+        wire.subscribe(EngineTorque, 'powertrain/engine/torque', self._on_tick, SENSOR_QOS)
         if self.inputs == 'estimated':
-            self.create_subscription(PowertrainStates, 'estimation/powertrain/state', self._on_state,
-                                     SENSOR_QOS)
-            self.create_subscription(BacklashSize, 'estimation/backlash/size', self._on_size, SENSOR_QOS)
+            wire.subscribe(PowertrainStates, 'estimation/powertrain/state', self._on_state, SENSOR_QOS)
+            wire.subscribe(BacklashSize, 'estimation/backlash/size', self._on_size, SENSOR_QOS)
         else:
             self.create_subscription(PlantTruth, 'sim/truth', self._on_truth, SENSOR_QOS)
-        self.pub = self.create_publisher(TorqueRequest, 'powertrain/torque_request', COMMAND_QOS)
-        self.pub_status = self.create_publisher(ControllerStatus, 'control/status', SENSOR_QOS)
+        self.pub = wire.publisher(TorqueRequest, 'powertrain/torque_request', COMMAND_QOS)
+        self.pub_status = wire.publisher(ControllerStatus, 'control/status', SENSOR_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', DIAG_QOS)
         # lockstep: the requests reach the plant and both estimators from the first tick
         self.gate_out = MatchGate(self, [(self.pub, wait_n)], 'sim/arbiter_ready')
@@ -299,16 +300,19 @@ class ArbiterNode(Node):
         self.gone = self._gone(stamp)
         out = self.arbiter.step(stamp * 1e-9, self.input, self.gone)
         self.last_out = out
-        req = TorqueRequest(torque=float(out.u), counter=counter)
-        req.header.stamp = ns_to_time(stamp)
+        req = self.pub.new()
+        req.torque, req.counter = float(out.u), counter
+        sec_ns = divmod(stamp, 1_000_000_000)
+        req.header.stamp.sec, req.header.stamp.nanosec = sec_ns
         self.pub.publish(req)
         # tick stamp, request publish (system clock) and the time the tick waited in this node
         self.timing.record('tick', counter, stamp, time.time_ns(), int((time.monotonic() - arrival) * 1e9))
-        st = ControllerStatus(controller=out.controller, mode=str(out.mode), a_ref=float(out.a_ref),
-                              torque_request=float(out.u), torque_unlimited=float(out.u_unlimited)
-                              if math.isfinite(out.u_unlimited) else math.nan,
-                              fallback=bool(out.fallback), decision=out.decision)
-        st.header.stamp = ns_to_time(stamp)
+        st = self.pub_status.new()
+        st.controller, st.mode = out.controller, str(out.mode)
+        st.a_ref, st.torque_request = float(out.a_ref), float(out.u)
+        st.torque_unlimited = float(out.u_unlimited) if math.isfinite(out.u_unlimited) else math.nan
+        st.fallback, st.decision = bool(out.fallback), out.decision
+        st.header.stamp.sec, st.header.stamp.nanosec = sec_ns
         self.pub_status.publish(st)
         if out.decision:
             self.get_logger().info(f't={stamp * 1e-9:.3f} s: {out.decision}')
@@ -328,6 +332,7 @@ class ArbiterNode(Node):
             values.update(s.counters)
         values.update({f'arbiter_{k}': v for k, v in self.arbiter.counters.items()})
         values.update({f'periods_{k}': v for k, v in self.arbiter.law_period_counts().items()})
+        values.update(self.wire.values())
         out = self.last_out
         tick = self.last_tick_ns
         if tick is not None:
@@ -342,7 +347,7 @@ class ArbiterNode(Node):
                               ('bad state estimates', self.counters['bad_state']),
                               ('stamps rejected', rejected),
                               ('input deadlines missed', self.counters['input_timeouts']),
-                              ('pedal timeouts', self.counters['pedal_timeouts'])) if n]
+                              ('pedal timeouts', self.counters['pedal_timeouts'])) if n] + self.wire.problems()
         fallback = out is not None and out.fallback
         level = 1 if (bad or fallback) else 0
         if self.gone:

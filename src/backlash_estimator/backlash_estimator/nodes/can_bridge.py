@@ -150,6 +150,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 
 from backlash_common.can_codec import default_dbc_path, load_dbc  # noqa: E402
 from backlash_common.sensor_timer import MAX_DRIFT  # noqa: E402
+from backlash_common.ros_wire import WireIO  # noqa: E402
 from backlash_common.ros import (COMMAND_QOS, DIAG_QOS, GC_WATCH, POSITIVE, ParameterError, declare,  # noqa: E402
                                  diag_array, diag_status, run_node)
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
@@ -263,7 +264,8 @@ class CanBridgeNode(LifecycleNode):
         self.io.before_drain = self.link.handle_failure
         self.io.source = lambda: (self.core, self.state == 'active')
         self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', DIAG_QOS)
-        self.create_subscription(TorqueRequest, 'powertrain/torque_request', self._on_request, COMMAND_QOS)
+        self.wire = WireIO(self)        # the requests come in as CDR bytes, decoded without rclpy's class
+        self.wire.subscribe(TorqueRequest, 'powertrain/torque_request', self._on_request, COMMAND_QOS)
         self.create_timer(1.0, self._diag, clock=self._steady)
         if self.get_parameter('use_sim_time').value:
             self.get_logger().warn('use_sim_time is set, but a CAN bus runs in real time: the bridge stamps on '
@@ -459,10 +461,12 @@ class CanBridgeNode(LifecycleNode):
                                      'last_failure': self.last_failure, 'last_open_error': self.link.last_open_error}
         values.update(self.counters)
         values.update(self.io.published_values())
+        values.update(self.wire.values())
         problems: List[str] = []
         core = self.core
         if core is not None:
             health, problems = core.health()
+            problems = list(problems) + self.wire.problems()
             if self.state != 'active':        # a stopped Notifier: silent streams are not faults
                 problems = [p for p in problems if ': stale' not in p]
             values.update(health)

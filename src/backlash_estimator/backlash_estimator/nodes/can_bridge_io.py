@@ -36,6 +36,7 @@ from backlash_msgs.msg import CanFrame, DriverDemand, EngineTorque, PulseEvents,
 from builtin_interfaces.msg import Time
 
 from backlash_common.ros import COMMAND_QOS, SENSOR_QOS, ns_to_time
+from backlash_common.ros_wire import WirePublisher
 from backlash_common.timing import Budget, Stats
 
 from ..can_bridge_core import CanBridgeCore, EcsSample, PedalSample, PulseBatch
@@ -92,9 +93,11 @@ class BridgeOutputs:
         self.teeth: Dict[str, Tuple[int, int]] = {}     # sensor -> (teeth, missing teeth), set at configure
         self._pending = False
         pub = node.create_lifecycle_publisher
-        self.pubs = {s: pub(PulseEvents, f'powertrain/{s}/pulses', SENSOR_QOS) for s in SENSORS}
-        self.pub_ecs = pub(EngineTorque, 'powertrain/engine/torque', SENSOR_QOS)
-        self.pub_pedal = pub(DriverDemand, 'driver/pedal', COMMAND_QOS)
+        # the samples go out as CDR bytes (backlash_common.wire: no rclpy message object per publish)
+        self.pubs = {s: WirePublisher(pub(PulseEvents, f'powertrain/{s}/pulses', SENSOR_QOS), PulseEvents)
+                     for s in SENSORS}
+        self.pub_ecs = WirePublisher(pub(EngineTorque, 'powertrain/engine/torque', SENSOR_QOS), EngineTorque)
+        self.pub_pedal = WirePublisher(pub(DriverDemand, 'driver/pedal', COMMAND_QOS), DriverDemand)
         self.pub_rx = pub(CanFrame, 'can/rx', SENSOR_QOS) if publish_raw else None
         self.pub_tx = pub(CanFrame, 'can/tx', SENSOR_QOS) if publish_raw else None
         self.pub_echo = pub(TorqueRequest, echo_topic, COMMAND_QOS) if echo_topic is not None else None
@@ -175,8 +178,9 @@ class BridgeOutputs:
         for batch in batches:
             edges = batch.edges
             seq = self.seq[sensor]
-            msg = PulseEvents(seq=seq, edge_count=batch.edge_count % _SEQ_MOD, teeth=teeth, missing_teeth=missing,
-                              timer_resolution=1e-6)
+            msg = pub.new()
+            msg.seq, msg.edge_count, msg.teeth, msg.missing_teeth = seq, batch.edge_count % _SEQ_MOD, teeth, missing
+            msg.timer_resolution = 1e-6
             if edges:
                 msg.edge_stamps_ns = array('q', [e.stamp_ns for e in edges])
                 msg.edge_teeth = array('q', [e.tooth for e in edges])
@@ -184,7 +188,7 @@ class BridgeOutputs:
             else:
                 stamp = batch.stamp_ns
             header = msg.header
-            header.stamp = Time(sec=stamp // _NS, nanosec=stamp % _NS)
+            header.stamp.sec, header.stamp.nanosec = divmod(stamp, _NS)
             header.frame_id = sensor
             pub.publish(msg)
             self.seq[sensor] = (seq + 1) % _SEQ_MOD
@@ -195,15 +199,16 @@ class BridgeOutputs:
         if not active:
             return
         for s in samples:
-            msg = EngineTorque(counter=s.counter, torque_request=float(s.torque_request),
-                               engine_torque=float(s.engine_torque), engine_speed=math.nan)
-            msg.header.stamp = stamp = Time(sec=s.stamp_ns // _NS, nanosec=s.stamp_ns % _NS)
+            msg = self.pub_ecs.new()
+            msg.counter, msg.torque_request = s.counter, float(s.torque_request)
+            msg.engine_torque, msg.engine_speed = float(s.engine_torque), math.nan
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(s.stamp_ns, _NS)
             msg.header.frame_id = 'ecs'
             self.pub_ecs.publish(msg)
             self.published['ecs'] += 1
             if self.pub_echo is not None:
                 echo = TorqueRequest(torque=float(s.torque_request), counter=s.counter)
-                echo.header.stamp = stamp
+                echo.header.stamp = Time(sec=s.stamp_ns // _NS, nanosec=s.stamp_ns % _NS)
                 self.pub_echo.publish(echo)
                 self.published['echo'] += 1
             self.latency['ecs'].add((time.time_ns() - s.stamp_ns) * 1e-6)
@@ -212,8 +217,9 @@ class BridgeOutputs:
         if not active:
             return
         for p in samples:
-            msg = DriverDemand(seq=self.seq['pedal'], pedal=float(p.pedal), acceleration_request=math.nan)
-            msg.header.stamp = Time(sec=p.stamp_ns // _NS, nanosec=p.stamp_ns % _NS)
+            msg = self.pub_pedal.new()
+            msg.seq, msg.pedal, msg.acceleration_request = self.seq['pedal'], float(p.pedal), math.nan
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(p.stamp_ns, _NS)
             msg.header.frame_id = 'pedal'
             self.pub_pedal.publish(msg)
             self.seq['pedal'] = (self.seq['pedal'] + 1) % _SEQ_MOD

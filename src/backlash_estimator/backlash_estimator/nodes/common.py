@@ -14,6 +14,7 @@ import math
 import time
 
 from backlash_common.match_gate import MatchGate
+from backlash_common.ros_wire import WireIO
 from backlash_common.ros import GC_WATCH, NON_NEGATIVE, POSITIVE, declare, stamp_reference_ns, time_to_ns
 from backlash_common.timing import Budget, TimingLog
 
@@ -54,7 +55,9 @@ class EstimatorInputs:
     """
 
     def declare_inputs(self) -> None:
-        """Declare the input parameters (``stale_after``, tolerances, ``timing_log``)."""
+        """Declare the input parameters (``stale_after``, tolerances, ``timing_log``); the node's CDR
+        subscriptions and publishers (``self.wire``, :class:`~backlash_common.ros_wire.WireIO`)."""
+        self.wire = WireIO(self)
         self.stale_after = declare(self, 'stale_after', 0.5, 'input age (wall s) reported as stale',
                                    *POSITIVE, lo=0.0, hi=3600.0)
         self.stamp_tolerance = declare(self, 'stamp_tolerance', 0.5, 'how far (s) an input stamp may '
@@ -102,11 +105,10 @@ class EstimatorInputs:
         self.budget = Budget('angle_callback', 2.0)   # ms per angle batch (two per 10 ms)
         self.last_input = time.monotonic()
         self.wall0 = time.monotonic()
-        self.create_subscription(AngleEstimates, 'estimation/engine/angle',
-                                 lambda m: self._on_angle('engine', m), SENSOR_QOS)
-        self.create_subscription(AngleEstimates, 'estimation/wheel/angle',
-                                 lambda m: self._on_angle('wheel', m), SENSOR_QOS)
-        self.create_subscription(TorqueRequest, 'powertrain/torque_request', self._on_request, COMMAND_QOS)
+        wire = self.wire
+        wire.subscribe(AngleEstimates, 'estimation/engine/angle', lambda m: self._on_angle('engine', m), SENSOR_QOS)
+        wire.subscribe(AngleEstimates, 'estimation/wheel/angle', lambda m: self._on_angle('wheel', m), SENSOR_QOS)
+        wire.subscribe(TorqueRequest, 'powertrain/torque_request', self._on_request, COMMAND_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', DIAG_QOS)
         self.create_timer(1.0, self._diag, clock=Clock(clock_type=ClockType.STEADY_TIME))
         # the node's estimate publisher (self.pub) reaches its subscribers before the plant starts
@@ -147,6 +149,8 @@ class EstimatorInputs:
         values.update(self._diag_values())
         health, problems = self.input_health()
         values.update(health)
+        values.update(self.wire.values())
+        problems = list(problems) + self.wire.problems()
         values.update(GC_WATCH.values())
         values.update(self.budget.values())
         values.update({'innovation_rms_theta_m': innov[0], 'innovation_rms_theta_l': innov[1],

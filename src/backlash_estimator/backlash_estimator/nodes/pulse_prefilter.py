@@ -53,9 +53,10 @@ from rclpy.clock import Clock, ClockType  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
 from backlash_common.match_gate import MatchGate  # noqa: E402
+from backlash_common.ros_wire import WireIO  # noqa: E402
 from backlash_common.timing import Budget  # noqa: E402
 from backlash_common.ros import (GC_WATCH, DIAG_QOS, NON_NEGATIVE, POSITIVE, SENSOR_QOS, declare,  # noqa: E402
-                                 diag_array, diag_status, now_ns, ns_to_time, run_node, stamp_reference_ns,
+                                 diag_array, diag_status, now_ns, run_node, stamp_reference_ns,
                                  time_to_ns)
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
@@ -120,9 +121,9 @@ class PulsePrefilterNode(Node):
         self._at_rest = False
         self._moved_again_at = None  # wall time the wheel turned again after a standstill
         self.last_wall = time.monotonic()
-        self.sub = self.create_subscription(PulseEvents, f'powertrain/{s}/pulses', self._on_pulses,
-                                            SENSOR_QOS)
-        self.pub = self.create_publisher(AngleEstimates, f'estimation/{s}/angle', SENSOR_QOS)
+        self.wire = WireIO(self)        # the batches in and the estimates out as CDR bytes
+        self.sub = self.wire.subscribe(PulseEvents, f'powertrain/{s}/pulses', self._on_pulses, SENSOR_QOS)
+        self.pub = self.wire.publisher(AngleEstimates, f'estimation/{s}/angle', SENSOR_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', DIAG_QOS)
         self.gate_out = MatchGate(self, [(self.pub, wait_n)], 'sim/prefilter_ready')
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -162,10 +163,13 @@ class PulsePrefilterNode(Node):
             self._publish(out)
 
     def _publish(self, out) -> None:
-        msg = AngleEstimates(seq=self.out_seq, stamps_ns=out.stamps_ns, theta=out.theta, omega=out.omega,
-                             accel=out.accel, stale=out.stale, covariance=out.covariance.reshape(-1),
-                             edges_used=self.pf.counters['edges'], time_since_edge=out.time_since_edge)
-        msg.header.stamp = ns_to_time(int(out.stamps_ns[-1]))
+        msg = self.pub.new()
+        msg.seq, msg.stamps_ns, msg.theta, msg.omega, msg.accel = (self.out_seq, out.stamps_ns, out.theta, out.omega,
+                                                                   out.accel)
+        msg.stale, msg.covariance = out.stale, out.covariance.reshape(-1)
+        msg.edges_used, msg.time_since_edge = self.pf.counters['edges'], out.time_since_edge
+        stamp = msg.header.stamp
+        stamp.sec, stamp.nanosec = divmod(int(out.stamps_ns[-1]), 1_000_000_000)
         msg.header.frame_id = self.sensor
         self.pub.publish(msg)
         self.out_seq = (self.out_seq + 1) & 0xFFFFFFFF
@@ -186,6 +190,7 @@ class PulsePrefilterNode(Node):
         values.update(self.budget.values())
         values.update(self.seq.counters)
         values.update(self.channel.counters)
+        values.update(self.wire.values())
         values.update({f'decoder_{k}': v for k, v in self.channel.decoder.counters.items()})
         values.update({f'prefilter_{k}': v for k, v in self.pf.counters.items()})
         pattern = self.channel.pattern
@@ -207,7 +212,7 @@ class PulsePrefilterNode(Node):
                               ('bad_geometry', self.counters['bad_geometry']),
                               ('stamps rejected', self.gate.rejected), ('batches lost', self.seq.lost),
                               ('spurious edges', dec.get('spurious', 0)),
-                              ('duplicate edges', dec.get('duplicates', 0))) if n]
+                              ('duplicate edges', dec.get('duplicates', 0))) if n] + self.wire.problems()
         level = 1 if (stale or bad or direction_unknown) else 0
         msg = 'no pulses: publishing stale predictions' if stale else (
             'inputs dropped or repaired: ' + ', '.join(bad) if bad else (

@@ -35,7 +35,7 @@ from backlash_msgs.msg import BacklashSize  # noqa: E402
 from rclpy.clock import Clock, ClockType  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
-from backlash_common.ros import POSITIVE, SENSOR_QOS, declare, ns_to_time, run_node  # noqa: E402
+from backlash_common.ros import POSITIVE, SENSOR_QOS, declare, run_node  # noqa: E402
 from backlash_common.state_file import EstimatorState, StateFileError, StateWriter, load_state, vehicle_id  # noqa: E402
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
@@ -65,7 +65,7 @@ class SizeEstimatorNode(EstimatorInputs, Node):
         if initial_alpha >= 0:
             vehicle = vehicle.replace(alpha=initial_alpha)
         self.seq = 0
-        self.pub = self.create_publisher(BacklashSize, 'estimation/backlash/size', SENSOR_QOS)
+        self.pub = self.wire.publisher(BacklashSize, 'estimation/backlash/size', SENSOR_QOS)
         est = SizeEstimator(vehicle, params)
         self.setup_inputs(est, vehicle, 1.0 / params.rate, phased=True)
         self.vehicle_id = vehicle_id(vehicle)
@@ -132,10 +132,12 @@ class SizeEstimatorNode(EstimatorInputs, Node):
         for t_ns in size_steps(est, self.seconds, pairs):
             self.steps += 1
             self.last_t_ns = t_ns
-            out = BacklashSize(alpha_hat=est.alpha_hat, alpha_hat_filtered=est.alpha_filtered,
-                               theta_o_pos=est.theta_o_pos, theta_o_neg=est.theta_o_neg,
-                               mode=est.mode_index, traverses=est.traverses, seq=self.seq)
-            out.header.stamp = ns_to_time(t_ns)
+            out = self.pub.new()
+            out.alpha_hat, out.alpha_hat_filtered = est.alpha_hat, est.alpha_filtered
+            out.theta_o_pos, out.theta_o_neg = est.theta_o_pos, est.theta_o_neg
+            out.mode, out.traverses, out.seq = est.mode_index, est.traverses, self.seq
+            stamp = out.header.stamp
+            stamp.sec, stamp.nanosec = divmod(t_ns, 1_000_000_000)
             out.header.frame_id = 'wheel'
             self.pub.publish(out)
             self.seq = (self.seq + 1) & 0xFFFFFFFF

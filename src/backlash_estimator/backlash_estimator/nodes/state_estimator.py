@@ -38,7 +38,7 @@ from rclpy.clock import Clock, ClockType  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
 from backlash_common.inputs import SeqCounter, StampGate  # noqa: E402
-from backlash_common.ros import POSITIVE, SENSOR_QOS, declare, ns_to_time, run_node, stamp_reference_ns, time_to_ns  # noqa: E402
+from backlash_common.ros import POSITIVE, SENSOR_QOS, declare, run_node, stamp_reference_ns, time_to_ns  # noqa: E402
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
 from ..state_estimator import CONTACT, StateEstimator, StateParams  # noqa: E402
@@ -69,8 +69,8 @@ class StateEstimatorNode(EstimatorInputs, Node):
         self.size_rejected = 0
         self.queue_dropped = 0
         self.seq = 0
-        self.create_subscription(BacklashSize, 'estimation/backlash/size', self._on_size, SENSOR_QOS)
-        self.pub = self.create_publisher(PowertrainStates, 'estimation/powertrain/state', SENSOR_QOS)
+        self.wire.subscribe(BacklashSize, 'estimation/backlash/size', self._on_size, SENSOR_QOS)
+        self.pub = self.wire.publisher(PowertrainStates, 'estimation/powertrain/state', SENSOR_QOS)
         self.setup_inputs(StateEstimator(vehicle, params), vehicle, 1.0 / params.rate)
         self._size_published = False
         # the graph query stays off the per-message path
@@ -134,9 +134,11 @@ class StateEstimatorNode(EstimatorInputs, Node):
             modes.append(PowertrainStates.MODE_CONTACT if est.mode_at_t == CONTACT
                          else PowertrainStates.MODE_BACKLASH)
         if stamps:
-            out = PowertrainStates(seq=self.seq, stamps_ns=stamps, x=xs, theta_d=tds, alpha=alphas,
-                                   mode=modes, covariance=est.P.reshape(-1))
-            out.header.stamp = ns_to_time(stamps[-1])
+            out = self.pub.new()
+            out.seq, out.stamps_ns, out.x, out.theta_d, out.alpha, out.mode = self.seq, stamps, xs, tds, alphas, modes
+            out.covariance = est.P.reshape(-1)
+            stamp = out.header.stamp
+            stamp.sec, stamp.nanosec = divmod(stamps[-1], 1_000_000_000)
             out.header.frame_id = 'powertrain'
             self.pub.publish(out)
             self.seq = (self.seq + 1) & 0xFFFFFFFF

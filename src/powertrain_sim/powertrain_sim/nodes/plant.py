@@ -68,6 +68,7 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.task import Future  # noqa: E402
 from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: E402
 
+from backlash_common.ros_wire import WireIO  # noqa: E402
 from backlash_common.ros import (GC_WATCH, CLOCK_QOS, COMMAND_QOS, DIAG_QOS, NON_NEGATIVE, POSITIVE,  # noqa: E402
                                  SENSOR_QOS, declare, diag_array, diag_status, ns_to_time, run_node)
 from backlash_common.timing import Budget, Stats, TimingLog  # noqa: E402
@@ -133,14 +134,14 @@ class PlantNode(Node):
         self.vehicle, self.sim, self.batchers = setup.vehicle, setup.sim, setup.batchers
         self.batch, self.period_ns = setup.batch, setup.period_ns
         period = setup.period
-        self.pub_engine = self.create_publisher(PulseEvents, 'powertrain/engine/pulses', SENSOR_QOS)
-        self.pub_wheel = self.create_publisher(PulseEvents, 'powertrain/wheel/pulses', SENSOR_QOS)
-        self.pub_ecs = self.create_publisher(EngineTorque, 'powertrain/engine/torque', SENSOR_QOS)
-        self.pub_truth = self.create_publisher(PlantTruth, 'sim/truth', SENSOR_QOS)
+        wire = self.wire = WireIO(self)     # the 100 Hz outputs and the requests as CDR bytes
+        self.pub_engine = wire.publisher(PulseEvents, 'powertrain/engine/pulses', SENSOR_QOS)
+        self.pub_wheel = wire.publisher(PulseEvents, 'powertrain/wheel/pulses', SENSOR_QOS)
+        self.pub_ecs = wire.publisher(EngineTorque, 'powertrain/engine/torque', SENSOR_QOS)
+        self.pub_truth = wire.publisher(PlantTruth, 'sim/truth', SENSOR_QOS)
         self.pub_clock = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', DIAG_QOS)
-        self.sub = self.create_subscription(TorqueRequest, 'powertrain/torque_request',
-                                            self._on_request, COMMAND_QOS)
+        self.sub = wire.subscribe(TorqueRequest, 'powertrain/torque_request', self._on_request, COMMAND_QOS)
         self.pub_ecs_request = (self.create_publisher(TorqueRequest, ecs_request_topic, COMMAND_QOS)
                                 if ecs_request_topic else None)
         self._held = deque()     # requests waiting for their period (request_delay_periods)
@@ -293,10 +294,11 @@ class PlantNode(Node):
 
     def _publish_ecs(self) -> None:
         s = self.sim.sample_ecs()
-        msg = EngineTorque(counter=s.counter, torque_request=float(s.torque_request),
-                           engine_torque=float(s.engine_torque), engine_speed=float(s.engine_speed))
+        msg = self.pub_ecs.new()
+        msg.counter, msg.torque_request = s.counter, float(s.torque_request)
+        msg.engine_torque, msg.engine_speed = float(s.engine_torque), float(s.engine_speed)
         stamp = self.epoch_ns + self.sim.plant.t_ns
-        msg.header.stamp = ns_to_time(stamp)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
         msg.header.frame_id = 'ecs'
         self.awaiting = s.counter
         self.wait_since = time.monotonic()
@@ -308,7 +310,7 @@ class PlantNode(Node):
             # request, or the one acting now when none is held (a late reply in real time holds it)
             nxt = self._held[0] if self._held else None
             echo = TorqueRequest(torque=float(s.torque_request if nxt is None else nxt), counter=s.counter)
-            echo.header.stamp = msg.header.stamp
+            echo.header.stamp = ns_to_time(stamp)
             self.pub_ecs_request.publish(echo)
         self.replies.on_publish(s.counter, stamp)
 
@@ -319,12 +321,13 @@ class PlantNode(Node):
             edges = [e for s in steps for e in s[k + 1]]
             for batch in self.batchers[k].cut(t_ns, edges):
                 if not batch.dropped:
-                    pub.publish(pulse_message(batch, sensor, name, self.epoch_ns))
+                    pub.publish(pulse_message(batch, sensor, name, self.epoch_ns, pub.new()))
                     self.timing.record(name, batch.stamp_ns + self.epoch_ns, time.time_ns())
         stamp = ns_to_time(self.epoch_ns + t_ns)
         if self.publish_clock:
             self.pub_clock.publish(ClockMsg(clock=stamp))
-        self.pub_truth.publish(truth_message(steps, self.vehicle.alpha, self.truth_seq, self.epoch_ns, t_ns))
+        self.pub_truth.publish(truth_message(steps, self.vehicle.alpha, self.truth_seq, self.epoch_ns, t_ns,
+                                             self.pub_truth.new()))
         self.truth_seq = (self.truth_seq + 1) & 0xFFFFFFFF
 
     def _publish_diag(self) -> None:
@@ -332,6 +335,7 @@ class PlantNode(Node):
         c = self.counters
         wall = (time.monotonic_ns() - self.mono0) * 1e-9 if self.mono0 else 0.0
         values = dict(c)
+        values.update(self.wire.values())
         values.update(GC_WATCH.values())
         values.update(self.budget.values())
         values.update({

@@ -19,7 +19,7 @@ import pytest
 #: default ROS_DOMAIN_ID, that of the tests without a block)
 BLOCKS = {'nodes_integration': (1, 12), 'closed_loop_graph': (13, 6), 'estimation_graph': (19, 12),
           'realtime_graph': (31, 18), 'hil': (49, 6), 'no_simulator': (73, 8), 'outputs': (91, 6),
-          'can_bridge_node': (97, 5), 'can_bench': (55, 6), 'bag': (81, 6)}
+          'can_bridge_node': (97, 5), 'can_bench': (55, 6), 'bag': (81, 6), 'wire': (87, 2)}
 _COUNTERS: dict = {}
 
 

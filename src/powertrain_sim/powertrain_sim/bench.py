@@ -11,6 +11,11 @@ sensors (per-tooth errors on), the estimation drive, the ECS and the truth
 recorded -- the work the ``plant`` node does minus the message publishing.
 Target >= 20 on the project's 2-core machine.
 
+Wire benchmark (``wire.json``, :mod:`backlash_common.wire_bench`): what a
+message costs built with rclpy's Python classes and as CDR bytes (the
+in-vehicle nodes' hot topics), in a tight loop and between two processes
+(about 1.5 minutes).
+
 Graph benchmark (``graph.json``, :mod:`backlash_controller.graph_bench`):
 the closed loop in real time, ``--graph-seconds`` (300) of it.
 
@@ -71,6 +76,7 @@ BENCHMARKS = (
     ('plant', 'powertrain_sim.bench:bench_plant'),
     ('estimation', 'backlash_estimator.bench:bench_estimation'),
     ('control', 'backlash_controller.bench:bench_control'),
+    ('wire', 'backlash_common.wire_bench:bench_wire'),
     ('graph', 'backlash_controller.graph_bench:bench_graph'),
     ('can', 'backlash_estimator.can_bench:bench_can'),
     ('bag', 'backlash_controller.bag_bench:bench_bag'),

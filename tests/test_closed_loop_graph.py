@@ -54,7 +54,10 @@ def _run_graph(node, tmp_path, seconds: float, overrides: dict, count) -> None:
     wait = load_graph('sim_closed_loop.yaml').nodes[0].parameters['wait_topics']
     spec = load_graph('sim_closed_loop.yaml', {
         'plant': {'duration': seconds, 'start_delay': 2.0,
-                  'wait_topics': wait + ['control/status', 'sim/truth', 'powertrain/engine/torque:3']},
+                  # this collector's subscriptions too (the requests': plant, estimators and it; a run under
+                  # make test's load once matched the collector to the arbiter only 3.7 s in without it)
+                  'wait_topics': wait + ['control/status', 'sim/truth', 'powertrain/engine/torque:3',
+                                         'powertrain/torque_request:4']},
         'scenario': {'seconds': seconds}, **overrides})
     with GraphRunner(spec, echo=False, log_dir=tmp_path) as runner:
         end = time.monotonic() + 300

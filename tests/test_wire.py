@@ -158,3 +158,9 @@ def test_wire_bench_measures_both_variants_between_processes(monkeypatch):
         assert 760 <= r['messages_sent'] <= 840, r
         assert r['messages_sent'] - 40 - 8 <= r['messages_received'] <= r['messages_sent'] - 40, r
         assert r['publisher_us_per_msg'] > 0 and r['subscriber_us_per_msg'] > 0
+
+
+def test_unsupported_fields_are_refused_at_codec_time():
+    from diagnostic_msgs.msg import DiagnosticArray
+    with pytest.raises(TypeError, match='not supported'):
+        codec(DiagnosticArray)          # a sequence of messages

@@ -28,7 +28,9 @@ encapsulation header (``00 01 00 00``), then each field aligned to its own size 
 header; strings as ``uint32`` length (the terminating NUL counted), bytes, NUL; sequences as a
 ``uint32`` count and the elements. Supported field types: the numeric and boolean basic types,
 strings, nested messages, unbounded and bounded sequences and fixed arrays of numeric and boolean
-types (what ``backlash_msgs`` uses); a class with other fields raises ``TypeError`` in :func:`codec`.
+types (what ``backlash_msgs`` uses); a class with other fields (``octet`` and ``char``, which rclpy
+holds as ``bytes`` and ``str``, wide strings, sequences of messages) raises ``TypeError`` in
+:func:`codec`.
 
 Bad input: :meth:`Codec.decode` raises :class:`WireError` (a ``ValueError``) for bytes too short,
 a foreign encapsulation (big endian, XCDR2) or a string that is not UTF-8; the nodes count it as a
@@ -51,7 +53,6 @@ ENCAPSULATION = b'\x00\x01\x00\x00'
 #: ROS basic type -> (struct code, size in bytes, array type code, NumPy dtype)
 _BASIC = {
     'boolean': ('?', 1, None, np.bool_),
-    'octet': ('B', 1, 'B', np.uint8),
     'float': ('f', 4, 'f', np.float32),
     'double': ('d', 8, 'd', np.float64),
     'int8': ('b', 1, 'b', np.int8),
@@ -63,9 +64,6 @@ _BASIC = {
     'int64': ('q', 8, 'q', np.int64),
     'uint64': ('Q', 8, 'Q', np.uint64),
 }
-_INT_RANGE = {'int8': (-2 ** 7, 2 ** 7), 'uint8': (0, 2 ** 8), 'octet': (0, 2 ** 8), 'int16': (-2 ** 15, 2 ** 15),
-              'uint16': (0, 2 ** 16), 'int32': (-2 ** 31, 2 ** 31), 'uint32': (0, 2 ** 32),
-              'int64': (-2 ** 63, 2 ** 63), 'uint64': (0, 2 ** 64)}
 
 
 class WireError(ValueError):
@@ -201,7 +199,8 @@ def _kind(t) -> Tuple[str, Any]:
     if isinstance(t, AbstractNestedType):
         v = t.value_type
         if not isinstance(v, BasicType) or v.typename not in _BASIC:
-            raise TypeError(f'sequences and arrays of {getattr(v, "typename", type(v).__name__)!r} are not supported')
+            what = getattr(v, 'typename', None) or getattr(v, 'name', type(v).__name__)
+            raise TypeError(f'sequences and arrays of {what!r} are not supported')
         if isinstance(t, Array):
             return 'array', (v.typename, t.size)
         return 'seq', (v.typename, t.maximum_size if isinstance(t, BoundedSequence) else None)

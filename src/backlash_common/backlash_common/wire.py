@@ -1,11 +1,14 @@
 """Messages on the wire without rclpy's Python message classes: CDR bytes <-> light objects.
 
-Why: on the project machine, a message that an rclpy subscription turns into its Python class costs
-its subscriber process 181-207 us of CPU, taken raw (``raw=True``: the CDR bytes) 97-106 us; a
-publish of a message built with its class 188-227 us, of CDR bytes 96-110 us (four 100 Hz topics
-between two processes, the events executor; BENCHMARKS.md "Messages as CDR bytes"). In the tight loop
-rclpy's ``deserialize_message`` takes 16-27 us, the decoder here 1-4 us. The hot topics of the
-in-vehicle nodes (100 Hz each) therefore travel as CDR bytes, decoded and encoded here.
+Why: message handling, not arithmetic, is the in-vehicle nodes' cost, and rclpy's Python message
+classes are much of it. In a tight loop on the project machine rclpy's ``deserialize_message`` takes
+10-27 us per message of the hot types, the decoder here 1-7 us (encode 1-6 us). Between two
+processes (four 100 Hz topics, the events executor; ``make bench`` suite ``wire``) a subscriber
+spent 119 / 170 us of CPU per message with the classes and 106 / 114 us with this decoder in two
+alternated runs; a subscriber that only takes the raw bytes (no decoding) 97-106 us, one that builds
+the classes 181-207 us. In the real-time graph (interleaved 60 s runs) the in-vehicle nodes went
+from 0.71-0.75 to 0.58-0.61 cores (BENCHMARKS.md, "Messages as CDR bytes"). The hot topics
+of the in-vehicle nodes (100 Hz each) therefore travel as CDR bytes, decoded and encoded here.
 
 :func:`codec` gives the :class:`Codec` of a message class (cached): a decoder and an encoder
 generated once from the class's field types (``SLOT_TYPES``), as rclpy's own type support is

@@ -12,7 +12,7 @@ import backlash_msgs.msg as bm  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from std_msgs.msg import Header  # noqa: E402
 
-from backlash_common import wire  # noqa: E402
+from backlash_common import wire_gen  # noqa: E402
 from backlash_common.wire import WireError, codec  # noqa: E402
 
 _INTS = {'int8': (-128, 127), 'uint8': (0, 255), 'octet': (0, 255), 'int16': (-2 ** 15, 2 ** 15 - 1),
@@ -50,7 +50,7 @@ def _value(t, rng: random.Random, name: str):
     if isinstance(t, AbstractString):
         return rng.choice(['', 'engine', 'wheel', 'Øresund-ß', 'x' * rng.randint(0, 9)])
     if isinstance(t, NamespacedType):
-        sub = wire._nested_class(t)()
+        sub = wire_gen._nested_class(t)()
         _fill(sub, rng)
         return sub
     if isinstance(t, AbstractNestedType):
@@ -60,8 +60,8 @@ def _value(t, rng: random.Random, name: str):
         if v.typename == 'boolean':
             return vals
         if isinstance(t, Array):
-            return np.array(vals, dtype=wire._BASIC[v.typename][3])
-        return array(wire._BASIC[v.typename][2], vals)
+            return np.array(vals, dtype=wire_gen._BASIC[v.typename][3])
+        return array(wire_gen._BASIC[v.typename][2], vals)
     raise AssertionError(t)
 
 

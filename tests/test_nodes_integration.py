@@ -167,6 +167,39 @@ def test_bad_torque_requests_are_held_saturated_and_counted(domain):
     node.destroy_node()
 
 
+def test_undecodable_requests_are_dropped_counted_and_named(domain):
+    """Bytes on powertrain/torque_request that are no TorqueRequest (truncated, big-endian, garbage)
+    are dropped before any check, counted per topic on /diagnostics and named in its message; the
+    period's real reply still drives the plant."""
+    node = rclpy.create_node('test_controller_bytes')
+    col = Collector(node)
+    pub = node.create_publisher(TorqueRequest, 'powertrain/torque_request', COMMAND_QOS)
+    from rclpy.serialization import serialize_message
+    good = serialize_message(TorqueRequest(torque=25.0, counter=6))
+    bad = {5: good[:10], 6: b'\x00\x00\x00\x00' + good[4:], 7: bytes(range(40))}
+    answered = set()
+
+    def on_tick(msg):
+        if msg.counter in answered:
+            return
+        answered.add(msg.counter)
+        if msg.counter in bad:
+            pub.publish(bad[msg.counter])
+        pub.publish(TorqueRequest(torque=20.0 + msg.counter, counter=msg.counter))
+
+    node.create_subscription(EngineTorque, 'powertrain/engine/torque', on_tick, SENSOR_QOS)
+    _run_plant_alone(col, duration=0.2, lockstep_timeout=5.0)
+    by_counter = {m.counter: m.torque_request for m in col.ecs}
+    for k in (5, 6, 7):
+        assert by_counter[k + 1] == pytest.approx(20.0 + k), f'the real reply of period {k} used'
+    diag = col.plant_diag()
+    assert diag['wire_rejected'] == '3' and diag['wire_rejected_powertrain_torque_request'] == '3'
+    assert diag['lockstep_timeouts'] == '0' and diag['requests_rejected_nonfinite'] == '0'
+    st = [st for arr in col.diag for st in arr.status if st.name.endswith('plant')][-1]
+    assert st.level == b'\x01' and 'powertrain/torque_request: 3 undecodable' in st.message
+    node.destroy_node()
+
+
 def test_plant_holds_requests_one_ecs_period_and_echoes_the_request_in_force(domain):
     """request_delay_periods 1 (an ECS's timing, the HIL reference): the answer to sample k acts from
     t_{k+1}; ecs_request_topic carries, with sample k, the request in force from t_k."""

@@ -349,6 +349,7 @@ class PlantNode(Node):
             values.update(self.lag.summary('lag_ms', 1e-6))
         bad = [f'{k.replace("_", " ")}: {c[k]}' for k in ('lockstep_timeouts', 'requests_rejected_nonfinite',
                                                          'requests_saturated', 'late_requests') if c[k]]
+        bad += self.wire.problems()
         level = 1 if bad else 0
         message = 'ok' if not bad else 'commands held, rejected or saturated: ' + ', '.join(bad)
         self.pub_diag.publish(diag_array(ns_to_time(self.epoch_ns + sim.plant.t_ns),

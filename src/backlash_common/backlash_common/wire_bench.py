@@ -38,6 +38,7 @@ TOPICS = (('wire_bench/state', 'PowertrainStates'), ('wire_bench/engine', 'Angle
           ('wire_bench/wheel', 'AngleEstimates'), ('wire_bench/ecs', 'EngineTorque'))
 RATE = 100.0                 # Hz per topic
 _SETTLE = 3.0                # s for discovery before the window
+_QUIET = 1.0                 # s without a message: the subscriber's window has ended
 _NS = 1_000_000_000
 
 
@@ -119,9 +120,11 @@ def _role(role: str, variant: str, seconds: float) -> None:
         print(json.dumps({'role': role, 'variant': variant, 'messages': k * len(pubs), 'cpu_s': cpu, 'wall_s': wall}))
     else:
         count = [0]
+        last = [time.monotonic()]
 
         def cb(_msg) -> None:
             count[0] += 1
+            last[0] = time.monotonic()
         for topic, kind in TOPICS:
             cls = getattr(bm, kind)
             if variant == 'wire':
@@ -130,18 +133,21 @@ def _role(role: str, variant: str, seconds: float) -> None:
                 node.create_subscription(cls, topic, cb, SENSOR_QOS)
         ex = EventsExecutor()
         ex.add_node(node)
-        end = time.monotonic() + seconds + _SETTLE + 1.0
+        # until the publisher has been silent for _QUIET s (it starts a process later and settles first)
+        end = time.monotonic() + seconds + _SETTLE + 60.0
         start = None
         while time.monotonic() < end:
             ex.spin_once(timeout_sec=0.1)
             if start is None and count[0] >= 40:           # the first 10 periods are the warm-up
                 start = (time.process_time(), time.monotonic(), count[0])
+            if start is not None and time.monotonic() - last[0] > _QUIET:
+                break
         if start is None:
             print(json.dumps({'role': role, 'variant': variant, 'messages': 0, 'cpu_s': 0.0, 'wall_s': 0.0}))
         else:
             c0, t0, n0 = start
             print(json.dumps({'role': role, 'variant': variant, 'messages': count[0] - n0,
-                              'cpu_s': time.process_time() - c0, 'wall_s': time.monotonic() - t0}))
+                              'cpu_s': time.process_time() - c0, 'wall_s': last[0] - t0}))
     node.destroy_node()
     rclpy.try_shutdown()
 

@@ -164,3 +164,13 @@ def test_unsupported_fields_are_refused_at_codec_time():
     from diagnostic_msgs.msg import DiagnosticArray
     with pytest.raises(TypeError, match='not supported'):
         codec(DiagnosticArray)          # a sequence of messages
+
+
+def test_set_header_stamps_light_and_rclpy_messages_alike():
+    from backlash_common.wire import set_header
+    t_ns = 1_700_000_123_456_789_012
+    light, ros = codec(bm.EngineTorque).new(), bm.EngineTorque()
+    for m in (light, ros):
+        set_header(m, t_ns, 'ecs')
+        assert (m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id) == (1_700_000_123, 456_789_012, 'ecs')
+    assert codec(bm.EngineTorque).encode(light) == codec(bm.EngineTorque).encode(ros)

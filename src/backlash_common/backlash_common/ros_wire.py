@@ -61,7 +61,6 @@ class WireIO:
     def __init__(self, node):
         self.node = node
         self.rejected: Dict[str, int] = {}
-        self.last_error = ''
 
     def subscribe(self, msg_class, topic: str, callback: Callable[[Any], None], qos):
         """A raw subscription of ``topic``; ``callback`` gets each message decoded (a light message)."""
@@ -84,7 +83,6 @@ class WireIO:
 
     def _reject(self, topic: str, exc: Exception) -> None:
         self.rejected[topic] += 1
-        self.last_error = f'{topic}: {exc}'
         self.node.get_logger().warn(f'dropped a message on {topic} that does not decode: {exc}',
                                     throttle_duration_sec=_THROTTLE)
 

@@ -46,7 +46,7 @@ from typing import Any, Callable, Dict
 from .wire_gen import (_ENV, ENCAPSULATION, WireError, _emit_decode, _emit_encode, _flush_decode, _flush_encode,
                        _Gen, _light_class)
 
-__all__ = ['Codec', 'WireError', 'codec', 'ENCAPSULATION']
+__all__ = ['Codec', 'WireError', 'codec', 'set_header', 'ENCAPSULATION']
 
 
 class Codec:
@@ -104,6 +104,15 @@ class Codec:
 
 
 _CODECS: Dict[type, Codec] = {}
+_NS = 1_000_000_000
+
+
+def set_header(msg, stamp_ns: int, frame_id: str) -> None:
+    """Stamp a message's ``header`` (light or rclpy) with ``stamp_ns`` (ns) and ``frame_id``, in place
+    (no ``builtin_interfaces/Time`` object built, unlike ``backlash_common.ros.ns_to_time``)."""
+    header = msg.header
+    header.stamp.sec, header.stamp.nanosec = divmod(stamp_ns, _NS)
+    header.frame_id = frame_id
 
 
 def codec(msg_class) -> Codec:

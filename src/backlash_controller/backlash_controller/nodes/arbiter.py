@@ -69,6 +69,7 @@ from rclpy.node import Node  # noqa: E402
 from backlash_common.inputs import SeqCounter, StampGate  # noqa: E402
 from backlash_common.match_gate import MatchGate  # noqa: E402
 from backlash_common.ros_wire import WireIO  # noqa: E402
+from backlash_common.wire import set_header  # noqa: E402
 from backlash_common.ros import (GC_WATCH, COMMAND_QOS, DIAG_QOS, NON_NEGATIVE, POSITIVE, SENSOR_QOS,  # noqa: E402
                                  declare, diag_array, diag_status, run_node, stamp_reference_ns,
                                  time_to_ns)
@@ -302,8 +303,7 @@ class ArbiterNode(Node):
         self.last_out = out
         req = self.pub.new()
         req.torque, req.counter = float(out.u), counter
-        sec_ns = divmod(stamp, 1_000_000_000)
-        req.header.stamp.sec, req.header.stamp.nanosec = sec_ns
+        set_header(req, stamp, '')
         self.pub.publish(req)
         # tick stamp, request publish (system clock) and the time the tick waited in this node
         self.timing.record('tick', counter, stamp, time.time_ns(), int((time.monotonic() - arrival) * 1e9))
@@ -312,7 +312,7 @@ class ArbiterNode(Node):
         st.a_ref, st.torque_request = float(out.a_ref), float(out.u)
         st.torque_unlimited = float(out.u_unlimited) if math.isfinite(out.u_unlimited) else math.nan
         st.fallback, st.decision = bool(out.fallback), out.decision
-        st.header.stamp.sec, st.header.stamp.nanosec = sec_ns
+        set_header(st, stamp, '')
         self.pub_status.publish(st)
         if out.decision:
             self.get_logger().info(f't={stamp * 1e-9:.3f} s: {out.decision}')

@@ -33,10 +33,10 @@ from typing import Callable, Dict, List, Optional, Tuple
 
 import can
 from backlash_msgs.msg import CanFrame, DriverDemand, EngineTorque, PulseEvents, TorqueRequest
-from builtin_interfaces.msg import Time
 
 from backlash_common.ros import COMMAND_QOS, SENSOR_QOS, ns_to_time
 from backlash_common.ros_wire import WirePublisher
+from backlash_common.wire import set_header
 from backlash_common.timing import Budget, Stats
 
 from ..can_bridge_core import CanBridgeCore, EcsSample, PedalSample, PulseBatch
@@ -48,7 +48,6 @@ SENSORS = ('engine', 'wheel', 'wheel2')
 IO_COUNTERS = ('wakeups', 'drains', 'drain_errors', 'raw_dropped')
 _SEQ_MOD = 1 << 32
 _THROTTLE = 5.0                 # s between repeats of a warning
-_NS = 1_000_000_000
 
 
 def frame_msg(msg: can.Message, stamp_ns: int, frame_id: str) -> CanFrame:
@@ -187,9 +186,7 @@ class BridgeOutputs:
                 stamp = max(batch.stamp_ns, edges[-1].stamp_ns)
             else:
                 stamp = batch.stamp_ns
-            header = msg.header
-            header.stamp.sec, header.stamp.nanosec = divmod(stamp, _NS)
-            header.frame_id = sensor
+            set_header(msg, stamp, sensor)
             pub.publish(msg)
             self.seq[sensor] = (seq + 1) % _SEQ_MOD
             self.published[sensor] += 1
@@ -202,13 +199,12 @@ class BridgeOutputs:
             msg = self.pub_ecs.new()
             msg.counter, msg.torque_request = s.counter, float(s.torque_request)
             msg.engine_torque, msg.engine_speed = float(s.engine_torque), math.nan
-            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(s.stamp_ns, _NS)
-            msg.header.frame_id = 'ecs'
+            set_header(msg, s.stamp_ns, 'ecs')
             self.pub_ecs.publish(msg)
             self.published['ecs'] += 1
             if self.pub_echo is not None:
                 echo = TorqueRequest(torque=float(s.torque_request), counter=s.counter)
-                echo.header.stamp = Time(sec=s.stamp_ns // _NS, nanosec=s.stamp_ns % _NS)
+                echo.header.stamp = ns_to_time(s.stamp_ns)
                 self.pub_echo.publish(echo)
                 self.published['echo'] += 1
             self.latency['ecs'].add((time.time_ns() - s.stamp_ns) * 1e-6)
@@ -219,8 +215,7 @@ class BridgeOutputs:
         for p in samples:
             msg = self.pub_pedal.new()
             msg.seq, msg.pedal, msg.acceleration_request = self.seq['pedal'], float(p.pedal), math.nan
-            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(p.stamp_ns, _NS)
-            msg.header.frame_id = 'pedal'
+            set_header(msg, p.stamp_ns, 'pedal')
             self.pub_pedal.publish(msg)
             self.seq['pedal'] = (self.seq['pedal'] + 1) % _SEQ_MOD
             self.published['pedal'] += 1

@@ -54,6 +54,7 @@ from rclpy.node import Node  # noqa: E402
 
 from backlash_common.match_gate import MatchGate  # noqa: E402
 from backlash_common.ros_wire import WireIO  # noqa: E402
+from backlash_common.wire import set_header  # noqa: E402
 from backlash_common.timing import Budget  # noqa: E402
 from backlash_common.ros import (GC_WATCH, DIAG_QOS, NON_NEGATIVE, POSITIVE, SENSOR_QOS, declare,  # noqa: E402
                                  diag_array, diag_status, now_ns, run_node, stamp_reference_ns,
@@ -168,9 +169,7 @@ class PulsePrefilterNode(Node):
                                                                    out.accel)
         msg.stale, msg.covariance = out.stale, out.covariance.reshape(-1)
         msg.edges_used, msg.time_since_edge = self.pf.counters['edges'], out.time_since_edge
-        stamp = msg.header.stamp
-        stamp.sec, stamp.nanosec = divmod(int(out.stamps_ns[-1]), 1_000_000_000)
-        msg.header.frame_id = self.sensor
+        set_header(msg, int(out.stamps_ns[-1]), self.sensor)
         self.pub.publish(msg)
         self.out_seq = (self.out_seq + 1) & 0xFFFFFFFF
 

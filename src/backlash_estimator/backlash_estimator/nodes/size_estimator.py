@@ -37,6 +37,7 @@ from rclpy.node import Node  # noqa: E402
 
 from backlash_common.ros import POSITIVE, SENSOR_QOS, declare, run_node  # noqa: E402
 from backlash_common.state_file import EstimatorState, StateFileError, StateWriter, load_state, vehicle_id  # noqa: E402
+from backlash_common.wire import set_header  # noqa: E402
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
 from ..size_estimator import SizeEstimator, SizeParams  # noqa: E402
@@ -136,9 +137,7 @@ class SizeEstimatorNode(EstimatorInputs, Node):
             out.alpha_hat, out.alpha_hat_filtered = est.alpha_hat, est.alpha_filtered
             out.theta_o_pos, out.theta_o_neg = est.theta_o_pos, est.theta_o_neg
             out.mode, out.traverses, out.seq = est.mode_index, est.traverses, self.seq
-            stamp = out.header.stamp
-            stamp.sec, stamp.nanosec = divmod(t_ns, 1_000_000_000)
-            out.header.frame_id = 'wheel'
+            set_header(out, t_ns, 'wheel')
             self.pub.publish(out)
             self.seq = (self.seq + 1) & 0xFFFFFFFF
             self.timing.record('size', t_ns, time.time_ns())

@@ -39,6 +39,7 @@ from rclpy.node import Node  # noqa: E402
 
 from backlash_common.inputs import SeqCounter, StampGate  # noqa: E402
 from backlash_common.ros import POSITIVE, SENSOR_QOS, declare, run_node, stamp_reference_ns, time_to_ns  # noqa: E402
+from backlash_common.wire import set_header  # noqa: E402
 from backlash_common.vehicle import load_vehicle, reference_vehicle_path  # noqa: E402
 
 from ..state_estimator import CONTACT, StateEstimator, StateParams  # noqa: E402
@@ -137,9 +138,7 @@ class StateEstimatorNode(EstimatorInputs, Node):
             out = self.pub.new()
             out.seq, out.stamps_ns, out.x, out.theta_d, out.alpha, out.mode = self.seq, stamps, xs, tds, alphas, modes
             out.covariance = est.P.reshape(-1)
-            stamp = out.header.stamp
-            stamp.sec, stamp.nanosec = divmod(stamps[-1], 1_000_000_000)
-            out.header.frame_id = 'powertrain'
+            set_header(out, stamps[-1], 'powertrain')
             self.pub.publish(out)
             self.seq = (self.seq + 1) & 0xFFFFFFFF
             self.timing.record('state', stamps[0], stamps[-1], time.time_ns())

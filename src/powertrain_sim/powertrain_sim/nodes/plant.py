@@ -69,6 +69,7 @@ from rclpy.task import Future  # noqa: E402
 from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: E402
 
 from backlash_common.ros_wire import WireIO  # noqa: E402
+from backlash_common.wire import set_header  # noqa: E402
 from backlash_common.ros import (GC_WATCH, CLOCK_QOS, COMMAND_QOS, DIAG_QOS, NON_NEGATIVE, POSITIVE,  # noqa: E402
                                  SENSOR_QOS, declare, diag_array, diag_status, ns_to_time, run_node)
 from backlash_common.timing import Budget, Stats, TimingLog  # noqa: E402
@@ -298,8 +299,7 @@ class PlantNode(Node):
         msg.counter, msg.torque_request = s.counter, float(s.torque_request)
         msg.engine_torque, msg.engine_speed = float(s.engine_torque), float(s.engine_speed)
         stamp = self.epoch_ns + self.sim.plant.t_ns
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
-        msg.header.frame_id = 'ecs'
+        set_header(msg, stamp, 'ecs')
         self.awaiting = s.counter
         self.wait_since = time.monotonic()
         if self.mode == 'realtime':

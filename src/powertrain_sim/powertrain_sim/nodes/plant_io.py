@@ -13,6 +13,7 @@ from typing import Optional
 
 from backlash_msgs.msg import PlantTruth, PulseEvents
 
+from backlash_common.wire import set_header
 from backlash_common.timing import Stats, TimingLog
 
 from ..streams import Batch
@@ -23,18 +24,13 @@ _TRUTH = ('t', 'theta_m', 'omega_m', 'theta_l', 'omega_l', 't_m', 't_l', 't_s', 
           'accel', 'u_delayed')
 
 
-def _stamp(msg, t_ns: int) -> None:
-    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
-
-
 def pulse_message(batch: Batch, sensor, name: str, epoch_ns: int, msg=None):
     """The PulseEvents message of one batch (stamps shifted by the stamping epoch): ``msg`` filled (a light
     message of :mod:`backlash_common.wire`), or a new rclpy message."""
     msg = PulseEvents() if msg is None else msg
     msg.edge_count, msg.seq, msg.teeth, msg.missing_teeth = batch.edge_count, batch.seq, sensor.teeth, sensor.missing
     msg.timer_resolution = sensor.timer_resolution
-    _stamp(msg, epoch_ns + batch.stamp_ns)
-    msg.header.frame_id = name
+    set_header(msg, epoch_ns + batch.stamp_ns, name)
     msg.edge_stamps_ns = array('q', [epoch_ns + s for s in batch.edges] if epoch_ns else batch.edges)
     return msg
 
@@ -44,7 +40,7 @@ def truth_message(steps: list, alpha: float, seq: int, epoch_ns: int, end_ns: in
     message), or a new rclpy message."""
     msg = PlantTruth() if msg is None else msg
     msg.alpha, msg.seq, msg.epoch_ns = float(alpha), seq, int(epoch_ns)
-    _stamp(msg, epoch_ns + end_ns)
+    set_header(msg, epoch_ns + end_ns, '')
     cols = list(zip(*[s[0] for s in steps]))
     for key, col in zip(_TRUTH, cols):
         setattr(msg, key, array('d', col))
